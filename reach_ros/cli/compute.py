@@ -1,0 +1,64 @@
+"""``reach-ros compute PARAMS_FILE --problem NAME [--horizon N] [--method M] [--out FILE]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from ..config import METHODS, ConfigError, load_params_file
+from ..core.problems import PROBLEMS
+from ..mapio import MapFormatError
+from ..model import build_model, solve
+from .progress import StderrProgress
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compute", help="compute a value table from a parameters file")
+    p.add_argument("params_file", help="ROS 2 parameters file (reach_node: ros__parameters:)")
+    p.add_argument("--problem", choices=PROBLEMS, help="problem (default: the file's first)")
+    p.add_argument("--horizon", type=int, help="N (default: the file's horizon)")
+    p.add_argument("--method", choices=METHODS, help="solver (default: the file's method)")
+    p.add_argument("--out", help="write the table to this .npz file")
+    p.set_defaults(func=run)
+
+
+def format_summary(table, model, seconds: float) -> str:
+    s = table.summary()
+    g = model.grid
+    k = table.metadata.get("kernel", {})
+    lines = [
+        f"problem      {s['problem']} (horizon N = {s['horizon']}, method "
+        f"{table.metadata.get('method')})",
+        f"grid         {g.counts[0]} x {g.counts[1]} cells of {g.resolution[0]:g} m, origin "
+        f"({g.origin[0]:g}, {g.origin[1]:g}); safe {s['safe_cells']} cells, target "
+        f"{s['target_cells']} cells",
+        f"system       {model.system.to_dict()}",
+        f"kernel       {k.get('method')} ({', '.join(f'{a}={b}' for a, b in k.items() if a != 'method')})",
+        f"time         kernel {model.kernel_seconds:.3f} s, solve "
+        f"{table.metadata.get('compute_seconds', 0.0):.3f} s, total {seconds:.3f} s",
+        "safe set     fraction with V_0 >= 0.5: {:.3f}   >= 0.9: {:.3f}   >= 0.99: {:.3f}".format(
+            s["frac_safe_V0_ge_0.5"], s["frac_safe_V0_ge_0.9"], s["frac_safe_V0_ge_0.99"]
+        ),
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    try:
+        cfg = load_params_file(args.params_file)
+        if args.horizon is not None and args.horizon < 1:
+            raise ConfigError("--horizon", "horizon", "a positive integer", args.horizon)
+        problem = args.problem or cfg["problems"][0]
+        model = build_model(cfg)
+        progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
+        table = solve(model, problem, args.horizon, args.method, progress)
+    except (ConfigError, MapFormatError) as exc:
+        print(f"reach-ros: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(table, model, time.perf_counter() - t0))
+    if args.out:
+        path = table.save(args.out)
+        print(f"wrote        {path}")
+    return 0

@@ -1,0 +1,331 @@
+"""Parameters: one schema for the ROS node and the ``reach-ros`` CLI (DESIGN.md section 4).
+
+A parameters file is a ROS 2 parameters file::
+
+    reach_node:
+      ros__parameters:
+        grid:
+          resolution: 1.0
+        ...
+
+Nested keys become dotted parameter names (``grid.resolution``). :data:`PARAMETERS` is the
+schema (type, default, description, range, whether changing it needs a recompute); the node
+declares exactly these with descriptors, and :func:`validate` turns a flat ``{name: value}``
+dict into a :class:`ReachConfig` or raises :class:`ConfigError` naming the source, the
+parameter and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .core.kernel import KERNEL_METHODS
+from .core.problems import PROBLEMS
+
+METHODS = ("dp", "lp", "lp-joint", "rbf")
+SYSTEM_TYPES = ("heading_robot", "double_integrator")
+NODE_NAME = "reach_node"
+
+
+class ConfigError(ValueError):
+    """A parameter is missing, mistyped or out of range; the message names it."""
+
+    def __init__(self, source: str, name: str, expected: str, got: Any = None):
+        self.source, self.name, self.expected, self.got = source, name, expected, got
+        got_txt = "" if got is None else f", got {got!r}"
+        super().__init__(f"{source}: parameter '{name}': expected {expected}{got_txt}")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter. ``kind`` is a ROS parameter type name."""
+
+    name: str
+    kind: str  # bool | int | double | string | int_array | double_array | string_array
+    default: Any
+    description: str
+    read_only: bool = True
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] | None = None
+    length: int | None = None  # exact array length, or None
+    multiple_of: int | None = None  # array length must be a multiple of this
+
+    def expected(self) -> str:
+        words = {
+            "bool": "a boolean",
+            "int": "an integer",
+            "double": "a number",
+            "string": "a string",
+            "int_array": "a list of integers",
+            "double_array": "a list of numbers",
+            "string_array": "a list of strings",
+        }[self.kind]
+        if self.choices:
+            words += " in {" + ", ".join(self.choices) + "}"
+        if self.minimum is not None or self.maximum is not None:
+            lo = "-inf" if self.minimum is None else f"{self.minimum:g}"
+            hi = "inf" if self.maximum is None else f"{self.maximum:g}"
+            words += f" in [{lo}, {hi}]"
+        if self.length is not None:
+            words += f" of length {self.length}"
+        if self.multiple_of is not None:
+            words += f" with a length that is a multiple of {self.multiple_of}"
+        return words
+
+
+def _p(*args, **kwargs) -> ParamSpec:
+    return ParamSpec(*args, **kwargs)
+
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    _p("frame_id", "string", "map", "Frame of the grid, maps and poses (REP 105)."),
+    _p("problems", "string_array", ["reach_avoid_max"],
+       "Problems to compute and serve, each under ~/<problem>/.", choices=PROBLEMS),
+    _p("horizon", "int", 100, "N: number of steps of every problem.", minimum=1, maximum=100000),
+    _p("default_horizon", "int", 100,
+       "Steps remaining (h = N - k) shown on the published maps; at most horizon.",
+       read_only=False, minimum=0, maximum=100000),
+    _p("threshold", "double", 0.9,
+       "p of the published safe set Omega(p) = {x : V(x) >= p}.",
+       read_only=False, minimum=0.0, maximum=1.0),
+    _p("method", "string", "dp", "Solver: dynamic programming, stage-wise LP, joint LP or RBF LP.",
+       choices=METHODS),
+    _p("cache_dir", "string", "",
+       "Directory of cached tables (empty: $XDG_CACHE_HOME/reach_ros or ~/.cache/reach_ros)."),
+    _p("grid.origin", "double_array", [0.0, 0.0], "Lower-left corner of cell (0, 0), metres.",
+       length=2),
+    _p("grid.size", "double_array", [50.0, 50.0], "Extent of the grid per axis, metres.", length=2),
+    _p("grid.resolution", "double", 1.0, "Cell side, metres.", minimum=1e-6),
+    _p("system.type", "string", "heading_robot", "Dynamics model.", choices=SYSTEM_TYPES),
+    _p("system.step_length", "double", 3.0, "Heading robot: distance driven per step, metres.",
+       minimum=1e-9),
+    _p("system.heading_noise_std", "double", math.pi / 5,
+       "Heading robot: standard deviation of the heading noise, radians.", minimum=0.0),
+    _p("system.num_actions", "int", 18, "Heading robot: number of evenly spaced headings.",
+       minimum=1, maximum=3600),
+    _p("system.dt", "double", 0.5, "Double integrator: time step, seconds.", minimum=1e-9),
+    _p("system.accelerations", "double_array", [-1.0, 0.0, 1.0],
+       "Double integrator: the finite set of accelerations, m/s^2."),
+    _p("system.noise_std", "double", 0.1, "Double integrator: acceleration noise std, m/s^2.",
+       minimum=0.0),
+    _p("kernel.method", "string", "auto",
+       "Kernel: auto (stencil where translation invariant), stencil, monte_carlo, quadrature.",
+       choices=KERNEL_METHODS),
+    _p("kernel.samples", "int", 1000, "Monte Carlo samples per state-action pair.", minimum=1),
+    _p("kernel.seed", "int", 0, "Seed of the kernel's random draws.", minimum=0),
+    _p("safe_set.boxes", "double_array", [],
+       "Safe set A as a union of boxes, flat [xmin, ymin, xmax, ymax, ...]; empty: whole grid.",
+       multiple_of=4),
+    _p("safe_set.polygons", "string_array", [],
+       "More of A as polygons, each 'x1 y1; x2 y2; x3 y3; ...'."),
+    _p("obstacles.boxes", "double_array", [], "Walls removed from A, flat boxes.", multiple_of=4),
+    _p("obstacles.polygons", "string_array", [], "Walls removed from A, polygons."),
+    _p("target.boxes", "double_array", [], "Target set T, flat boxes.", multiple_of=4),
+    _p("target.polygons", "string_array", [], "Target set T, polygons."),
+    _p("map.yaml_file", "string", "",
+       "map_server map (YAML + PGM) whose free cells form A (intersected with safe_set.*)."),
+    _p("map.topic", "string", "",
+       "nav_msgs/OccupancyGrid topic (transient_local) whose free cells form A."),
+    _p("map.free_below", "double", 50.0,
+       "Occupancy values (0..100) strictly below this are free; -1 (unknown) is unsafe.",
+       minimum=0.0, maximum=101.0),
+    _p("lp.weights", "string", "uniform",
+       "Weighting measure c of the LP objective (positive on every cell of A).",
+       choices=("uniform", "cell_area")),
+    _p("lp.max_nonzeros", "int", 60_000_000,
+       "Refuse a joint LP whose constraint matrix would have more nonzeros than this.", minimum=1),
+    _p("lp.time_limit", "double", 600.0, "HiGHS time limit per LP, seconds.", minimum=0.0),
+    _p("rbf.centres", "int_array", [15, 15], "RBF centres per axis (m x m lattice).", length=2),
+    _p("rbf.epsilon", "double", 0.3, "RBF shape parameter eps in exp(-eps^2 |x - c|^2), 1/m.",
+       minimum=0.0),
+    _p("rbf.states", "int", 800, "Sampled states per stage (scenario constraints).", minimum=1),
+    _p("rbf.inputs", "int", 30, "Sampled inputs per state.", minimum=1),
+    _p("rbf.noise_samples", "int", 15, "Noise draws per state-input pair.", minimum=1),
+    _p("rbf.seed", "int", 0, "Seed of the RBF sampling.", minimum=0),
+    _p("rbf.form", "string", "q", "RBF LP form: value function or Q-function.",
+       choices=("value", "q")),
+    _p("diagnostics_period", "double", 1.0, "Seconds between /diagnostics messages.",
+       read_only=False, minimum=0.05, maximum=3600.0),
+)
+
+SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
+
+#: parameters that do not change the tables (excluded from the cache key)
+RUNTIME_ONLY = frozenset(
+    {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems"}
+)
+
+
+@dataclass(frozen=True)
+class ReachConfig:
+    """Validated parameters (every schema name present) and where they came from."""
+
+    params: dict[str, Any]
+    source: str = "<parameters>"
+    base_dir: Path = field(default_factory=Path.cwd)
+
+    def __getitem__(self, name: str) -> Any:
+        return self.params[name]
+
+    def table_key(self, problem: str, extra: dict | None = None) -> str:
+        """Hash of everything a table of ``problem`` depends on (the cache key)."""
+        from . import __version__
+
+        relevant = {k: v for k, v in sorted(self.params.items()) if k not in RUNTIME_ONLY}
+        blob = json.dumps(
+            {"params": relevant, "problem": problem, "version": __version__, "extra": extra or {}},
+            sort_keys=True,
+            default=str,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def replace(self, **changes: Any) -> ReachConfig:
+        """A copy with some parameters changed (validated)."""
+        merged = dict(self.params)
+        merged.update(changes)
+        return validate(merged, self.source, self.base_dir)
+
+
+def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """``{'grid': {'resolution': 1.0}}`` -> ``{'grid.resolution': 1.0}``."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def _check_value(spec: ParamSpec, value: Any, source: str) -> Any:
+    def fail(what: str | None = None) -> ConfigError:
+        return ConfigError(source, spec.name, what or spec.expected(), value)
+
+    def scalar(kind: str, v: Any) -> Any:
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise fail()
+            return v
+        if kind == "int":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise fail()
+            return int(v)
+        if kind == "double":
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise fail()
+            if not math.isfinite(float(v)):
+                raise fail(spec.expected() + " (finite)")
+            return float(v)
+        if not isinstance(v, str):
+            raise fail()
+        return v
+
+    if spec.kind.endswith("_array"):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise fail()
+        base = spec.kind[: -len("_array")]
+        out = [scalar(base, v) for v in value]
+        if spec.length is not None and len(out) != spec.length:
+            raise fail()
+        if spec.multiple_of is not None and len(out) % spec.multiple_of:
+            raise fail()
+        items = out
+    else:
+        out = scalar(spec.kind, value)
+        items = [out]
+    for item in items:
+        if spec.choices is not None and item not in spec.choices:
+            raise fail()
+        if spec.minimum is not None and item < spec.minimum:
+            raise fail()
+        if spec.maximum is not None and item > spec.maximum:
+            raise fail()
+    return out
+
+
+def validate(
+    values: dict[str, Any], source: str = "<parameters>", base_dir: Path | None = None
+) -> ReachConfig:
+    """Check a flat ``{name: value}`` dict against the schema and fill in the defaults."""
+    unknown = sorted(set(values) - set(SPECS))
+    if unknown:
+        raise ConfigError(source, unknown[0], "one of the declared parameters (see README)")
+    params: dict[str, Any] = {}
+    for spec in PARAMETERS:
+        raw = values.get(spec.name, spec.default)
+        params[spec.name] = _check_value(spec, raw, source)
+    if params["default_horizon"] > params["horizon"]:
+        raise ConfigError(source, "default_horizon", f"at most horizon ({params['horizon']})",
+                          params["default_horizon"])
+    if not params["problems"]:
+        raise ConfigError(source, "problems", "at least one problem")
+    for name in ("safe_set.polygons", "obstacles.polygons", "target.polygons"):
+        for text in params[name]:
+            try:
+                parse_polygon(text)
+            except ValueError as exc:
+                raise ConfigError(source, name, f"polygons as 'x1 y1; x2 y2; ...' ({exc})",
+                                  text) from None
+    if params["system.type"] != "heading_robot" and params["kernel.method"] == "quadrature":
+        raise ConfigError(source, "kernel.method", "quadrature only with system.type heading_robot",
+                          params["kernel.method"])
+    if params["system.type"] != "heading_robot" and params["kernel.method"] == "stencil":
+        raise ConfigError(source, "kernel.method",
+                          "stencil only for translation-invariant dynamics (heading_robot)",
+                          params["kernel.method"])
+    return ReachConfig(params, source, base_dir or Path.cwd())
+
+
+def parse_polygon(text: str) -> list[tuple[float, float]]:
+    """``'x1 y1; x2 y2; x3 y3'`` -> vertex list (at least 3 finite vertices)."""
+    verts = []
+    for part in text.split(";"):
+        part = part.strip()
+        if not part:
+            continue
+        nums = part.replace(",", " ").split()
+        if len(nums) != 2:
+            raise ValueError(f"vertex {part!r} is not 'x y'")
+        x, y = float(nums[0]), float(nums[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"vertex {part!r} is not finite")
+        verts.append((x, y))
+    if len(verts) < 3:
+        raise ValueError("a polygon needs at least 3 vertices")
+    return verts
+
+
+def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfig:
+    """Read a ROS 2 parameters file and validate the ``node_name`` (or ``/**``) section."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(source, "<file>", "a readable parameters file", str(exc)) from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, "<file>", "valid YAML", str(exc).splitlines()[0]) from None
+    if not isinstance(doc, dict):
+        raise ConfigError(source, "<file>", f"a mapping with a '{node_name}:' section")
+    section = None
+    for key in (node_name, f"/{node_name}", "/**", "**"):
+        if key in doc:
+            section = doc[key]
+            break
+    if section is None:
+        raise ConfigError(source, node_name, f"a '{node_name}:' (or '/**:') section",
+                          sorted(doc))
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+        raise ConfigError(source, f"{node_name}.ros__parameters", "a mapping of parameters")
+    return validate(flatten(section["ros__parameters"]), source, path.parent.resolve())

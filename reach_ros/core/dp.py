@@ -1,0 +1,112 @@
+"""Dynamic programming for the six problems on a gridded kernel (paper section 3, eqs. (3)-(6)).
+
+:func:`dp_step` is the pure Bellman step ``(V_{k+1}, sets, kernel) -> (V_k, Q_k)`` with no
+hidden state, so that the same step can run on tiles, another array library or a distributed
+engine (DESIGN.md section 5). :func:`solve_dp` runs it from k = N-1 down to 0 and reads the
+time-varying policy off the Q-functions.
+
+Tie-breaking rule for the policy (deterministic, and one that makes progress): at stage k the
+candidate actions are those within ``tie_tol`` of the optimum of Q_k; among them the action
+that is best one step further from the horizon (against V_k instead of V_{k+1}, i.e. with one
+more step to go) is taken; only if that still ties is the lowest action index taken. The policy
+is -1 where no action matters: outside the continue set (the value is fixed there) and where
+all actions tie both at stage k and one step further.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .kernel import Kernel
+from .problems import Problem
+from .tables import ValueTable, base_metadata
+
+ProgressFn = Callable[[int, int], None]
+
+
+def dp_step(
+    v_next: np.ndarray,
+    ones: np.ndarray,
+    cont: np.ndarray,
+    kernel: Kernel,
+    maximise: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One Bellman step: returns ``V_k`` and ``Q_k`` (shape (m, *grid.shape)).
+
+    ``V_k = 1_ones + 1_cont * clip(opt_u Q_k(u), 0, 1)`` with ``Q_k(u) = E[V_{k+1}(x') | x, u]``;
+    the clip removes only floating-point round-off of the FFT path.
+    """
+    q = kernel.expectation(v_next)
+    best = q.max(axis=0) if maximise else q.min(axis=0)
+    v = np.where(ones, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0))
+    return v, q
+
+
+def select_policy(
+    q: np.ndarray, q_further: np.ndarray, cont: np.ndarray, maximise: bool, tie_tol: float
+) -> np.ndarray:
+    """Policy of one stage from its Q-function and the Q-function one step further out.
+
+    See the module docstring for the rule.
+    """
+    if maximise:
+        best = q.max(axis=0)
+        tied = q >= best - tie_tol
+        score = np.where(tied, q_further, -np.inf)
+        choice = score.argmax(axis=0)
+    else:
+        best = q.min(axis=0)
+        tied = q <= best + tie_tol
+        score = np.where(tied, q_further, np.inf)
+        choice = score.argmin(axis=0)
+    spread = q.max(axis=0) - q.min(axis=0)
+    spread_further = q_further.max(axis=0) - q_further.min(axis=0)
+    indifferent = (spread <= tie_tol) & (spread_further <= tie_tol)
+    return np.where(cont & ~indifferent, choice, -1).astype(np.int16)
+
+
+def solve_dp(
+    problem: str | Problem,
+    kernel: Kernel,
+    safe_mask: np.ndarray,
+    target_mask: np.ndarray,
+    horizon: int,
+    actions: np.ndarray | None = None,
+    metadata: dict | None = None,
+    tie_tol: float = 1e-12,
+    progress: ProgressFn | None = None,
+) -> ValueTable:
+    """Value tables ``V_0..V_N`` and policies ``mu_0..mu_{N-1}`` by dynamic programming."""
+    prob = problem if isinstance(problem, Problem) else Problem(problem)
+    if int(horizon) != horizon or horizon < 0:
+        raise ValueError(f"horizon must be a non-negative integer, got {horizon}")
+    horizon = int(horizon)
+    grid = kernel.grid
+    shape = grid.shape
+    safe = np.asarray(safe_mask, bool).reshape(shape)
+    target = np.asarray(target_mask, bool).reshape(shape)
+    final, ones, cont = prob.sets(safe, target)
+    values = np.empty((horizon + 1, *shape))
+    policy = np.full((horizon, *shape), -1, np.int16)
+    values[horizon] = final
+    pending: tuple[int, np.ndarray] | None = None
+    for k in range(horizon - 1, -1, -1):
+        values[k], q = dp_step(values[k + 1], ones, cont, kernel, prob.maximise)
+        if pending is not None:
+            j, q_j = pending
+            policy[j] = select_policy(q_j, q, cont, prob.maximise, tie_tol)
+        pending = (k, q)
+        if progress is not None:
+            progress(horizon - k, horizon)
+    if pending is not None:
+        j, q_j = pending
+        q_further = kernel.expectation(values[0])
+        policy[j] = select_policy(q_j, q_further, cont, prob.maximise, tie_tol)
+    if actions is None:
+        actions = np.arange(kernel.n_actions, dtype=float)[:, None]
+    meta = base_metadata(grid, prob.name, horizon, method="dp")
+    meta["kernel"] = kernel.to_dict()
+    meta.update(metadata or {})
+    return ValueTable(values, policy, np.asarray(actions, float), safe, target, meta)

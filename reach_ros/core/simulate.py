@@ -1,0 +1,105 @@
+"""Monte-Carlo rollouts of the continuous system under a table's policy.
+
+The state evolves by the system's own ``next_state`` (not the grid kernel); at each step the
+action is the table's policy at the cell containing the current state, so the rollout measures
+what the served policy achieves on the real, continuous dynamics. Success is judged with the
+continuous regions when given (else with the grid masks at the containing cell). The success
+rate comes with a Wilson score interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problems import Problem
+from .regions import Region
+from .systems import System
+from .tables import ValueTable
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    success_rate: np.ndarray  # (n_starts,)
+    ci_low: np.ndarray
+    ci_high: np.ndarray
+    n_rollouts: int
+    z: float
+
+
+def wilson_interval(successes: np.ndarray, n: int, z: float = 1.96) -> tuple[np.ndarray, np.ndarray]:
+    """Wilson score interval for a binomial proportion."""
+    p = np.asarray(successes, float) / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return np.clip(centre - half, 0, 1), np.clip(centre + half, 0, 1)
+
+
+def rollout(
+    table: ValueTable,
+    system: System,
+    starts: np.ndarray,
+    n_rollouts: int = 1000,
+    seed: int = 0,
+    safe_region: Region | None = None,
+    target_region: Region | None = None,
+    horizon: int | None = None,
+    z: float = 1.96,
+) -> RolloutResult:
+    """Success rate of the policy from each start over ``horizon`` steps (default N).
+
+    Vectorised over all rollouts; the only loop is over time steps.
+    """
+    prob = Problem(table.problem)
+    grid = table.grid
+    n_steps = table.horizon if horizon is None else int(horizon)
+    starts = np.asarray(starts, float).reshape(-1, grid.ndim)
+    rng = np.random.default_rng(seed)
+    x = np.repeat(starts, n_rollouts, axis=0)
+    n = len(x)
+
+    def in_safe(pts: np.ndarray) -> np.ndarray:
+        idx = grid.cell_index(pts)
+        on = idx >= 0
+        if safe_region is not None:
+            return on & safe_region.contains(pts)
+        return on & table.safe_mask.reshape(-1)[np.maximum(idx, 0)]
+
+    def in_target(pts: np.ndarray) -> np.ndarray:
+        if target_region is not None:
+            return target_region.contains(pts)
+        idx = grid.cell_index(pts)
+        return (idx >= 0) & table.target_mask.reshape(-1)[np.maximum(idx, 0)]
+
+    alive = np.ones(n, bool)
+    success = np.zeros(n, bool)
+    for step in range(n_steps + 1):
+        h = n_steps - step
+        safe = in_safe(x)
+        target = in_target(x) if prob.kind != "invariance" else np.zeros(n, bool)
+        if h == 0:
+            final = safe if prob.kind == "invariance" else target
+            success |= alive & final
+            break
+        if prob.kind == "invariance":
+            alive &= safe
+        else:
+            hit = alive & target
+            success |= hit
+            alive &= ~hit
+            if prob.kind == "reach_avoid":
+                alive &= safe
+            else:
+                alive &= grid.cell_index(x) >= 0
+        if not alive.any():
+            break
+        live = np.flatnonzero(alive)
+        a = table.action_index_at(x[live], h)
+        a = np.where(a < 0, 0, a)
+        w = system.sample_noise(rng, len(live))
+        x[live] = system.next_state(x[live], system.actions[a], w)
+    succ = success.reshape(len(starts), n_rollouts).sum(axis=1)
+    lo, hi = wilson_interval(succ, n_rollouts, z)
+    return RolloutResult(succ / n_rollouts, lo, hi, n_rollouts, z)

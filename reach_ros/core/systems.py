@@ -1,0 +1,184 @@
+"""Discrete-time stochastic systems x' = f(x, u, w) with a finite action set.
+
+A system provides ``actions`` (m, du), ``sample_noise(rng, n)`` and a vectorised
+``next_state(x, u, w)`` over rows. ``translation_invariant`` says that ``f(x, u, w) - x`` does
+not depend on ``x``, which lets the kernel be one stencil shared by every cell (DESIGN.md
+section 5).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class System:
+    """Interface of a sampled stochastic system."""
+
+    state_dim: int
+    noise_dim: int
+    actions: np.ndarray
+    translation_invariant: bool = False
+
+    def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.actions)
+
+    def interface_actions(self) -> np.ndarray:
+        """The action list as published on ROS interfaces (REP 103 units)."""
+        return np.asarray(self.actions, float).reshape(self.n_actions, -1)
+
+    def to_dict(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def heading_to_yaw(theta: np.ndarray) -> np.ndarray:
+    """Paper heading (from +y, clockwise) to REP 103 yaw (from +x, counter-clockwise).
+
+    yaw = pi/2 - theta, wrapped to [-pi, pi) (DESIGN.md section 3).
+    """
+    return np.mod(np.pi / 2 - np.asarray(theta, float) + np.pi, 2 * np.pi) - np.pi
+
+
+def yaw_to_heading(yaw: np.ndarray) -> np.ndarray:
+    """REP 103 yaw to the paper's heading, wrapped to [0, 2 pi)."""
+    return np.mod(np.pi / 2 - np.asarray(yaw, float), 2 * np.pi)
+
+
+@dataclass
+class HeadingRobot(System):
+    """The paper's example (section 5): turn to heading u, then drive ``step_length`` metres.
+
+    The realised heading is theta = u + w with w ~ N(0, ``heading_noise_std``) (the paper's
+    N(0, pi/5) read as a standard deviation), and x' = x + L sin(theta), y' = y + L cos(theta).
+    The ``num_actions`` commanded headings are 2 pi i / num_actions in the paper's convention.
+    """
+
+    step_length: float = 3.0
+    heading_noise_std: float = np.pi / 5
+    num_actions: int = 18
+    state_dim: int = field(default=2, init=False)
+    noise_dim: int = field(default=1, init=False)
+    translation_invariant: bool = field(default=True, init=False)
+
+    def __post_init__(self) -> None:
+        if not self.step_length > 0:
+            raise ValueError(f"step_length must be positive, got {self.step_length}")
+        if not self.heading_noise_std >= 0:
+            raise ValueError(f"heading_noise_std must be >= 0, got {self.heading_noise_std}")
+        if int(self.num_actions) < 1:
+            raise ValueError(f"num_actions must be at least 1, got {self.num_actions}")
+        self.num_actions = int(self.num_actions)
+        self.actions = (2 * np.pi * np.arange(self.num_actions) / self.num_actions)[:, None]
+
+    def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.normal(0.0, self.heading_noise_std, size=(n, 1))
+
+    def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        theta = np.asarray(u, float).reshape(-1) + np.asarray(w, float).reshape(-1)
+        out = np.array(x, float, copy=True).reshape(-1, 2)
+        out[:, 0] += self.step_length * np.sin(theta)
+        out[:, 1] += self.step_length * np.cos(theta)
+        return out
+
+    def interface_actions(self) -> np.ndarray:
+        """Commanded headings as ROS yaw in radians, shape (m, 1)."""
+        return heading_to_yaw(self.actions)
+
+    def to_dict(self) -> dict:
+        return {
+            "type": "heading_robot",
+            "step_length": self.step_length,
+            "heading_noise_std": self.heading_noise_std,
+            "num_actions": self.num_actions,
+        }
+
+
+@dataclass
+class LinearGaussian(System):
+    """x' = A x + B u + w, w ~ N(0, noise_cov), with a finite list of inputs ``actions``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    actions: np.ndarray
+    noise_cov: np.ndarray
+    state_dim: int = field(default=0, init=False)
+    noise_dim: int = field(default=0, init=False)
+    translation_invariant: bool = field(default=False, init=False)
+
+    def __post_init__(self) -> None:
+        self.A = np.atleast_2d(np.asarray(self.A, float))
+        n = self.A.shape[0]
+        if self.A.shape != (n, n):
+            raise ValueError(f"A must be square, got shape {self.A.shape}")
+        self.B = np.asarray(self.B, float).reshape(n, -1)
+        self.actions = np.asarray(self.actions, float).reshape(-1, self.B.shape[1])
+        self.noise_cov = np.atleast_2d(np.asarray(self.noise_cov, float))
+        if self.noise_cov.shape != (n, n):
+            raise ValueError(f"noise_cov must be {n}x{n}, got {self.noise_cov.shape}")
+        self._chol = np.linalg.cholesky(self.noise_cov + 1e-300 * np.eye(n))
+        self.state_dim = n
+        self.noise_dim = n
+        self.translation_invariant = bool(np.allclose(self.A, np.eye(n)))
+
+    def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.standard_normal((n, self.state_dim)) @ self._chol.T
+
+    def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, float).reshape(-1, self.state_dim)
+        u = np.asarray(u, float).reshape(len(x), -1)
+        return x @ self.A.T + u @ self.B.T + np.asarray(w, float).reshape(len(x), -1)
+
+    def to_dict(self) -> dict:
+        return {
+            "type": "linear_gaussian",
+            "A": self.A.tolist(),
+            "B": self.B.tolist(),
+            "actions": self.actions.tolist(),
+            "noise_cov": self.noise_cov.tolist(),
+        }
+
+
+def double_integrator(dt: float = 0.5, accelerations=(-1.0, 0.0, 1.0), noise_std: float = 0.1):
+    """A 1-D double integrator (position, velocity) as a :class:`LinearGaussian`."""
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[0.5 * dt * dt], [dt]])
+    cov = noise_std**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) + 1e-12 * np.eye(2)
+    return LinearGaussian(A, B, np.asarray(accelerations, float)[:, None], cov)
+
+
+@dataclass
+class CallableSystem(System):
+    """A user-defined system: ``next_state_fn(x, u, w)`` and ``noise_fn(rng, n)``, vectorised."""
+
+    next_state_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+    noise_fn: Callable[[np.random.Generator, int], np.ndarray]
+    actions: np.ndarray
+    state_dim: int = 2
+    translation_invariant: bool = False
+    name: str = "callable"
+    noise_dim: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        self.actions = np.asarray(self.actions, float)
+        if self.actions.ndim == 1:
+            self.actions = self.actions[:, None]
+
+    def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        w = np.asarray(self.noise_fn(rng, n), float)
+        return w.reshape(n, -1)
+
+    def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        out = np.asarray(self.next_state_fn(x, u, w), float)
+        return out.reshape(len(np.asarray(x).reshape(-1, self.state_dim)), self.state_dim)
+
+    def to_dict(self) -> dict:
+        return {"type": "callable", "name": self.name, "actions": self.actions.tolist()}

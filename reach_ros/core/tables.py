@@ -1,0 +1,210 @@
+"""``ValueTable``: value functions, policies, masks and metadata of one solved problem.
+
+Layout (DESIGN.md section 3): ``values[k]`` is V_k, k = 0..N, shaped like the grid
+(rows = y); interfaces speak of the horizon h = N - k, so V at horizon h is ``values[N - h]``.
+``policy[k]`` is mu_k as an index into ``actions`` (-1 where no action matters).
+
+Files are ``.npz`` with exactly the keys ``values``, ``policy``, ``actions``, ``safe_mask``,
+``target_mask`` and ``metadata`` (a JSON string). Writes are atomic (temporary file in the same
+directory, fsync, rename), so a crash mid-write never leaves a half file under the final name.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .grid import Grid
+
+TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
+
+
+class TableFormatError(ValueError):
+    """A table file is missing, truncated, corrupt or inconsistent."""
+
+
+def package_version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
+    return {
+        "grid": grid.to_dict(),
+        "problem": problem,
+        "horizon": int(horizon),
+        "method": method,
+        "package_version": package_version(),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+@dataclass
+class ValueTable:
+    values: np.ndarray
+    policy: np.ndarray
+    actions: np.ndarray
+    safe_mask: np.ndarray
+    target_mask: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.values = np.asarray(self.values, float)
+        self.policy = np.asarray(self.policy, np.int16)
+        self.actions = np.asarray(self.actions, float)
+        if self.actions.ndim == 1:
+            self.actions = self.actions[:, None]
+        self.safe_mask = np.asarray(self.safe_mask, bool)
+        self.target_mask = np.asarray(self.target_mask, bool)
+        self.validate()
+
+    # -- structure ------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise :class:`TableFormatError` unless shapes, ranges and metadata are consistent."""
+        if self.values.ndim < 2:
+            raise TableFormatError(f"values must be (N+1, *grid), got shape {self.values.shape}")
+        shape = self.values.shape[1:]
+        n = self.values.shape[0] - 1
+        if self.policy.shape != (n, *shape):
+            raise TableFormatError(
+                f"policy shape {self.policy.shape} does not match values {self.values.shape}"
+            )
+        for name in ("safe_mask", "target_mask"):
+            if getattr(self, name).shape != shape:
+                raise TableFormatError(f"{name} shape {getattr(self, name).shape} != grid {shape}")
+        if not np.all(np.isfinite(self.values)):
+            raise TableFormatError("values contain NaN or infinity")
+        if self.values.size and (self.values.min() < 0.0 or self.values.max() > 1.0):
+            raise TableFormatError("values lie outside [0, 1]")
+        m = len(self.actions)
+        if self.policy.size and (self.policy.min() < -1 or self.policy.max() >= m):
+            raise TableFormatError(f"policy indices outside [-1, {m - 1}]")
+        if "grid" in self.metadata:
+            grid = Grid.from_dict(self.metadata["grid"])
+            if grid.shape != shape:
+                raise TableFormatError(f"metadata grid {grid.shape} does not match values {shape}")
+
+    @property
+    def horizon(self) -> int:
+        """N, the number of steps of the problem."""
+        return self.values.shape[0] - 1
+
+    @property
+    def grid(self) -> Grid:
+        return Grid.from_dict(self.metadata["grid"])
+
+    @property
+    def problem(self) -> str:
+        return str(self.metadata.get("problem", ""))
+
+    def _stage(self, horizon: int, need_action: bool = False) -> int:
+        if isinstance(horizon, bool) or int(horizon) != horizon:
+            raise ValueError(f"horizon must be an integer, got {horizon!r}")
+        h = int(horizon)
+        low = 1 if need_action else 0
+        if not low <= h <= self.horizon:
+            raise ValueError(f"horizon must be in [{low}, {self.horizon}], got {h}")
+        return self.horizon - h
+
+    def values_at(self, horizon: int) -> np.ndarray:
+        """V at ``horizon`` steps remaining, ``values[N - horizon]``."""
+        return self.values[self._stage(horizon)]
+
+    def policy_at(self, horizon: int) -> np.ndarray:
+        """The action indices to apply with ``horizon`` >= 1 steps remaining."""
+        return self.policy[self._stage(horizon, need_action=True)]
+
+    # -- lookups --------------------------------------------------------------------------
+    def value_at(self, points: np.ndarray, horizon: int, outside: float = 0.0) -> np.ndarray:
+        """V at continuous points (value of the containing cell); ``outside`` off the grid."""
+        idx = self.grid.cell_index(points)
+        flat = self.values_at(horizon).reshape(-1)
+        return np.where(idx >= 0, flat[np.maximum(idx, 0)], outside)
+
+    def action_index_at(self, points: np.ndarray, horizon: int) -> np.ndarray:
+        """Optimal action index at continuous points; -1 off the grid or where none matters."""
+        idx = self.grid.cell_index(points)
+        flat = self.policy_at(horizon).reshape(-1)
+        return np.where(idx >= 0, flat[np.maximum(idx, 0)], -1)
+
+    def level_set(self, p: float, horizon: int) -> np.ndarray:
+        """Omega(p) = {x : V(x) >= p} at ``horizon`` as a boolean grid mask."""
+        if not (np.isfinite(p) and 0.0 <= p <= 1.0):
+            raise ValueError(f"threshold p must be in [0, 1], got {p}")
+        return self.values_at(horizon) >= p
+
+    # -- persistence ----------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the table atomically as ``.npz`` (see module docstring)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(
+                    fh,
+                    values=self.values,
+                    policy=self.policy,
+                    actions=self.actions,
+                    safe_mask=self.safe_mask,
+                    target_mask=self.target_mask,
+                    metadata=np.array(json.dumps(self.metadata, sort_keys=True)),
+                )
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ValueTable:
+        """Read and validate a table; any defect raises :class:`TableFormatError`."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                keys = set(data.files)
+                if keys != set(TABLE_KEYS):
+                    raise TableFormatError(
+                        f"{path}: keys {sorted(keys)} differ from the expected {list(TABLE_KEYS)}"
+                    )
+                arrays = {k: data[k] for k in TABLE_KEYS}
+        except TableFormatError:
+            raise
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+            raise TableFormatError(f"{path}: not a readable table file ({exc})") from exc
+        try:
+            metadata = json.loads(str(arrays.pop("metadata")))
+        except json.JSONDecodeError as exc:
+            raise TableFormatError(f"{path}: metadata is not valid JSON ({exc})") from exc
+        if not isinstance(metadata, dict):
+            raise TableFormatError(f"{path}: metadata must be a JSON object")
+        try:
+            return cls(metadata=metadata, **arrays)
+        except TableFormatError as exc:
+            raise TableFormatError(f"{path}: {exc}") from exc
+
+    def summary(self) -> dict:
+        """Fractions of the safe set with V_0 >= 0.5 / 0.9 / 0.99, and other headline numbers."""
+        v0 = self.values[0]
+        safe = self.safe_mask
+        n_safe = max(1, int(safe.sum()))
+        return {
+            "problem": self.problem,
+            "horizon": self.horizon,
+            "grid_shape": list(v0.shape),
+            "safe_cells": int(safe.sum()),
+            "target_cells": int(self.target_mask.sum()),
+            "max_value": float(v0.max()) if v0.size else 0.0,
+            **{f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe) for p in (0.5, 0.9, 0.99)},
+        }

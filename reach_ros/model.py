@@ -1,0 +1,190 @@
+"""From validated parameters to core objects and solved tables (no ROS imports).
+
+``build_model`` makes the grid, system, regions, masks and kernel once; ``solve`` computes one
+problem's :class:`ValueTable` by the configured method, reusing the model's kernel.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, ReachConfig, parse_polygon
+from .core.dp import solve_dp
+from .core.grid import Grid
+from .core.kernel import Kernel, build_kernel
+from .core.regions import Box, Everything, Nothing, OccupancyRegion, Polygon, Region, Union
+from .core.systems import HeadingRobot, System, double_integrator
+from .core.tables import ValueTable
+from .mapio import OccupancyMap, load_map_yaml
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class Model:
+    """Everything the solvers need, built once per configuration/environment."""
+
+    config: ReachConfig
+    grid: Grid
+    system: System
+    safe_region: Region
+    target_region: Region
+    safe_mask: np.ndarray
+    target_mask: np.ndarray
+    kernel: Kernel
+    kernel_seconds: float
+    environment_key: str = ""
+
+
+def build_grid(cfg: ReachConfig) -> Grid:
+    res = cfg["grid.resolution"]
+    counts = [max(1, int(round(s / res))) for s in cfg["grid.size"]]
+    return Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
+
+
+def build_system(cfg: ReachConfig) -> System:
+    if cfg["system.type"] == "heading_robot":
+        return HeadingRobot(
+            cfg["system.step_length"], cfg["system.heading_noise_std"], cfg["system.num_actions"]
+        )
+    return double_integrator(cfg["system.dt"], tuple(cfg["system.accelerations"]),
+                             cfg["system.noise_std"])
+
+
+def _boxes(flat: list[float], source: str, name: str) -> list[Region]:
+    out: list[Region] = []
+    for i in range(0, len(flat), 4):
+        x0, y0, x1, y1 = flat[i : i + 4]
+        try:
+            out.append(Box((x0, y0), (x1, y1)))
+        except ValueError as exc:
+            raise ConfigError(source, name, f"boxes with xmin < xmax and ymin < ymax ({exc})",
+                              flat[i : i + 4]) from None
+    return out
+
+
+def _region(cfg: ReachConfig, prefix: str) -> list[Region]:
+    parts = _boxes(cfg[f"{prefix}.boxes"], cfg.source, f"{prefix}.boxes")
+    parts += [Polygon(tuple(parse_polygon(t))) for t in cfg[f"{prefix}.polygons"]]
+    return parts
+
+
+def resolve_path(cfg: ReachConfig, text: str) -> Path:
+    """A file named in the parameters: absolute, relative to the cwd, or to the params file."""
+    path = Path(text).expanduser()
+    if path.is_absolute() or path.exists():
+        return path
+    return cfg.base_dir / path
+
+
+def load_environment_map(cfg: ReachConfig) -> OccupancyMap | None:
+    """The map_server map named by ``map.yaml_file``, or None."""
+    if not cfg["map.yaml_file"]:
+        return None
+    return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]))
+
+
+def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None) -> tuple[Region, Region]:
+    """Safe set A = (safe_set boxes/polygons, or everything) & map free space - obstacles."""
+    safe_parts = _region(cfg, "safe_set")
+    safe: Region = Union(tuple(safe_parts)) if safe_parts else Everything()
+    if occupancy is not None:
+        safe = safe & OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
+    obstacles = _region(cfg, "obstacles")
+    if obstacles:
+        safe = safe - Union(tuple(obstacles))
+    target_parts = _region(cfg, "target")
+    target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
+    return safe, target
+
+
+def build_model(
+    cfg: ReachConfig, occupancy: OccupancyMap | None = None, kernel: Kernel | None = None
+) -> Model:
+    """Grid, system, regions, masks and kernel (a given ``kernel`` on the same grid is reused)."""
+    grid = build_grid(cfg)
+    system = build_system(cfg)
+    if occupancy is None:
+        occupancy = load_environment_map(cfg)
+    safe, target = build_regions(cfg, occupancy)
+    safe_mask = safe.mask(grid)
+    target_mask = target.mask(grid)
+    if not safe_mask.any() and cfg["problems"] and any(
+        not p.startswith("reach_m") for p in cfg["problems"]
+    ):
+        raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell")
+    t0 = time.perf_counter()
+    if kernel is None or kernel.grid != grid:
+        kernel = build_kernel(system, grid, cfg["kernel.method"], cfg["kernel.samples"],
+                              cfg["kernel.seed"])
+    env_key = ""
+    if occupancy is not None:
+        import hashlib
+
+        env_key = hashlib.sha256(
+            occupancy.data.tobytes() + repr(occupancy.grid.to_dict()).encode()
+        ).hexdigest()
+    return Model(cfg, grid, system, safe, target, safe_mask, target_mask, kernel,
+                 time.perf_counter() - t0, env_key)
+
+
+def table_metadata(model: Model, problem: str) -> dict:
+    cfg = model.config
+    return {
+        "system": model.system.to_dict(),
+        "kernel": model.kernel.to_dict(),
+        "frame_id": cfg["frame_id"],
+        "config_hash": table_key(model, problem),
+        "config_source": cfg.source,
+        "action_units": "yaw_rad" if isinstance(model.system, HeadingRobot) else "input",
+    }
+
+
+def table_key(model: Model, problem: str) -> str:
+    """Cache key: the configuration's table hash plus the environment map's hash."""
+    return model.config.table_key(problem, {"environment": model.environment_key})
+
+
+def solve(
+    model: Model,
+    problem: str,
+    horizon: int | None = None,
+    method: str | None = None,
+    progress: Progress | None = None,
+) -> ValueTable:
+    """Solve ``problem`` by the configured (or given) method on the model."""
+    cfg = model.config
+    n = cfg["horizon"] if horizon is None else int(horizon)
+    method = method or cfg["method"]
+    actions = model.system.interface_actions()
+    meta = table_metadata(model, problem)
+    t0 = time.perf_counter()
+    if method == "dp":
+        table = solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, n,
+                         actions=actions, metadata=meta, progress=progress)
+    elif method in ("lp", "lp-joint"):
+        from .core.lp import solve_lp
+
+        table = solve_lp(problem, model.kernel, model.safe_mask, model.target_mask, n,
+                         actions=actions, metadata=meta, joint=(method == "lp-joint"),
+                         weights=cfg["lp.weights"], max_nonzeros=cfg["lp.max_nonzeros"],
+                         time_limit=cfg["lp.time_limit"], progress=progress)
+    elif method == "rbf":
+        from .core.rbf import solve_rbf
+
+        table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
+                          model.grid, n, actions=actions, metadata=meta,
+                          centres=tuple(cfg["rbf.centres"]), epsilon=cfg["rbf.epsilon"],
+                          states=cfg["rbf.states"], inputs=cfg["rbf.inputs"],
+                          noise_samples=cfg["rbf.noise_samples"], seed=cfg["rbf.seed"],
+                          form=cfg["rbf.form"], progress=progress)
+    else:
+        raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
+    table.metadata["compute_seconds"] = time.perf_counter() - t0
+    table.metadata["kernel_seconds"] = model.kernel_seconds
+    return table
