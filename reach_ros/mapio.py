@@ -31,7 +31,9 @@ class OccupancyMap:
 
     def __post_init__(self) -> None:
         if self.data.shape != self.grid.shape:
-            raise MapFormatError(f"map data {self.data.shape} does not match grid {self.grid.shape}")
+            raise MapFormatError(
+                f"map data {self.data.shape} does not match grid {self.grid.shape}"
+            )
 
 
 def read_pgm(path: Path) -> np.ndarray:

@@ -34,7 +34,9 @@ def format_summary(table, model, seconds: float) -> str:
         f"({g.origin[0]:g}, {g.origin[1]:g}); safe {s['safe_cells']} cells, target "
         f"{s['target_cells']} cells",
         f"system       {model.system.to_dict()}",
-        f"kernel       {k.get('method')} ({', '.join(f'{a}={b}' for a, b in k.items() if a != 'method')})",
+        "kernel       {} ({})".format(
+            k.get("method"), ", ".join(f"{a}={b}" for a, b in k.items() if a != "method")
+        ),
         f"time         kernel {model.kernel_seconds:.3f} s, solve "
         f"{table.metadata.get('compute_seconds', 0.0):.3f} s, total {seconds:.3f} s",
         "safe set     fraction with V_0 >= 0.5: {:.3f}   >= 0.9: {:.3f}   >= 0.99: {:.3f}".format(

@@ -40,31 +40,51 @@ def dp_step(
     """
     q = kernel.expectation(v_next)
     best = q.max(axis=0) if maximise else q.min(axis=0)
-    v = np.where(ones, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0))
-    return v, q
+    return bellman_value(best, ones, cont), q
+
+
+def bellman_value(best: np.ndarray, ones: np.ndarray, cont: np.ndarray) -> np.ndarray:
+    """``1_ones + 1_cont * clip(best, 0, 1)`` given the optimum of Q over actions."""
+    return np.where(ones, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0))
+
+
+def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell max and min of a Q-function over actions."""
+    return q.max(axis=0), q.min(axis=0)
 
 
 def select_policy(
-    q: np.ndarray, q_further: np.ndarray, cont: np.ndarray, maximise: bool, tie_tol: float
+    q: np.ndarray,
+    q_further: np.ndarray,
+    cont: np.ndarray,
+    maximise: bool,
+    tie_tol: float,
+    stats: tuple[np.ndarray, np.ndarray] | None = None,
+    stats_further: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Policy of one stage from its Q-function and the Q-function one step further out.
 
-    See the module docstring for the rule.
+    See the module docstring for the rule. ``stats``/``stats_further`` are the optional
+    precomputed :func:`q_spread` of ``q``/``q_further``.
     """
+    qmax, qmin = stats if stats is not None else q_spread(q)
+    fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
+    indifferent = (qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)
+    policy = np.full(q.shape[1:], -1, np.int16)
+    live = np.flatnonzero(np.asarray(cont & ~indifferent).reshape(-1))
+    if live.size == 0:
+        return policy
+    m = q.shape[0]
+    q_live = q.reshape(m, -1)[:, live]
+    f_live = q_further.reshape(m, -1)[:, live]
     if maximise:
-        best = q.max(axis=0)
-        tied = q >= best - tie_tol
-        score = np.where(tied, q_further, -np.inf)
-        choice = score.argmax(axis=0)
+        tied = q_live >= (qmax.reshape(-1)[live] - tie_tol)
+        score = np.where(tied, f_live, -np.inf)
     else:
-        best = q.min(axis=0)
-        tied = q <= best + tie_tol
-        score = np.where(tied, q_further, np.inf)
-        choice = score.argmin(axis=0)
-    spread = q.max(axis=0) - q.min(axis=0)
-    spread_further = q_further.max(axis=0) - q_further.min(axis=0)
-    indifferent = (spread <= tie_tol) & (spread_further <= tie_tol)
-    return np.where(cont & ~indifferent, choice, -1).astype(np.int16)
+        tied = q_live <= (qmin.reshape(-1)[live] + tie_tol)
+        score = np.where(tied, -f_live, -np.inf)
+    policy.reshape(-1)[live] = np.ascontiguousarray(score.T).argmax(axis=1)
+    return policy
 
 
 def solve_dp(
@@ -91,19 +111,22 @@ def solve_dp(
     values = np.empty((horizon + 1, *shape))
     policy = np.full((horizon, *shape), -1, np.int16)
     values[horizon] = final
-    pending: tuple[int, np.ndarray] | None = None
+    pending: tuple[int, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
     for k in range(horizon - 1, -1, -1):
-        values[k], q = dp_step(values[k + 1], ones, cont, kernel, prob.maximise)
+        # dp_step, unrolled so that the max/min over actions is computed once per stage
+        q = kernel.expectation(values[k + 1])
+        stats = q_spread(q)
+        values[k] = bellman_value(stats[0] if prob.maximise else stats[1], ones, cont)
         if pending is not None:
-            j, q_j = pending
-            policy[j] = select_policy(q_j, q, cont, prob.maximise, tie_tol)
-        pending = (k, q)
+            j, q_j, stats_j = pending
+            policy[j] = select_policy(q_j, q, cont, prob.maximise, tie_tol, stats_j, stats)
+        pending = (k, q, stats)
         if progress is not None:
             progress(horizon - k, horizon)
     if pending is not None:
-        j, q_j = pending
+        j, q_j, stats_j = pending
         q_further = kernel.expectation(values[0])
-        policy[j] = select_policy(q_j, q_further, cont, prob.maximise, tie_tol)
+        policy[j] = select_policy(q_j, q_further, cont, prob.maximise, tie_tol, stats_j)
     if actions is None:
         actions = np.arange(kernel.n_actions, dtype=float)[:, None]
     meta = base_metadata(grid, prob.name, horizon, method="dp")

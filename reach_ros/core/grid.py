@@ -85,14 +85,18 @@ class Grid:
         return np.stack([m.ravel() for m in reversed(mesh)], axis=1)
 
     def multi_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-axis integer cell indices ``(n, ndim)`` and an ``inside`` flag for ``points``."""
+        """Per-axis integer cell indices ``(n, ndim)`` and an ``inside`` flag for ``points``.
+
+        Non-finite coordinates count as off the grid.
+        """
         pts = np.asarray(points, float).reshape(-1, self.ndim)
-        origin = np.asarray(self.origin)
-        res = np.asarray(self.resolution)
-        scaled = (pts - origin) / res
-        finite = np.all(np.isfinite(scaled), axis=1)
-        idx = np.floor(np.where(np.isfinite(scaled), scaled, -1.0)).astype(np.int64)
-        inside = finite & np.all((idx >= 0) & (idx < np.asarray(self.counts)), axis=1)
+        idx = np.empty(pts.shape, np.int64)
+        inside = np.ones(len(pts), bool)
+        for axis in range(self.ndim):
+            scaled = (pts[:, axis] - self.origin[axis]) / self.resolution[axis]
+            ok = np.isfinite(scaled) & (scaled >= 0) & (scaled < self.counts[axis])
+            inside &= ok
+            idx[:, axis] = np.where(ok, scaled, -1).astype(np.int64)
         return idx, inside
 
     def strides(self) -> np.ndarray:
@@ -101,8 +105,16 @@ class Grid:
 
     def cell_index(self, points: np.ndarray) -> np.ndarray:
         """Flat cell index of each point, ``-1`` where the point is off the grid or not finite."""
-        idx, inside = self.multi_index(points)
-        flat = idx @ self.strides()
+        pts = np.asarray(points, float).reshape(-1, self.ndim)
+        flat = np.zeros(len(pts), np.int64)
+        inside = np.ones(len(pts), bool)
+        stride = 1
+        for axis in range(self.ndim):
+            scaled = (pts[:, axis] - self.origin[axis]) / self.resolution[axis]
+            ok = np.isfinite(scaled) & (scaled >= 0) & (scaled < self.counts[axis])
+            inside &= ok
+            flat += np.where(ok, scaled, 0).astype(np.int64) * stride
+            stride *= self.counts[axis]
         return np.where(inside, flat, -1)
 
     def to_dict(self) -> dict:

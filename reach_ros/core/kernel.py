@@ -26,7 +26,8 @@ from scipy.special import ndtr
 from .grid import Grid
 from .systems import HeadingRobot, System
 
-_MAX_DENSE_OFFSETS = 1 << 14
+#: expectations below this (absolute) are FFT round-off and are flushed to exactly 0
+ROUNDOFF_FLOOR = 1e-14
 _MAX_SAMPLES_PER_CHUNK = 1 << 24
 
 
@@ -91,6 +92,8 @@ class StencilKernel(Kernel):
         weights: list[np.ndarray],
         method: str,
         info: dict,
+        tile_size: int = 256,
+        tiles_per_batch: int = 1,
     ):
         if len(offsets) != len(weights):
             raise ValueError("one weight vector per offset list is required")
@@ -106,6 +109,8 @@ class StencilKernel(Kernel):
             allo = np.zeros((1, grid.ndim), int)
         self._lo = allo.min(axis=0)
         self._hi = allo.max(axis=0)
+        self.tile_size = int(tile_size)
+        self.tiles_per_batch = int(tiles_per_batch)
         self._fft_ready = False
 
     def _prepare_fft(self) -> None:
@@ -113,29 +118,67 @@ class StencilKernel(Kernel):
         lo, hi = self._lo[::-1], self._hi[::-1]
         win = hi - lo + 1
         shape = np.asarray(self.grid.shape)
-        self._fft_shape = tuple(scipy.fft.next_fast_len(int(s), real=True) for s in shape + win - 1)
+        tile = np.minimum(shape, self.tile_size)
+        patch = tile + win - 1
+        self._tile = tile
+        self._patch = patch
+        self._fft_shape = tuple(scipy.fft.next_fast_len(int(p), real=True) for p in patch)
+        self._pad_lo = -lo
+        n_tiles = -(-shape // tile)
+        self._n_tiles = n_tiles
+        self._pad_hi = n_tiles * tile - shape + hi
         kernels = np.zeros((self.n_actions, *win))
         for a, (off, w) in enumerate(zip(self.offsets, self.weights)):
             if len(w) == 0:
                 continue
-            # flipped kernel G[t'] = K[hi - t'] so that Q[c] = (v * G)[c + hi]
+            # flipped kernel G[t'] = K[hi - t']: Q[c] = (patch (*) G)[c + hi], circularly exact
             idx = tuple((hi - off[:, ::-1]).T)
             np.add.at(kernels[a], idx, w)
         axes = tuple(range(1, 1 + self.grid.ndim))
         self._kernel_fft = scipy.fft.rfftn(kernels, s=self._fft_shape, axes=axes)
-        self._slices = tuple(slice(int(h), int(h) + int(s)) for h, s in zip(hi, shape))
+        self._out_slices = tuple(slice(int(h - l), int(h - l + t)) for h, l, t in zip(hi, lo, tile))
         self._fft_ready = True
 
     def expectation(self, values: np.ndarray) -> np.ndarray:
+        """All actions' expectations by overlap-save FFT correlation on tiles with halos.
+
+        The grid is cut into tiles of at most ``tile_size`` cells per axis; each tile reads a
+        patch of ``v`` widened by the stencil's reach (zeros beyond the grid, so mass that
+        leaves is lost). Tiles whose patch is identically zero are skipped: their expectation
+        is exactly zero. Results below :data:`ROUNDOFF_FLOOR` are flushed to 0.
+        """
         if not self._fft_ready:
             self._prepare_fft()
-        v = np.asarray(values, float).reshape(self.grid.shape)
         nd = self.grid.ndim
-        fv = scipy.fft.rfftn(v, s=self._fft_shape)
-        full = scipy.fft.irfftn(
-            self._kernel_fft * fv, s=self._fft_shape, axes=tuple(range(1, nd + 1)), workers=-1
-        )
-        return full[(slice(None), *self._slices)]
+        v = np.asarray(values, float).reshape(self.grid.shape)
+        vp = np.pad(v, list(zip(self._pad_lo.tolist(), self._pad_hi.tolist())))
+        tile, patch = self._tile, self._patch
+        starts = [np.asarray(t) * tile for t in np.ndindex(*self._n_tiles)]
+        active = []
+        for st in starts:
+            sl = tuple(slice(int(a), int(a + p)) for a, p in zip(st, patch))
+            if vp[sl].any():
+                active.append((st, sl))
+        shape = self.grid.shape
+        out = np.zeros((self.n_actions, *shape))
+        axes = tuple(range(2, 2 + nd))
+        for first in range(0, len(active), self.tiles_per_batch):
+            batch = active[first : first + self.tiles_per_batch]
+            patches = np.stack([vp[sl] for _, sl in batch])
+            fp = scipy.fft.rfftn(patches, s=self._fft_shape, axes=tuple(range(1, 1 + nd)))
+            full = scipy.fft.irfftn(
+                fp[:, None] * self._kernel_fft[None], s=self._fft_shape, axes=axes, workers=-1
+            )
+            full = full[(slice(None), slice(None), *self._out_slices)]
+            # FFT round-off (~1e-16) must not make exactly-zero regions nonzero, or every
+            # tile would become active after a few steps; such values are probabilities of 0.
+            full[np.abs(full) < ROUNDOFF_FLOOR] = 0.0
+            for b, (st, _) in enumerate(batch):
+                stop = np.minimum(st + tile, shape)
+                dst = tuple(slice(int(a), int(e)) for a, e in zip(st, stop))
+                src = tuple(slice(0, int(e - a)) for a, e in zip(st, stop))
+                out[(slice(None), *dst)] = full[(b, slice(None), *src)]
+        return out
 
     def matrices(self) -> list[sp.csr_matrix]:
         """Expand the stencil to one CSR matrix per action (vectorised over cells)."""
@@ -246,7 +289,8 @@ def quadrature_kernel(robot: HeadingRobot, grid: Grid) -> StencilKernel:
     uniq, inverse = np.unique(arc_off, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     sigma = robot.heading_noise_std
-    wraps = np.arange(-int(np.ceil(8 * sigma / (2 * np.pi))) - 1, int(np.ceil(8 * sigma / (2 * np.pi))) + 2)
+    n_wrap = int(np.ceil(8 * sigma / (2 * np.pi))) + 1
+    wraps = np.arange(-n_wrap, n_wrap + 1)
     offsets, weights = [], []
     for u in robot.actions[:, 0]:
         shift = 2 * np.pi * wraps[:, None]
@@ -262,13 +306,63 @@ def quadrature_kernel(robot: HeadingRobot, grid: Grid) -> StencilKernel:
     return StencilKernel(grid, offsets, weights, "quadrature", {"arcs": int(len(mid))})
 
 
+def _bin_successors(
+    grid: Grid, src: np.ndarray, nxt: np.ndarray, samples: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Histogram sampled successors per source cell: (rows, cols, probabilities).
+
+    Successors are binned by (source, offset) with one ``bincount`` when the offsets span a
+    small window (always, for local dynamics); otherwise by sorting (source, destination) keys.
+    Samples off the grid are dropped (that mass leaves the safe set).
+    """
+    dst = grid.cell_index(nxt)
+    inside = dst >= 0
+    src, dst = src[inside], dst[inside]
+    n = grid.n_cells
+    if len(src) == 0:
+        empty = np.zeros(0, np.int64)
+        return empty, empty, np.zeros(0)
+    # offsets along each axis, from the per-axis cell indices (1-D arrays, no (n, d) reductions)
+    counts = grid.counts
+    src_axes, dst_axes, rem_s, rem_d = [], [], src, dst
+    for axis in range(grid.ndim):
+        src_axes.append(rem_s % counts[axis])
+        dst_axes.append(rem_d % counts[axis])
+        rem_s, rem_d = rem_s // counts[axis], rem_d // counts[axis]
+    offs = [d - s_ for s_, d in zip(src_axes, dst_axes)]
+    lo = [int(o.min()) for o in offs]
+    span = [int(o.max()) - low + 1 for o, low in zip(offs, lo)]
+    first, last = int(src[0]), int(src[-1])
+    n_src = last - first + 1
+    n_off = int(np.prod(span))
+    if n_src * n_off <= _MAX_SAMPLES_PER_CHUNK * 4:
+        key = src - first
+        for o, low, width in zip(reversed(offs), reversed(lo), reversed(span)):
+            key = key * width + (o - low)
+        binned = np.bincount(key, minlength=n_src * n_off)
+        hit = np.flatnonzero(binned)
+        rows = hit // n_off + first
+        rest = hit % n_off
+        cols = rows.copy()
+        stride = 1
+        for axis in range(grid.ndim):
+            rel = rest % span[axis] + lo[axis]
+            rest //= span[axis]
+            cols += rel * stride
+            stride *= counts[axis]
+        return rows, cols, binned[hit] / samples
+    keys = src * n + dst
+    uniq, cnt = np.unique(keys, return_counts=True)
+    return uniq // n, uniq % n, cnt / samples
+
+
 def monte_carlo_kernel(
     system: System, grid: Grid, samples: int = 1000, seed: int = 0
 ) -> SparseKernel:
     """The paper's kernel: ``samples`` independent draws for every state-action pair.
 
-    Vectorised over cells (processed in chunks of at most 2^24 samples); per chunk, the sampled
-    successors are binned by (source cell, offset) with one ``bincount``.
+    Vectorised over cells, processed in chunks of at most 2^24 samples; see
+    :func:`_bin_successors` for the binning.
     """
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
@@ -278,28 +372,17 @@ def monte_carlo_kernel(
     chunk = max(1, min(n, _MAX_SAMPLES_PER_CHUNK // samples))
     mats = []
     for a in range(system.n_actions):
-        rows_all, cols_all, data_all = [], [], []
+        parts = []
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
             k = stop - start
             x = np.repeat(centres[start:stop], samples, axis=0)
             u = np.repeat(system.actions[a : a + 1], k * samples, axis=0)
-            w = system.sample_noise(rng, k * samples)
-            nxt = system.next_state(x, u, w)
-            dst = grid.cell_index(nxt)
-            src = np.repeat(np.arange(start, stop), samples)
-            ok = dst >= 0
-            src, dst = src[ok], dst[ok]
-            keys = src.astype(np.int64) * n + dst
-            uniq, cnt = np.unique(keys, return_counts=True)
-            rows_all.append(uniq // n)
-            cols_all.append(uniq % n)
-            data_all.append(cnt / samples)
-        m = sp.csr_matrix(
-            (np.concatenate(data_all), (np.concatenate(rows_all), np.concatenate(cols_all))),
-            shape=(n, n),
-        )
-        mats.append(m)
+            nxt = system.next_state(x, u, system.sample_noise(rng, k * samples))
+            src = np.repeat(np.arange(start, stop, dtype=np.int64), samples)
+            parts.append(_bin_successors(grid, src, nxt, samples))
+        rows, cols, data = (np.concatenate(p) for p in zip(*parts))
+        mats.append(sp.csr_matrix((data, (rows, cols)), shape=(n, n)))
     return SparseKernel(grid, mats, "monte_carlo", {"samples": samples, "seed": seed})
 
 

@@ -35,7 +35,9 @@ class Problem:
 
     def __post_init__(self) -> None:
         if self.name not in PROBLEMS:
-            raise ValueError(f"unknown problem {self.name!r}; expected one of {', '.join(PROBLEMS)}")
+            raise ValueError(
+                f"unknown problem {self.name!r}; expected one of {', '.join(PROBLEMS)}"
+            )
 
     @property
     def kind(self) -> str:

@@ -145,7 +145,9 @@ class OccupancyRegion(Region):
     def __post_init__(self) -> None:
         occ = np.asarray(self.occupancy)
         if occ.shape != self.grid.shape:
-            raise ValueError(f"occupancy shape {occ.shape} does not match map grid {self.grid.shape}")
+            raise ValueError(
+                f"occupancy shape {occ.shape} does not match map grid {self.grid.shape}"
+            )
         object.__setattr__(self, "free", ((occ >= 0) & (occ < self.free_threshold)).ravel())
 
     def contains(self, points: np.ndarray) -> np.ndarray:

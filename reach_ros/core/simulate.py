@@ -28,7 +28,9 @@ class RolloutResult:
     z: float
 
 
-def wilson_interval(successes: np.ndarray, n: int, z: float = 1.96) -> tuple[np.ndarray, np.ndarray]:
+def wilson_interval(
+    successes: np.ndarray, n: int, z: float = 1.96
+) -> tuple[np.ndarray, np.ndarray]:
     """Wilson score interval for a binomial proportion."""
     p = np.asarray(successes, float) / n
     denom = 1 + z * z / n

@@ -25,7 +25,9 @@ class System:
     def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
-    def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:  # pragma: no cover
+    def next_state(
+        self, x: np.ndarray, u: np.ndarray, w: np.ndarray
+    ) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     @property

@@ -43,7 +43,7 @@ def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
         "horizon": int(horizon),
         "method": method,
         "package_version": package_version(),
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
 
 
@@ -206,5 +206,8 @@ class ValueTable:
             "safe_cells": int(safe.sum()),
             "target_cells": int(self.target_mask.sum()),
             "max_value": float(v0.max()) if v0.size else 0.0,
-            **{f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe) for p in (0.5, 0.9, 0.99)},
+            **{
+                f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe)
+                for p in (0.5, 0.9, 0.99)
+            },
         }
