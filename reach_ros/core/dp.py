@@ -6,11 +6,16 @@ engine (DESIGN.md section 5). :func:`solve_dp` runs it from k = N-1 down to 0 an
 time-varying policy off the Q-functions.
 
 Tie-breaking rule for the policy (deterministic, and one that makes progress): at stage k the
-candidate actions are those within ``tie_tol`` of the optimum of Q_k; among them the action
-that is best one step further from the horizon (against V_k instead of V_{k+1}, i.e. with one
-more step to go) is taken; only if that still ties is the lowest action index taken. The policy
-is -1 where no action matters: outside the continue set (the value is fixed there) and where
-all actions tie both at stage k and one step further.
+candidates are the actions within ``tie_tol`` of the optimum of Q_k (against V_{k+1}). Among
+them, first keep those that are best at the shorter horizons, by sum_{i>k} Q_i (the expected
+V_{k+2} + ... + V_N of the successor; no extra expectation is needed, it is a running sum):
+this prefers the action that attains the value sooner, e.g. stepping into the target instead
+of waiting next to it; then
+take the one that is best one step further from the horizon (against V_k, one more step to go:
+far from the target, where every action has value 0, this is the action that heads towards
+it); only if that still ties is the lowest index taken. The policy is -1 where no action
+matters: outside the continue set (the value is fixed there) and where all actions tie at all
+three stages.
 """
 
 from __future__ import annotations
@@ -61,29 +66,40 @@ def select_policy(
     tie_tol: float,
     stats: tuple[np.ndarray, np.ndarray] | None = None,
     stats_further: tuple[np.ndarray, np.ndarray] | None = None,
+    q_sooner: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Policy of one stage from its Q-function and the Q-function one step further out.
+    """Policy of one stage from its Q-function and its neighbours in time.
 
-    See the module docstring for the rule. ``stats``/``stats_further`` are the optional
-    precomputed :func:`q_spread` of ``q``/``q_further``.
+    ``q`` is Q_k (against V_{k+1}); ``q_sooner`` is sum_{i>k} Q_i (against V_{k+2} + ... +
+    V_N, the shorter horizons; None at k = N-1) and ``q_further`` is Q_{k-1} (against V_k,
+    one step more to go).
+    See the module docstring for the rule; ``stats*`` are optional precomputed
+    :func:`q_spread` results.
     """
     qmax, qmin = stats if stats is not None else q_spread(q)
     fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
     indifferent = (qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)
+    if q_sooner is not None:
+        smax, smin = q_spread(q_sooner)
+        indifferent &= smax - smin <= tie_tol
     policy = np.full(q.shape[1:], -1, np.int16)
     live = np.flatnonzero(np.asarray(cont & ~indifferent).reshape(-1))
     if live.size == 0:
         return policy
     m = q.shape[0]
-    q_live = q.reshape(m, -1)[:, live]
-    f_live = q_further.reshape(m, -1)[:, live]
-    if maximise:
-        tied = q_live >= (qmax.reshape(-1)[live] - tie_tol)
-        score = np.where(tied, f_live, -np.inf)
-    else:
-        tied = q_live <= (qmin.reshape(-1)[live] + tie_tol)
-        score = np.where(tied, -f_live, -np.inf)
-    policy.reshape(-1)[live] = np.ascontiguousarray(score.T).argmax(axis=1)
+    sign = 1.0 if maximise else -1.0
+
+    def rows(arr: np.ndarray) -> np.ndarray:
+        # (n_live, m), contiguous along actions: argmax over the last axis is fast
+        return np.ascontiguousarray(sign * arr.reshape(m, -1)[:, live].T)
+
+    score = rows(q)
+    tied = score >= score.max(axis=1, keepdims=True) - tie_tol
+    if q_sooner is not None:
+        sooner = np.where(tied, rows(q_sooner), -np.inf)
+        tied &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
+    further = np.where(tied, rows(q_further), -np.inf)
+    policy.reshape(-1)[live] = further.argmax(axis=1)
     return policy
 
 
@@ -112,6 +128,7 @@ def solve_dp(
     policy = np.full((horizon, *shape), -1, np.int16)
     values[horizon] = final
     pending: tuple[int, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+    sooner: np.ndarray | None = None  # sum of Q_i over the stages i after the pending one
     for k in range(horizon - 1, -1, -1):
         # dp_step, unrolled so that the max/min over actions is computed once per stage
         q = kernel.expectation(values[k + 1])
@@ -119,14 +136,17 @@ def solve_dp(
         values[k] = bellman_value(stats[0] if prob.maximise else stats[1], ones, cont)
         if pending is not None:
             j, q_j, stats_j = pending
-            policy[j] = select_policy(q_j, q, cont, prob.maximise, tie_tol, stats_j, stats)
+            policy[j] = select_policy(q_j, q, cont, prob.maximise, tie_tol, stats_j, stats,
+                                      sooner)
+            sooner = q_j.copy() if sooner is None else np.add(sooner, q_j, out=sooner)
         pending = (k, q, stats)
         if progress is not None:
             progress(horizon - k, horizon)
     if pending is not None:
         j, q_j, stats_j = pending
         q_further = kernel.expectation(values[0])
-        policy[j] = select_policy(q_j, q_further, cont, prob.maximise, tie_tol, stats_j)
+        policy[j] = select_policy(q_j, q_further, cont, prob.maximise, tie_tol, stats_j, None,
+                                  sooner)
     if actions is None:
         actions = np.arange(kernel.n_actions, dtype=float)[:, None]
     meta = base_metadata(grid, prob.name, horizon, method="dp")

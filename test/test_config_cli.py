@@ -1,0 +1,92 @@
+"""Parameters files and the reach-ros CLI: good files compute, bad files name the field."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from reach_ros.cli import main
+from reach_ros.config import ConfigError, load_params_file, validate
+from reach_ros.core.tables import ValueTable
+from reach_ros.model import build_model
+
+
+def write(tmp_path, body: str, name: str = "params.yaml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+def test_paper_room_file_describes_the_papers_example(repo_root):
+    cfg = load_params_file(repo_root / "config" / "paper_room.yaml")
+    model = build_model(cfg)
+    assert model.grid.counts == (50, 50) and model.grid.resolution == (1.0, 1.0)
+    assert model.system.n_actions == 18 and model.system.step_length == 3.0
+    np.testing.assert_allclose(model.system.heading_noise_std, np.pi / 5)
+    assert cfg["kernel.samples"] == 1000 and cfg["horizon"] == 100
+    # three interior walls, target in the top-left corner
+    assert 0 < (~model.safe_mask).sum() < 0.1 * model.grid.n_cells
+    rows, cols = np.nonzero(model.target_mask)
+    assert rows.min() >= 40 and cols.max() < 10
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "expected"),
+    [
+        ("grid:\n  resolution: -1.0\n", "grid.resolution", "a number in"),
+        ("grid:\n  resolution: fine\n", "grid.resolution", "a number"),
+        ("horizon: 2.5\n", "horizon", "an integer"),
+        ("problems: [reach_everything]\n", "problems", "a list of strings in"),
+        ("obstacles:\n  boxes: [1.0, 2.0, 3.0]\n", "obstacles.boxes", "multiple of 4"),
+        ("target:\n  polygons: ['0 0; 1 1']\n", "target.polygons", "at least 3 vertices"),
+        ("grid:\n  resolutoin: 1.0\n", "grid.resolutoin", "one of the declared parameters"),
+        ("default_horizon: 200\n", "default_horizon", "at most horizon"),
+        ("kernel:\n  method: magic\n", "kernel.method", "auto, stencil"),
+    ],
+)
+def test_bad_parameter_files_name_the_file_the_field_and_the_expectation(
+    tmp_path, body, field, expected
+):
+    params = "reach_node:\n  ros__parameters:\n" + textwrap.indent(body, "    ")
+    path = write(tmp_path, params)
+    with pytest.raises(ConfigError) as err:
+        load_params_file(path)
+    msg = str(err.value)
+    assert str(path) in msg and f"'{field}'" in msg and expected in msg
+
+
+def test_broken_yaml_and_missing_sections_are_reported(tmp_path):
+    with pytest.raises(ConfigError, match="valid YAML"):
+        load_params_file(write(tmp_path, "reach_node: [unclosed\n"))
+    with pytest.raises(ConfigError, match="reach_node"):
+        load_params_file(write(tmp_path, "other_node:\n  ros__parameters: {}\n"))
+    with pytest.raises(ConfigError, match="readable"):
+        load_params_file(tmp_path / "nope.yaml")
+
+
+def test_integers_are_accepted_where_numbers_are_expected():
+    cfg = validate({"grid.resolution": 2, "threshold": 1})
+    assert cfg["grid.resolution"] == 2.0 and isinstance(cfg["threshold"], float)
+
+
+def test_cli_compute_prints_a_summary_and_writes_a_table(repo_root, tmp_path, capsys):
+    out = tmp_path / "table.npz"
+    rc = main(["compute", str(repo_root / "config" / "paper_room.yaml"), "--problem",
+               "reach_avoid_max", "--horizon", "15", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "50 x 50 cells" in text and ">= 0.9:" in text and "kernel" in text
+    table = ValueTable.load(out)
+    assert table.horizon == 15 and table.problem == "reach_avoid_max"
+    assert main(["info", str(out)]) == 0
+    assert "reach_avoid_max" in capsys.readouterr().out
+
+
+def test_cli_error_exits_non_zero_naming_the_field(tmp_path):
+    path = write(tmp_path, "reach_node:\n  ros__parameters:\n    horizon: -3\n")
+    proc = subprocess.run([sys.executable, "-m", "reach_ros.cli", "compute", str(path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert str(path) in proc.stderr and "'horizon'" in proc.stderr
