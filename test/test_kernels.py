@@ -56,6 +56,7 @@ def test_stencil_matches_quadrature_within_sampling_error():
 
 def test_stencil_fft_expectation_equals_its_sparse_matrices_including_the_edges():
     kernel = quadrature_kernel(ROBOT, GRID)
+    kernel.backend = "fft"
     sparse = SparseKernel(GRID, kernel.matrices(), "quadrature", {})
     v = np.random.default_rng(0).random(GRID.shape)
     np.testing.assert_allclose(kernel.expectation(v), sparse.expectation(v), atol=1e-14)
@@ -64,11 +65,13 @@ def test_stencil_fft_expectation_equals_its_sparse_matrices_including_the_edges(
 def test_tiled_fft_expectation_equals_one_tile():
     grid = Grid((0.0, 0.0), (0.5, 0.5), (70, 45))
     whole = quadrature_kernel(ROBOT, grid)
+    whole.backend = "fft"
     v = np.random.default_rng(1).random(grid.shape)
     v[:, :30] = 0.0  # a region of exact zeros exercises the skipped tiles
     tiled = quadrature_kernel(ROBOT, grid)
     tiled.tile_size = 16
     tiled.tiles_per_batch = 3
+    tiled.backend = "fft"
     np.testing.assert_allclose(tiled.expectation(v), whole.expectation(v), atol=1e-14)
 
 

@@ -78,28 +78,37 @@ def select_policy(
     """
     qmax, qmin = stats if stats is not None else q_spread(q)
     fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
-    indifferent = (qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)
-    if q_sooner is not None:
-        smax, smin = q_spread(q_sooner)
-        indifferent &= smax - smin <= tie_tol
+    m = q.shape[0]
+    flat_cont = np.asarray(cont).reshape(-1)
+    indifferent = ((qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)).reshape(-1) & flat_cont
+    if q_sooner is not None and indifferent.any():
+        # only cells tied at both neighbours need the (full-width) sooner spread
+        cells = np.flatnonzero(indifferent)
+        block = q_sooner.reshape(m, -1)[:, cells]
+        indifferent[cells] = block.max(axis=0) - block.min(axis=0) <= tie_tol
     policy = np.full(q.shape[1:], -1, np.int16)
-    live = np.flatnonzero(np.asarray(cont & ~indifferent).reshape(-1))
+    live = np.flatnonzero(flat_cont & ~indifferent)
     if live.size == 0:
         return policy
-    m = q.shape[0]
     sign = 1.0 if maximise else -1.0
 
-    def rows(arr: np.ndarray) -> np.ndarray:
-        # (n_live, m), contiguous along actions: argmax over the last axis is fast
-        return np.ascontiguousarray(sign * arr.reshape(m, -1)[:, live].T)
+    def rows(arr: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        # (n, m), contiguous along actions: argmax over the last axis is fast
+        return np.ascontiguousarray(sign * arr.reshape(m, -1)[:, cells].T)
 
-    score = rows(q)
+    score = rows(q, live)
+    best = score.argmax(axis=1)
     tied = score >= score.max(axis=1, keepdims=True) - tie_tol
-    if q_sooner is not None:
-        sooner = np.where(tied, rows(q_sooner), -np.inf)
-        tied &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
-    further = np.where(tied, rows(q_further), -np.inf)
-    policy.reshape(-1)[live] = further.argmax(axis=1)
+    multi = np.flatnonzero(tied.sum(axis=1) > 1)
+    if multi.size:
+        cells = live[multi]
+        tied_m = tied[multi]
+        if q_sooner is not None:
+            sooner = np.where(tied_m, rows(q_sooner, cells), -np.inf)
+            tied_m &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
+        further = np.where(tied_m, rows(q_further, cells), -np.inf)
+        best[multi] = further.argmax(axis=1)
+    policy.reshape(-1)[live] = best
     return policy
 
 

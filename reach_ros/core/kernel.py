@@ -28,6 +28,8 @@ from .systems import HeadingRobot, System
 
 #: expectations below this (absolute) are FFT round-off and are flushed to exactly 0
 ROUNDOFF_FLOOR = 1e-14
+#: grids up to this many cells apply a stencil kernel as a stacked CSR mat-vec
+SPARSE_BACKEND_MAX_CELLS = 4096
 _MAX_SAMPLES_PER_CHUNK = 1 << 24
 
 
@@ -94,6 +96,7 @@ class StencilKernel(Kernel):
         info: dict,
         tile_size: int = 256,
         tiles_per_batch: int = 1,
+        backend: str = "auto",
     ):
         if len(offsets) != len(weights):
             raise ValueError("one weight vector per offset list is required")
@@ -109,6 +112,11 @@ class StencilKernel(Kernel):
             allo = np.zeros((1, grid.ndim), int)
         self._lo = allo.min(axis=0)
         self._hi = allo.max(axis=0)
+        if backend not in ("auto", "fft", "sparse"):
+            raise ValueError(f"backend must be auto, fft or sparse, got {backend!r}")
+        #: ``auto``: a stacked CSR mat-vec on small grids (measured faster up to ~64 x 64
+        #: cells), FFT correlation on tiles beyond
+        self.backend = backend
         self.tile_size = int(tile_size)
         self.tiles_per_batch = int(tiles_per_batch)
         self._fft_ready = False
@@ -147,6 +155,12 @@ class StencilKernel(Kernel):
         leaves is lost). Tiles whose patch is identically zero are skipped: their expectation
         is exactly zero. Results below :data:`ROUNDOFF_FLOOR` are flushed to 0.
         """
+        use_sparse = self.backend == "sparse" or (
+            self.backend == "auto" and self.grid.n_cells <= SPARSE_BACKEND_MAX_CELLS
+        )
+        if use_sparse:
+            v = np.asarray(values, float).reshape(self.grid.n_cells)
+            return (self.stacked() @ v).reshape((self.n_actions, *self.grid.shape))
         if not self._fft_ready:
             self._prepare_fft()
         nd = self.grid.ndim
