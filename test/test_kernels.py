@@ -105,3 +105,20 @@ def test_heading_to_yaw_follows_rep_103():
     x = ROBOT.next_state(np.zeros((12, 2)), theta, np.zeros(12))
     yaw = heading_to_yaw(theta)
     np.testing.assert_allclose(x, 3.0 * np.c_[np.cos(yaw), np.sin(yaw)], atol=1e-12)
+
+
+def test_user_defined_callable_system_gets_a_monte_carlo_kernel():
+    from reach_ros.core.systems import CallableSystem
+
+    # a 1-D conveyor: move u cells, then slip back one cell with probability 0.25
+    system = CallableSystem(
+        next_state_fn=lambda x, u, w: x + u - (w < 0.25),
+        noise_fn=lambda rng, n: rng.random(n),
+        actions=np.array([1.0, 2.0]),
+        state_dim=1,
+    )
+    grid = Grid((0.0,), (1.0,), (10,))
+    k = _dense(monte_carlo_kernel(system, grid, samples=4000, seed=0))
+    assert abs(k[1, 3, 5] - 0.75) < 0.03 and abs(k[1, 3, 4] - 0.25) < 0.03
+    assert abs(k[0, 3, 4] - 0.75) < 0.03 and abs(k[0, 3, 3] - 0.25) < 0.03
+    assert k[1, 9].sum() < 0.3  # steps past the end leave the grid
