@@ -154,13 +154,17 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        choices=("value", "q")),
     _p("diagnostics_period", "double", 1.0, "Seconds between /diagnostics messages.",
        read_only=False, minimum=0.05, maximum=3600.0),
+    _p("plan.step_period", "double", 1.0,
+       "Seconds between consecutive poses of a get_plan path (one system step).",
+       read_only=False, minimum=1e-6, maximum=3600.0),
 )
 
 SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
 
 #: parameters that do not change the tables (excluded from the cache key)
 RUNTIME_ONLY = frozenset(
-    {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems"}
+    {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems",
+     "plan.step_period"}
 )
 
 
@@ -319,7 +323,7 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
     if not isinstance(doc, dict):
         raise ConfigError(source, "<file>", f"a mapping with a '{node_name}:' section")
     section = None
-    for key in (node_name, f"/{node_name}", "/**", "**"):
+    for key in (node_name, f"/{node_name}", f"/**/{node_name}", "/**", "**"):
         if key in doc:
             section = doc[key]
             break

@@ -18,6 +18,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def run_node_bench(quick: bool) -> int:
+    """The node's latency/start-up benchmark lives in the repository's bench/ folder."""
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "node_latency.py"
+    if not script.exists():
+        print(f"reach-ros: error: {script} not found; run the node suite from a source checkout",
+              file=sys.stderr)
+        return 2
+    cmd = [sys.executable, str(script)] + (["--calls", "300"] if quick else [])
+    return subprocess.call(cmd)
+
+
 def run(args: argparse.Namespace) -> int:
     from .. import bench
 
@@ -42,11 +56,10 @@ def run(args: argparse.Namespace) -> int:
                               if k not in ("name", "seconds", "peak_mb")})
                    for r in bench_lp_rbf(quick=args.quick)]
         else:
-            from ..ros.bench_latency import bench_node
-
-            new = [bench.Row(r["name"], r["seconds"], 0.0,
-                             {k: v for k, v in r.items() if k not in ("name", "seconds")})
-                   for r in bench_node(quick=args.quick)]
+            rc = run_node_bench(args.quick)
+            if rc:
+                return rc
+            continue
         print(bench.format_rows(new), flush=True)
         rows += new
     if args.json:

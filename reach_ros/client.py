@@ -1,0 +1,230 @@
+"""A small Python client of ``reach_node`` for scripts and notebooks.
+
+    from reach_ros.client import ReachClient
+
+    with ReachClient(problem="reach_avoid_max") as reach:
+        reach.probability(10.0, 5.0)           # V at the published horizon, from ~/values
+        reach.action(10.0, 5.0, horizon=20)    # optimal yaw (rad), via ~/get_plan
+        reach.plan(10.0, 5.0).points           # nominal closed-loop path, via ~/get_plan
+        reach.safe_set(0.99, horizon=20).contains(10.0, 5.0)   # via ~/query_map
+
+The client runs its own rclpy context, node and executor thread, so it works next to (or
+without) the caller's own ROS code. Failures raise :class:`ReachClientError` with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetPlan, LoadMap
+from rcl_interfaces.srv import GetParameters
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float32MultiArray
+
+from .core.grid import Grid
+from .ros.convert import grid_from_info, quaternion_yaw, time_seconds, values_from_msg
+
+_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+_RESULTS = {
+    LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST: "unknown layer",
+    LoadMap.Response.RESULT_INVALID_MAP_DATA: "invalid map data",
+    LoadMap.Response.RESULT_INVALID_MAP_METADATA: "bad arguments (p or horizon)",
+    LoadMap.Response.RESULT_UNDEFINED_FAILURE: "not ready (no tables yet)",
+}
+
+
+class ReachClientError(RuntimeError):
+    """The node is unreachable, not ready, or refused the request."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A ``get_plan`` answer: points (n, 2) in metres, yaw per point (NaN: none), stamps (s)."""
+
+    points: np.ndarray
+    yaws: np.ndarray
+    stamps: np.ndarray
+
+    @property
+    def action(self) -> float | None:
+        """The optimal yaw at the start, or None where no action matters (one-point plan)."""
+        return float(self.yaws[0]) if len(self.points) > 1 else None
+
+
+@dataclass(frozen=True)
+class SafeSet:
+    """Omega(p) = {x : V(x) >= p} as a boolean mask (rows = y, cols = x) on ``grid``."""
+
+    mask: np.ndarray
+    grid: Grid
+    frame_id: str
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies in Omega(p) (False off the grid)."""
+        idx = int(self.grid.cell_index(np.array([[x, y]]))[0])
+        return idx >= 0 and bool(self.mask.reshape(-1)[idx])
+
+
+class ReachClient:
+    """Client of one problem of one ``reach_node``."""
+
+    def __init__(self, problem: str | None = None, node_name: str = "/reach_node",
+                 timeout: float = 10.0):
+        self.node_name = "/" + node_name.strip("/")
+        self.timeout = timeout
+        self._context = Context()
+        rclpy.init(context=self._context)
+        self._node = Node("reach_client", context=self._context)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self._latest: dict[str, Any] = {}
+        self._got = threading.Condition()
+        try:
+            problems = list(self.parameter("problems"))
+            if problem is None:
+                problem = problems[0]
+            if problem not in problems:
+                raise ReachClientError(f"unknown problem {problem!r}: {self.node_name} serves "
+                                       f"{', '.join(problems)}")
+        except BaseException:
+            self.close()
+            raise
+        self.problem = problem
+        base = f"{self.node_name}/{problem}"
+        self._plan = self._node.create_client(GetPlan, f"{base}/get_plan")
+        self._query = self._node.create_client(LoadMap, f"{base}/query_map")
+        for name, kind in (("values", Float32MultiArray), ("risk_map", OccupancyGrid)):
+            self._node.create_subscription(kind, f"{base}/{name}",
+                                           lambda msg, n=name: self._on_msg(n, msg), _LATCHED)
+
+    # -- plumbing -------------------------------------------------------------------------
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def _on_msg(self, name: str, msg: Any) -> None:
+        with self._got:
+            self._latest[name] = msg
+            self._got.notify_all()
+
+    def _call(self, client, request: Any) -> Any:
+        if not client.wait_for_service(timeout_sec=self.timeout):
+            raise ReachClientError(f"service {client.srv_name} is not available")
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(self.timeout):
+            client.remove_pending_request(future)
+            raise ReachClientError(f"{client.srv_name} did not answer within {self.timeout} s")
+        return future.result()
+
+    def _message(self, name: str) -> Any:
+        with self._got:
+            if not self._got.wait_for(lambda: name in self._latest, self.timeout):
+                raise ReachClientError(f"no message on {self.node_name}/{self.problem}/{name} "
+                                       f"within {self.timeout} s (no tables yet?)")
+            return self._latest[name]
+
+    def parameter(self, name: str) -> Any:
+        """The current value of one of the node's parameters."""
+        client = self._node.create_client(GetParameters, f"{self.node_name}/get_parameters")
+        try:
+            response = self._call(client, GetParameters.Request(names=[name]))
+        finally:
+            self._node.destroy_client(client)
+        return parameter_value_to_python(response.values[0])
+
+    # -- queries --------------------------------------------------------------------------
+    def probability(self, x: float, y: float, horizon: int | None = None) -> float:
+        """V(x, y) from the ``values`` topic (published at the node's ``default_horizon``).
+
+        ``horizon``, if given, must be the published one (else :class:`ValueError`: use
+        :meth:`safe_set` for other horizons). Off the grid the value is 0.
+        """
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"point ({x}, {y}) is not finite")
+        values, published = values_from_msg(self._message("values"))
+        if horizon is not None and horizon != published:
+            raise ValueError(f"the values topic carries horizon {published}, not {horizon} "
+                             "(set the node's default_horizon, or use safe_set)")
+        grid = grid_from_info(self._message("risk_map").info)
+        idx = int(grid.cell_index(np.array([[x, y]]))[0])
+        return float(values.reshape(-1)[idx]) if idx >= 0 else 0.0
+
+    def plan(self, x: float, y: float, horizon: int | None = None) -> Plan:
+        """The nominal closed-loop plan from (x, y) with ``horizon`` steps remaining
+        (default: the node's ``default_horizon``)."""
+        request = GetPlan.Request()
+        request.start.pose.position.x = float(x)
+        request.start.pose.position.y = float(y)
+        request.start.pose.orientation.w = 1.0
+        if horizon is not None:
+            # the node reads the horizon off the deadline: goal stamp - start stamp, in steps
+            if horizon < 0:
+                raise ValueError(f"horizon must be >= 0, got {horizon}")
+            step_ns = int(round(float(self.parameter("plan.step_period")) * 1e9))
+            start_ns = 1_000_000_000  # non-zero, so that horizon 0 is not an unset deadline
+            goal_ns = start_ns + int(horizon) * step_ns
+            request.start.header.stamp.sec = start_ns // 1_000_000_000
+            request.goal.header.stamp.sec = goal_ns // 1_000_000_000
+            request.goal.header.stamp.nanosec = goal_ns % 1_000_000_000
+        poses = self._call(self._plan, request).plan.poses
+        if not poses:
+            raise ReachClientError(
+                f"{self._plan.srv_name} returned no plan from ({x}, {y}) (start off the grid or "
+                "in a wall, bad horizon, or no tables yet; the node's log says which)")
+        t0 = time_seconds(poses[0].header.stamp)
+        yaws = [quaternion_yaw(p.pose.orientation) for p in poses]
+        if len(poses) == 1:
+            yaws = [math.nan]
+        return Plan(
+            np.array([[p.pose.position.x, p.pose.position.y] for p in poses]),
+            np.array(yaws),
+            np.array([time_seconds(p.header.stamp) - t0 for p in poses]),
+        )
+
+    def action(self, x: float, y: float, horizon: int | None = None) -> float | None:
+        """The optimal yaw (rad) at (x, y), or None where no action matters."""
+        return self.plan(x, y, horizon).action
+
+    def safe_set(self, p: float | None = None, horizon: int | None = None) -> SafeSet:
+        """Omega(p) at ``horizon`` via ``query_map`` (defaults: the node's parameters)."""
+        args = [f"p={p!r}"] if p is not None else []
+        args += [f"horizon={int(horizon)}"] if horizon is not None else []
+        url = "safe_set" + ("?" + "&".join(args) if args else "")
+        response = self._call(self._query, LoadMap.Request(map_url=url))
+        if response.result != LoadMap.Response.RESULT_SUCCESS:
+            reason = _RESULTS.get(response.result, f"result {response.result}")
+            raise ReachClientError(f"query_map {url!r} failed: {reason}")
+        info = response.map.info
+        data = np.asarray(response.map.data, np.int8).reshape(info.height, info.width)
+        return SafeSet(data == 0, grid_from_info(info), response.map.header.frame_id)
+
+    # -- lifetime -------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the executor thread and release the context."""
+        self._executor.shutdown(timeout_sec=5.0)
+        self._node.destroy_node()
+        rclpy.try_shutdown(context=self._context)
+        self._thread.join(5.0)
+
+    def __enter__(self) -> ReachClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,35 @@
+"""Map layers published and queried by the node, as int8 occupancy arrays (DESIGN.md section 3).
+
+* ``risk``: ``ceil(100 (1 - V))`` clipped to 0..100, with a tolerance of :data:`RISK_TOL`
+  percent so that floating-point noise in V = 1 (``1 - V`` a few ulps above 0) does not turn a
+  certain cell into 1 %. Rounding is never in the safe direction beyond that tolerance: the
+  published percentage is at least ``100 (1 - V) - RISK_TOL``.
+* ``safe_set``: 0 inside Omega(p) = {x : V(x) >= p}, 100 outside (Nav2 keepout-mask style).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: tolerance of the risk rounding, in percent (1e-9 % = 1e-11 in probability)
+RISK_TOL = 1e-9
+
+#: layer names accepted by ``query_map`` (aliases map to the canonical name)
+LAYERS = {"risk": "risk", "risk_map": "risk", "safe_set": "safe_set"}
+
+
+def risk_percent(values: np.ndarray) -> np.ndarray:
+    """Risk map data: round-up of 100 (1 - V), as int8 in 0..100."""
+    risk = np.ceil(100.0 * (1.0 - np.asarray(values, float)) - RISK_TOL)
+    return np.clip(risk, 0, 100).astype(np.int8)
+
+
+def safe_set_mask(values: np.ndarray, p: float) -> np.ndarray:
+    """Safe-set mask data: 0 where V >= p, 100 elsewhere, as int8."""
+    return np.where(np.asarray(values, float) >= p, 0, 100).astype(np.int8)
+
+
+def layer_data(layer: str, values: np.ndarray, p: float) -> np.ndarray:
+    """The int8 data of ``layer`` (a key of :data:`LAYERS`) for the value array ``values``."""
+    name = LAYERS[layer]
+    return risk_percent(values) if name == "risk" else safe_set_mask(values, p)

@@ -1,0 +1,112 @@
+"""Nominal closed-loop plans under a table's time-varying policy (what ``get_plan`` returns).
+
+From a start state x_0 with horizon h (steps remaining), the plan applies the table's optimal
+action mu_{N-h}(x_0), moves by the noise-free dynamics x_1 = f(x_0, u, w = 0), applies
+mu_{N-h+1}(x_1), and so on. It stops after h steps, on entering a cell where the problem's
+value is fixed (the target, or outside the safe set: the problem's "continue" set ends), on
+leaving the grid, or where no action matters (policy -1). Each point carries the yaw of the
+action applied there; the last point carries the yaw it was reached with, and a point where no
+action is applied and that was not reached by one carries None.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.problems import Problem
+from ..core.systems import System
+from ..core.tables import ValueTable
+
+PlanPoint = tuple[float, float, float | None]
+
+
+class PlanError(ValueError):
+    """The start cannot be planned from (off the grid, in a wall, bad horizon); says why."""
+
+
+class Planner:
+    """Plans for one table; holds flat lookups so that a plan is a few list/array reads."""
+
+    def __init__(self, table: ValueTable, system: System, yaw_actions: bool):
+        grid = table.grid
+        if grid.ndim != 2:
+            raise ValueError(f"plans need a 2-D grid, got {grid.ndim}-D")
+        self._ox, self._oy = grid.origin
+        self._rx, self._ry = grid.resolution
+        self._nx, self._ny = grid.counts
+        self._n = table.horizon
+        self._safe = table.safe_mask.ravel().tolist()
+        cont = Problem(table.problem).sets(table.safe_mask, table.target_mask)[2]
+        self._cont = cont.ravel().tolist()
+        self._policy = table.policy.reshape(self._n, -1)
+        self._yaw = table.actions[:, 0].tolist() if yaw_actions else None
+        self._system = system
+        m = system.n_actions
+        if system.translation_invariant:
+            zero = np.zeros((m, system.state_dim))
+            disp = system.next_state(zero, system.actions, np.zeros((m, system.noise_dim)))
+            self._disp: list[tuple[float, float]] | None = [(float(d[0]), float(d[1]))
+                                                           for d in disp]
+        else:
+            self._disp = None
+
+    @property
+    def horizon(self) -> int:
+        return self._n
+
+    def cell(self, x: float, y: float) -> int:
+        """Flat cell index of (x, y), -1 off the grid (or not finite)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return -1
+        j = math.floor((x - self._ox) / self._rx)
+        i = math.floor((y - self._oy) / self._ry)
+        if 0 <= j < self._nx and 0 <= i < self._ny:
+            return i * self._nx + j
+        return -1
+
+    def _step(self, x: float, y: float, a: int) -> tuple[float, float]:
+        if self._disp is not None:
+            dx, dy = self._disp[a]
+            return x + dx, y + dy
+        system = self._system
+        nxt = system.next_state(np.array([[x, y]]), system.actions[a : a + 1],
+                                np.zeros((1, system.noise_dim)))
+        return float(nxt[0, 0]), float(nxt[0, 1])
+
+    def check_start(self, x: float, y: float) -> int:
+        """The start's cell, or :class:`PlanError` if it is not finite, off the grid or unsafe."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PlanError(f"start ({x}, {y}) is not finite")
+        c = self.cell(x, y)
+        if c < 0:
+            raise PlanError(
+                f"start ({x:g}, {y:g}) is off the grid [{self._ox:g}, "
+                f"{self._ox + self._nx * self._rx:g}) x [{self._oy:g}, "
+                f"{self._oy + self._ny * self._ry:g})"
+            )
+        if not self._safe[c]:
+            raise PlanError(f"start ({x:g}, {y:g}) is inside a wall (outside the safe set)")
+        return c
+
+    def plan(self, x: float, y: float, horizon: int) -> list[PlanPoint]:
+        """The nominal plan from (x, y) with ``horizon`` steps remaining (module docstring)."""
+        if not 0 <= horizon <= self._n:
+            raise PlanError(f"horizon must be in [0, {self._n}], got {horizon}")
+        c = self.check_start(x, y)
+        points: list[list] = [[x, y, None]]
+        h = horizon
+        while h > 0 and self._cont[c]:
+            a = int(self._policy[self._n - h, c])
+            if a < 0:
+                break
+            yaw = self._yaw[a] if self._yaw is not None else None
+            points[-1][2] = yaw
+            x, y = self._step(x, y, a)
+            points.append([x, y, yaw])
+            h -= 1
+            c = self.cell(x, y)
+            if c < 0:
+                break
+        return [(p[0], p[1], p[2]) for p in points]

@@ -1,0 +1,249 @@
+"""The query services: ``~/<problem>/{get_risk_map, get_safe_set, query_map, get_plan}``.
+
+They read a :class:`ServingState`: the current :class:`Snapshot` (swapped in atomically by the
+node when the worker finishes), the run-time settings (threshold, default horizon, plan step)
+and a small LRU cache of map messages per (generation, problem, layer, horizon, p), so that no
+request computes anything heavy: a map is built once, a plan is a few list lookups.
+
+The services are hosted by a hidden helper node (``_<node>_queries``, in the node's namespace,
+no parameter or type-description services, no rosout) spun by its own executor thread.
+rclpy's executors rebuild their wait set in Python on every wake-up, at a cost that grows
+with the number of entities (parameter services, timers, node-wide services, subscriptions);
+keeping the hot path in a node of its own keeps each request's overhead near that of a
+trivial service. Service names
+are absolute (``<node fully qualified name>/<problem>/...``), so they are exactly where the
+node's ``~/`` would put them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetMap, GetPlan, LoadMap
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from .convert import empty_grid, occupancy_grid, path_msg, time_seconds
+from .layers import layer_data
+from .plan import PlanError, Planner
+from .queries import MapQuery, QueryError, parse_map_url
+from .worker import Snapshot
+
+#: LoadMap result codes per QueryError kind
+QUERY_CODES = {
+    "unknown_layer": LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST,
+    "bad_argument": LoadMap.Response.RESULT_INVALID_MAP_METADATA,
+}
+NOT_READY_CODE = LoadMap.Response.RESULT_UNDEFINED_FAILURE
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Run-time settings (parameters that can change without a recompute)."""
+
+    frame_id: str
+    default_horizon: int
+    threshold: float
+    step_period: float
+
+
+@dataclass(frozen=True)
+class Served:
+    """A snapshot with what the services derive from it once."""
+
+    snapshot: Snapshot
+    planners: dict[str, Planner]
+    stamp: Time
+
+
+class ServingState:
+    """What the services read; every attribute is replaced whole, never mutated."""
+
+    def __init__(self, settings: Settings, max_maps: int = 64):
+        self.settings = settings
+        self.served: Served | None = None
+        self.not_ready_reason = "computing the first tables"
+        self._maps: OrderedDict[tuple, OccupancyGrid] = OrderedDict()
+        self._lock = threading.Lock()
+        self._max_maps = max_maps
+
+    def install(self, snapshot: Snapshot, stamp: Time) -> Served:
+        """Make ``snapshot`` the served one (planners built here, outside any request)."""
+        yaw = all(t.metadata.get("action_units") == "yaw_rad" for t in snapshot.tables.values())
+        planners = {p: Planner(t, snapshot.model.system, yaw) for p, t in snapshot.tables.items()}
+        served = Served(snapshot, planners, stamp)
+        self.served = served
+        with self._lock:
+            self._maps.clear()
+        return served
+
+    def map_msg(self, served: Served, problem: str, query: MapQuery) -> OccupancyGrid:
+        """The OccupancyGrid of a layer (cached per generation, problem, layer, horizon, p)."""
+        p = query.p if query.layer == "safe_set" else math.nan
+        key = (served.snapshot.generation, problem, query.layer, query.horizon, p)
+        with self._lock:
+            msg = self._maps.get(key)
+            if msg is not None:
+                self._maps.move_to_end(key)
+                return msg
+        table = served.snapshot.tables[problem]
+        data = layer_data(query.layer, table.values_at(query.horizon), query.p)
+        msg = occupancy_grid(data, table.grid, served.snapshot.frame_id, served.stamp)
+        with self._lock:
+            self._maps[key] = msg
+            while len(self._maps) > self._max_maps:
+                self._maps.popitem(last=False)
+        return msg
+
+    def default_query(self, layer: str) -> MapQuery:
+        s = self.settings
+        return MapQuery(layer, s.default_horizon, s.threshold)
+
+
+def check_frame(frame_id: str, node_frame: str) -> None:
+    """Empty means the node's frame; anything else must equal it."""
+    if frame_id not in ("", node_frame):
+        raise PlanError(f"frame_id {frame_id!r} is not the node's frame {node_frame!r}")
+
+
+def plan_horizon(request: GetPlan.Request, settings: Settings, max_horizon: int) -> int:
+    """The horizon of a plan request: ``default_horizon`` when ``goal.header.stamp`` is zero,
+    else the whole steps from ``start.header.stamp`` to the goal stamp (the deadline)."""
+    goal = request.goal.header.stamp
+    if goal.sec == 0 and goal.nanosec == 0:
+        return settings.default_horizon
+    steps = (time_seconds(goal) - time_seconds(request.start.header.stamp)) / settings.step_period
+    h = math.floor(steps + 1e-6)
+    if not 0 <= h <= max_horizon:
+        raise PlanError(f"goal stamp gives horizon {h}; it must be in [0, {max_horizon}] steps "
+                        f"of {settings.step_period:g} s after the start stamp")
+    return h
+
+
+class QueryServer:
+    """Creates the helper node and the per-problem query services on it."""
+
+    def __init__(self, owner: Node, state: ServingState, problems: list[str]):
+        self.state = state
+        self._log = owner.get_logger()
+        self.node = Node(
+            f"_{owner.get_name()}_queries",
+            namespace=owner.get_namespace(),
+            context=owner.context,
+            use_global_arguments=False,
+            start_parameter_services=False,
+            enable_rosout=False,
+            parameter_overrides=[Parameter("start_type_description_service", value=False)],
+        )
+        base = owner.get_fully_qualified_name().rstrip("/")
+        self.names: list[str] = []
+        for problem in problems:
+            for suffix, srv, handler in (
+                ("get_risk_map", GetMap, self._get_map(problem, "risk")),
+                ("get_safe_set", GetMap, self._get_map(problem, "safe_set")),
+                ("query_map", LoadMap, self._query_map(problem)),
+                ("get_plan", GetPlan, self._get_plan(problem)),
+            ):
+                name = f"{base}/{problem}/{suffix}"
+                self.node.create_service(srv, name, handler)
+                self.names.append(name)
+        self._handlers = {p: self._query_map(p) for p in problems}
+        self.node.create_service(LoadMap, f"{base}/query_map", self._query_any)
+        self.names.append(f"{base}/query_map")
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+
+    # -- helpers --------------------------------------------------------------------------
+    def _served(self, service: str) -> Served | None:
+        served = self.state.served
+        if served is None:
+            self._log.warning(f"{service}: not ready ({self.state.not_ready_reason})",
+                              throttle_duration_sec=1.0)
+        return served
+
+    def _bad(self, service: str, reason: str) -> None:
+        self._log.warning(f"{service}: {reason}")
+
+    # -- handlers -------------------------------------------------------------------------
+    def _get_map(self, problem: str, layer: str):
+        service = f"{problem}/get_{'risk_map' if layer == 'risk' else layer}"
+
+        def handle(request: GetMap.Request, response: GetMap.Response) -> GetMap.Response:
+            served = self._served(service)
+            if served is None:
+                response.map = empty_grid(self.state.settings.frame_id)
+            else:
+                response.map = self.state.map_msg(served, problem,
+                                                  self.state.default_query(layer))
+            return response
+
+        return handle
+
+    def _query_map(self, problem: str):
+        service = f"{problem}/query_map"
+
+        def handle(request: LoadMap.Request, response: LoadMap.Response) -> LoadMap.Response:
+            served = self._served(service)
+            if served is None:
+                response.result = NOT_READY_CODE
+                return response
+            s = self.state.settings
+            n = served.snapshot.tables[problem].horizon
+            try:
+                query = parse_map_url(request.map_url, s.default_horizon, s.threshold, n)
+            except QueryError as exc:
+                self._bad(service, f"map_url {request.map_url!r}: {exc.reason}")
+                response.result = QUERY_CODES[exc.kind]
+                return response
+            response.map = self.state.map_msg(served, problem, query)
+            response.result = LoadMap.Response.RESULT_SUCCESS
+            return response
+
+        return handle
+
+    def _query_any(self, request: LoadMap.Request, response: LoadMap.Response):
+        """Node-wide ``~/query_map``: ``map_url`` is ``<problem>/<layer>[?...]``."""
+        problem, sep, rest = request.map_url.strip().partition("/")
+        handler = self._handlers.get(problem)
+        if handler is None or not sep:
+            known = ", ".join(self._handlers)
+            self._bad("query_map", f"map_url {request.map_url!r}: unknown problem "
+                      f"{problem!r}; served: {known} (use '<problem>/<layer>?...')")
+            response.result = LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
+            return response
+        request.map_url = rest
+        return handler(request, response)
+
+    def _get_plan(self, problem: str):
+        service = f"{problem}/get_plan"
+
+        def handle(request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+            served = self._served(service)
+            frame = self.state.settings.frame_id
+            response.plan.header.frame_id = frame
+            if served is None:
+                return response
+            planner = served.planners[problem]
+            settings = self.state.settings
+            start = request.start
+            try:
+                check_frame(start.header.frame_id, frame)
+                horizon = plan_horizon(request, settings, planner.horizon)
+                pos = start.pose.position
+                points = planner.plan(pos.x, pos.y, horizon)
+            except PlanError as exc:
+                self._bad(service, str(exc))
+                return response
+            stamp = start.header.stamp
+            start_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+            step_ns = int(round(settings.step_period * 1e9))
+            response.plan = path_msg(points, frame, start_ns, step_ns)
+            return response
+
+        return handle
