@@ -7,7 +7,7 @@ import importlib
 import sys
 
 #: subcommand modules; each defines ``register(subparsers)`` and sets ``func`` on its parser
-SUBCOMMANDS = ("compute", "info")
+SUBCOMMANDS = ("compute", "info", "bench", "reproduce")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ..runtime import tune_allocator
+
+    tune_allocator()
     parser = build_parser()
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)
