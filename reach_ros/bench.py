@@ -1,13 +1,15 @@
 """Benchmarks of the gridding engine (``reach-ros bench``); numbers, never assertions.
 
+Times are medians of repeated runs (:func:`measure`); peak memory is traced in a separate run.
 Every ratio is against a baseline measured in the same run (or against the paper's reported
-times, which are quoted, not measured): the stencil/FFT DP against the same DP on a stacked
-CSR kernel, and the Monte Carlo stencil kernel against the paper's per-pair Monte Carlo kernel.
+times, which are quoted, not measured): the stencil DP against the same DP on a stacked CSR
+kernel, and the Monte Carlo stencil kernel against the paper's per-pair Monte Carlo kernel.
 """
 
 from __future__ import annotations
 
 import gc
+import statistics
 import time
 import tracemalloc
 from collections.abc import Callable
@@ -22,6 +24,8 @@ from .model import build_model
 #: the paper's reported 20-step times on a laptop i7 (section 5), seconds
 PAPER_SECONDS_20 = {"Grid100": 90.0, "Grid25": 4.0, "RBF5": 27.0, "RBF20": 5355.0}
 GRIDS = {"Grid25": 2.0, "Grid50": 1.0, "Grid100": 0.5}
+#: timed repetitions of the fast cases (the median is reported)
+REPEAT = 3
 
 
 @dataclass
@@ -32,19 +36,24 @@ class Row:
     notes: dict = field(default_factory=dict)
 
 
-def measure(fn: Callable[[], object]) -> tuple[object, float, float]:
-    """Run ``fn`` once; wall time and peak traced memory (MB) of the call."""
+def measure(fn: Callable[[], object], repeat: int = 1) -> tuple[object, float, float]:
+    """Run ``fn``: median wall time of ``repeat`` untraced runs, then the peak traced memory
+    (MB) of one more run under tracemalloc (tracing slows allocations, so it is not timed)."""
+    times = []
+    out = None
+    for _ in range(repeat):
+        gc.collect()
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
     gc.collect()
     tracemalloc.start()
-    tracemalloc.reset_peak()
-    t0 = time.perf_counter()
     try:
         out = fn()
-        seconds = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    return out, seconds, peak
+    return out, statistics.median(times), peak
 
 
 def paper_config(repo_config: Path | None = None) -> ReachConfig:
@@ -63,13 +72,13 @@ def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[R
     grids = {"Grid25": 2.0, "Grid50": 1.0} if quick else GRIDS
     for name, res in grids.items():
         cfg = base.replace(**{"grid.resolution": res})
-        model, t_kernel, peak_k = measure(lambda cfg=cfg: build_model(cfg))
+        model, t_kernel, peak_k = measure(lambda cfg=cfg: build_model(cfg), REPEAT)
         samples = cfg["kernel.samples"]
         rows.append(Row(f"{name} kernel (stencil, {samples} samples/action)", t_kernel, peak_k))
         for horizon in (20, 100):
             table, t_dp, peak = measure(lambda m=model, h=horizon: solve_dp(
-                problem, m.kernel, m.safe_mask, m.target_mask, h))
-            notes = {"fft_dp_s": t_dp}
+                problem, m.kernel, m.safe_mask, m.target_mask, h), REPEAT)
+            notes = {"dp_s": t_dp}
             if horizon == 20 and name in PAPER_SECONDS_20:
                 notes["paper_20_step_s"] = PAPER_SECONDS_20[name]
                 notes["speedup_vs_paper"] = PAPER_SECONDS_20[name] / (t_kernel + t_dp)
@@ -79,11 +88,11 @@ def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[R
         csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
         csr.stacked()
         _, t_csr, peak_csr = measure(lambda m=model, k=csr: solve_dp(
-            problem, k, m.safe_mask, m.target_mask, 100))
+            problem, k, m.safe_mask, m.target_mask, 100), REPEAT)
         _, t_fft, _ = measure(lambda m=model: solve_dp(
-            problem, m.kernel, m.safe_mask, m.target_mask, 100))
+            problem, m.kernel, m.safe_mask, m.target_mask, 100), REPEAT)
         rows.append(Row(f"{name} N=100 DP on stacked CSR (baseline)", t_csr, peak_csr,
-                        {"fft_dp_s": t_fft, "fft_speedup": t_csr / t_fft}))
+                        {"stencil_dp_s": t_fft, "stencil_speedup": t_csr / t_fft}))
         if name != "Grid100" or not quick:
             mc_samples = 100 if quick else samples
             mc_cfg = cfg.replace(**{"kernel.method": "monte_carlo", "kernel.samples": mc_samples})
