@@ -145,7 +145,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("lp.time_limit", "double", 600.0, "HiGHS time limit per LP, seconds.", minimum=0.0),
     _p("rbf.centres", "int_array", [15, 15], "RBF centres per axis (m x m lattice).", length=2),
     _p("rbf.epsilon", "double", 0.3, "RBF shape parameter eps in exp(-eps^2 |x - c|^2), 1/m.",
-       minimum=0.0),
+       minimum=1e-9),
     _p("rbf.states", "int", 800, "Sampled states per stage (scenario constraints).", minimum=1),
     _p("rbf.inputs", "int", 30, "Sampled inputs per state.", minimum=1),
     _p("rbf.noise_samples", "int", 15, "Noise draws per state-input pair.", minimum=1),

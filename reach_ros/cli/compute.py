@@ -7,6 +7,7 @@ import sys
 import time
 
 from ..config import METHODS, ConfigError, load_params_file
+from ..core.lp import LPError
 from ..core.problems import PROBLEMS
 from ..mapio import MapFormatError
 from ..model import build_model, solve
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         model = build_model(cfg)
         progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
         table = solve(model, problem, args.horizon, args.method, progress)
-    except (ConfigError, MapFormatError) as exc:
+    except (ConfigError, MapFormatError, LPError) as exc:
         print(f"reach-ros: error: {exc}", file=sys.stderr)
         return 2
     print(format_summary(table, model, time.perf_counter() - t0))

@@ -56,7 +56,12 @@ class Box(Region):
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float).reshape(-1, len(self.lower))
-        return np.all((pts >= self.lower) & (pts < self.upper), axis=1)
+        # column by column: several times faster than np.all(..., axis=1) over (n, 2) arrays
+        inside = np.ones(len(pts), bool)
+        for d, (lo, hi) in enumerate(zip(self.lower, self.upper)):
+            col = pts[:, d]
+            inside &= (col >= lo) & (col < hi)
+        return inside
 
 
 @dataclass(frozen=True)
