@@ -13,7 +13,7 @@ from nav_msgs.srv import GetPlan, LoadMap, SetMap
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from ros_helpers import NODE, REPO, RosClient, small_params, start_node, wait_ready, write_params
+from ros_helpers import NODE, REPO, small_params, start_node, wait_ready, write_params
 
 pytestmark = pytest.mark.ros
 PLAN = f"{NODE}/reach_avoid_max/get_plan"
@@ -27,13 +27,6 @@ def node(tmp_path_factory):
     wait_ready(proc)
     yield proc
     assert proc.stop() == 0, proc.log()
-
-
-@pytest.fixture(scope="module")
-def ros(node):
-    client = RosClient()
-    yield client
-    client.close()
 
 
 def _serving(ros) -> bool:

@@ -40,13 +40,6 @@ def node(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ros(node):
-    client = RosClient()
-    yield client
-    client.close()
-
-
-@pytest.fixture(scope="module")
 def model(node):
     return build_model(validate(flatten(small_params(node[1]))))
 

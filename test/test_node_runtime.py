@@ -9,7 +9,7 @@ from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetPlan, LoadMap, SetMap
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from ros_helpers import NODE, RosClient, small_params, start_node, wait_ready
+from ros_helpers import NODE, small_params, start_node, wait_ready
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
 
@@ -31,13 +31,6 @@ def node(tmp_path_factory):
     wait_ready(proc)
     yield proc, tmp
     assert proc.stop() == 0, proc.log()
-
-
-@pytest.fixture(scope="module")
-def ros(node):
-    client = RosClient()
-    yield client
-    client.close()
 
 
 @pytest.fixture(scope="module")
