@@ -23,6 +23,7 @@ os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import rclpy  # noqa: E402
+from nav_msgs.msg import OccupancyGrid  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -199,3 +200,13 @@ def wait_ready(proc: NodeProcess, count: int = 1) -> str:
     """Wait for the ``count``-th "tables ready" line of the node's log."""
     return proc.wait_for_log(r"tables ready: generation", count=count)
 
+
+def occupancy_grid_msg(width: int, height: int, data: list[int], resolution: float = 1.0,
+                       frame: str = "map") -> OccupancyGrid:
+    """A nav_msgs/OccupancyGrid with the given size, data, resolution and frame."""
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame
+    msg.info.width, msg.info.height, msg.info.resolution = width, height, resolution
+    msg.info.origin.orientation.w = 1.0
+    msg.data = data
+    return msg

@@ -8,12 +8,19 @@ import subprocess
 import sys
 
 import pytest
-from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetPlan, LoadMap, SetMap
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from ros_helpers import NODE, REPO, small_params, start_node, wait_ready, write_params
+from ros_helpers import (
+    NODE,
+    REPO,
+    occupancy_grid_msg,
+    small_params,
+    start_node,
+    wait_ready,
+    write_params,
+)
 
 pytestmark = pytest.mark.ros
 PLAN = f"{NODE}/reach_avoid_max/get_plan"
@@ -93,23 +100,14 @@ def test_unknown_problem_is_answered_by_the_node_wide_query(node, ros):
     assert _serving(ros)
 
 
-def _map(width: int, height: int, data: list[int], resolution: float = 1.0,
-         frame: str = "map") -> OccupancyGrid:
-    msg = OccupancyGrid()
-    msg.header.frame_id = frame
-    msg.info.width, msg.info.height, msg.info.resolution = width, height, resolution
-    msg.info.origin.orientation.w = 1.0
-    msg.data = data
-    return msg
-
 
 @pytest.mark.parametrize("msg, logged", [
-    (_map(20, 20, [0] * 399), "differs from the data length 399"),
-    (_map(20, 20, [0] * 400, resolution=0.0), "resolution must be positive"),
-    (_map(20, 20, [0] * 400, resolution=-0.5), "resolution must be positive"),
-    (_map(20, 20, [-1] * 400), "entirely unknown"),
-    (_map(20, 20, [0] * 400, frame="odom"), "frame_id 'odom'"),
-    (_map(20, 20, [100] * 400), "no free cell"),
+    (occupancy_grid_msg(20, 20, [0] * 399), "differs from the data length 399"),
+    (occupancy_grid_msg(20, 20, [0] * 400, resolution=0.0), "resolution must be positive"),
+    (occupancy_grid_msg(20, 20, [0] * 400, resolution=-0.5), "resolution must be positive"),
+    (occupancy_grid_msg(20, 20, [-1] * 400), "entirely unknown"),
+    (occupancy_grid_msg(20, 20, [0] * 400, frame="odom"), "frame_id 'odom'"),
+    (occupancy_grid_msg(20, 20, [100] * 400), "no free cell"),
 ])
 def test_set_map_refuses_bad_maps(node, ros, msg, logged):
     seen = node.count(f"set_map: refused: .*{logged}")

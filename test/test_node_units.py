@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import LoadMap
 from rclpy.serialization import deserialize_message, serialize_message
+from ros_helpers import occupancy_grid_msg
 
 from reach_ros.cache import TableCache
 from reach_ros.config import PARAMETERS, ConfigError, validate
@@ -230,14 +232,8 @@ def test_policy_markers_are_arrows_along_the_policy(table):
     assert len(none.markers) == 1
 
 
-def _grid_msg(width: int, height: int, data: list[int], resolution: float = 1.0,
-              frame: str = "") -> OccupancyGrid:
-    msg = OccupancyGrid()
-    msg.header.frame_id = frame
-    msg.info.width, msg.info.height, msg.info.resolution = width, height, resolution
-    msg.info.origin.orientation.w = 1.0
-    msg.data = data
-    return msg
+
+_grid_msg = partial(occupancy_grid_msg, frame="")  # empty frame: the node's own
 
 
 @pytest.mark.parametrize("msg, words", [
