@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,26 @@ class ConfigError(ValueError):
         self.source, self.name, self.expected, self.got = source, name, expected, got
         got_txt = "" if got is None else f", got {got!r}"
         super().__init__(f"{source}: parameter '{name}': expected {expected}{got_txt}")
+
+
+class SectionError(ConfigError):
+    """A parameters file has no section that applies to this node (name or namespace)."""
+
+    def __init__(self, source: str, node: str, name: str, sections: Sequence[str],
+                 applies: bool = True):
+        ValueError.__init__(self, _section_message(source, node, name, sections, applies))
+        self.source, self.name, self.expected, self.got = source, node, "a section", None
+
+
+def _section_message(source: str, node: str, name: str, sections: Sequence[str],
+                     applies: bool) -> str:
+    found = ", ".join(repr(str(k)) for k in sections) or "none"
+    if applies:
+        return (f"{source}: no section for node '{name}' (the file's sections: {found}); rcl "
+                f"applies a section only to the node it names: write '/**:' (any node), "
+                f"'{name}:' or '/**/{name}:' (e.g. after -r __node:={name})")
+    return (f"{source}: section {found} does not apply to node '{node}' (rcl matches sections "
+            f"by fully qualified name): write '{node}:', '/**/{name}:' or '/**:'")
 
 
 @dataclass(frozen=True)
@@ -92,7 +113,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("horizon", "int", 100, "N: number of steps of every problem.", minimum=1, maximum=100000),
     _p("default_horizon", "int", 100,
        "Steps remaining (h = N - k) shown on the published maps; at most horizon.",
-       read_only=False, minimum=0, maximum=100000),
+       read_only=False, minimum=0, maximum=100000),  # maximum: BOUNDED_BY below
     _p("threshold", "double", 0.9,
        "p of the published safe set Omega(p) = {x : V(x) >= p}.",
        read_only=False, minimum=0.0, maximum=1.0),
@@ -159,12 +180,29 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        read_only=False, minimum=1e-6, maximum=3600.0),
 )
 
+PARAMETERS += (
+    _p("service_queue_depth", "int", 1000,
+       "Request queue of every service (requests that arrive at once beyond it are lost).",
+       minimum=1, maximum=100000),
+    _p("max_cells", "int", 4_000_000,
+       "Largest grid (grid.*) and largest environment map (map.yaml_file, map.topic, "
+       "set_map), in cells; larger ones are refused before anything is allocated.",
+       minimum=1),
+    _p("cache_max_mb", "double", 1024.0,
+       "Size bound of the table cache in MiB (least recently used files are evicted); 0: none.",
+       minimum=0.0),
+)
+
 SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
+
+#: parameters whose upper bound is another parameter's value (one source of truth for the
+#: range shown in descriptors, in errors and in the docs)
+BOUNDED_BY = {"default_horizon": "horizon"}
 
 #: parameters that do not change the tables (excluded from the cache key)
 RUNTIME_ONLY = frozenset(
     {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems",
-     "plan.step_period"}
+     "plan.step_period", "service_queue_depth", "max_cells", "cache_max_mb"}
 )
 
 
@@ -266,10 +304,15 @@ def validate(
     params: dict[str, Any] = {}
     for spec in PARAMETERS:
         raw = values.get(spec.name, spec.default)
+        bound = BOUNDED_BY.get(spec.name)
+        if bound is not None and bound in params:
+            try:
+                params[spec.name] = _check_value(bounded_spec(spec, params[bound]), raw, source)
+            except ConfigError:
+                raise ConfigError(source, spec.name, bounded_expected(spec, params[bound]),
+                                  raw) from None
+            continue
         params[spec.name] = _check_value(spec, raw, source)
-    if params["default_horizon"] > params["horizon"]:
-        raise ConfigError(source, "default_horizon", f"at most horizon ({params['horizon']})",
-                          params["default_horizon"])
     if not params["problems"]:
         raise ConfigError(source, "problems", "at least one problem")
     for name in ("safe_set.polygons", "obstacles.polygons", "target.polygons"):
@@ -287,6 +330,19 @@ def validate(
                           "stencil only for translation-invariant dynamics (heading_robot)",
                           params["kernel.method"])
     return ReachConfig(params, source, base_dir or Path.cwd())
+
+
+def bounded_spec(spec: ParamSpec, bound: float) -> ParamSpec:
+    """``spec`` with its maximum set to another parameter's value (:data:`BOUNDED_BY`)."""
+    from dataclasses import replace
+
+    return replace(spec, maximum=bound)
+
+
+def bounded_expected(spec: ParamSpec, bound: float) -> str:
+    """What a :data:`BOUNDED_BY` parameter expects, e.g. ``an integer in [0, 100] (at most
+    horizon)``."""
+    return f"{bounded_spec(spec, bound).expected()} (at most {BOUNDED_BY[spec.name]})"
 
 
 def parse_polygon(text: str) -> list[tuple[float, float]]:
@@ -328,8 +384,7 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
             section = doc[key]
             break
     if section is None:
-        raise ConfigError(source, node_name, f"a '{node_name}:' (or '/**:') section",
-                          sorted(doc))
+        raise SectionError(source, node_name, node_name, sorted(str(k) for k in doc))
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ConfigError(source, f"{node_name}.ros__parameters", "a mapping of parameters")
     return validate(flatten(section["ros__parameters"]), source, path.parent.resolve())

@@ -1,0 +1,93 @@
+"""Size limits checked before anything large is allocated (the ``max_cells`` parameter).
+
+A grid's cell count follows from ``grid.size`` / ``grid.resolution`` alone, and a map's from its
+header (an OccupancyGrid's ``info``, a PGM's header), so both are checked before any array is
+made. The refusal says how many cells were asked for and what the tables would take
+(:func:`table_bytes`: values and policy of every problem, plus the per-action working arrays of
+one DP stage), so that a parameters file with tiny cells fails at once with the estimate
+instead of with a MemoryError minutes later.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+from .config import ConfigError, ReachConfig
+
+#: refuse tables whose estimate exceeds this fraction of the machine's memory
+MEMORY_FRACTION = 0.7
+
+
+class SizeError(ValueError):
+    """A grid or map larger than the configured limit; the message gives the numbers."""
+
+
+def grid_counts(cfg: ReachConfig) -> tuple[int, ...]:
+    """Cells per axis of the configured grid (as :func:`reach_ros.model.build_grid`)."""
+    res = cfg["grid.resolution"]
+    return tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
+
+
+def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> int:
+    """Estimated peak bytes of the tables: per problem, values float64 (N + 1 stages) and policy
+    int16 (N stages); plus float64 Q values of every action and two value arrays (one stage)."""
+    per_problem = cells * ((horizon + 1) * 8 + horizon * 2)
+    working = cells * 8 * (n_actions + 2)
+    return n_problems * per_problem + working
+
+
+def _actions(cfg: ReachConfig) -> int:
+    if cfg["system.type"] == "heading_robot":
+        return int(cfg["system.num_actions"])
+    return len(cfg["system.accelerations"])
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory, or None where unknown."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _mib(n: float) -> str:
+    if n < 2**20:
+        return f"{n / 2**10:,.0f} KiB"
+    return f"{n / 2**20:,.0f} MiB" if n < 2**30 else f"{n / 2**30:,.1f} GiB"
+
+
+def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:
+    """The configured grid's cell count; :class:`ConfigError` (naming ``grid.resolution``) when
+    it exceeds ``max_cells`` or the tables' estimate exceeds 70 % of the memory."""
+    counts = grid_counts(cfg)
+    cells = 1
+    for c in counts:
+        cells *= c
+    est = table_bytes(cells, cfg["horizon"], _actions(cfg), len(cfg["problems"]))
+    shape = " x ".join(str(c) for c in counts)
+    what = (f"a grid of at most max_cells = {cfg['max_cells']:,} cells; grid.size "
+            f"{list(cfg['grid.size'])} at resolution {cfg['grid.resolution']:g} m is {shape} = "
+            f"{cells:,} cells (tables estimated at {_mib(est)})")
+    if cells > cfg["max_cells"]:
+        raise ConfigError(cfg.source, "grid.resolution", what)
+    memory = physical_memory() if memory is None else memory
+    if memory and est > MEMORY_FRACTION * memory:
+        raise ConfigError(cfg.source, "grid.resolution",
+                          f"tables that fit in memory: {shape} = {cells:,} cells with N = "
+                          f"{cfg['horizon']} are estimated at {_mib(est)}, more than "
+                          f"{MEMORY_FRACTION:.0%} of the {_mib(memory)} of this machine")
+    return cells
+
+
+def check_map_size(counts: Sequence[int], max_cells: int, what: str = "map") -> int:
+    """``width x height`` of a map; :class:`SizeError` if above ``max_cells`` (nothing read)."""
+    cells = 1
+    for c in counts:
+        cells *= int(c)
+    if cells > max_cells:
+        shape = " x ".join(str(int(c)) for c in counts)
+        raise SizeError(f"{what} of {shape} = {cells:,} cells is larger than max_cells = "
+                        f"{max_cells:,} (about {_mib(cells)} as int8; raise max_cells to "
+                        "accept it)")
+    return cells
