@@ -50,7 +50,14 @@ setup(
             "share/" + PACKAGE + "/config",
             _rel_glob("config/*.yaml", "config/*.yml", "config/*.pgm"),
         ),
-        ("lib/" + PACKAGE, ["scripts/launchers/reach_node", "scripts/launchers/reach-ros"]),
+        (
+            "lib/" + PACKAGE,
+            [
+                "scripts/launchers/reach_node",
+                "scripts/launchers/reach_lifecycle_node",
+                "scripts/launchers/reach-ros",
+            ],
+        ),
     ],
     python_requires=">=3.11",
     install_requires=[
@@ -73,7 +80,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "reach_node = reach_ros.ros.node:main",
+            "reach_node = reach_ros.ros.entry:main",
+            "reach_lifecycle_node = reach_ros.ros.entry:lifecycle_main",
             "reach-ros = reach_ros.cli:main",
         ],
     },

@@ -1,28 +1,50 @@
 """On-disk cache of solved tables, keyed by the hash of everything a table depends on.
 
 A table of one problem is stored as ``<dir>/<problem>-<key>.npz`` where ``key`` is
-:func:`reach_ros.model.table_key` (configuration, environment map, package version). A file is
-served only if it loads as a valid :class:`ValueTable`, its metadata names the same problem and
-``config_hash`` equals the key, and (when given) its safe/target masks equal the model's;
-anything else is reported through ``log`` and treated as a miss, so the caller recomputes and
-the next :meth:`TableCache.store` replaces the bad file. Writes go through
-:meth:`ValueTable.save`, which is atomic (temporary file + fsync + rename): a crash mid-write
-leaves at most a hidden ``.*.tmp`` file that is never read.
+:func:`reach_ros.model.table_key` (configuration, environment map, package version).
+
+Reading. A file is served only if it is plausible *before* anything is allocated (a zip of
+exactly the table's members, stored or deflated, whose ``.npy`` headers declare the expected
+dtypes and the expected shapes: the model's grid, horizon and action count, and never more
+bytes than the member holds), then loads as a valid :class:`ValueTable` whose metadata names
+the same problem and ``config_hash`` equals the key, and whose safe/target masks equal the
+model's. A file that cannot be read or is implausible, whatever the exception, is logged and
+*moved aside* (``<name>.corrupt``, kept for inspection, evicted first) so that the caller
+recomputes and a restart does not meet it again; a valid table of another configuration is
+logged and simply replaced by the next :meth:`TableCache.store`.
+
+Writing is atomic: :meth:`ValueTable.save` writes a temporary file and renames it, inside a
+staging directory ``.staging-<pid>`` of this process; the finished file is then renamed into
+place. A crash leaves at most that staging directory, which :meth:`TableCache.clean_stale`
+removes at the next start (its process is gone), along with temporaries of older versions
+(``.*.tmp`` in the cache directory, after ``stale_after`` seconds).
+
+Size. With ``max_bytes``, :meth:`TableCache.trim` evicts the least recently used files (by
+modification time; a hit touches its file) until the directory fits, never the files of the
+tables being served.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
+import shutil
+import time
+import zipfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
-from .core.tables import TableFormatError, ValueTable
+from .core.tables import TABLE_KEYS, TableFormatError, ValueTable
 
 Log = Callable[[str], None]
 _LOGGER = logging.getLogger(__name__)
+#: largest metadata string accepted (characters)
+MAX_METADATA_CHARS = 1 << 20
+#: suffix of files moved aside
+CORRUPT_SUFFIX = ".corrupt"
+_STAGING = ".staging-"
 
 
 def default_cache_dir() -> Path:
@@ -31,32 +53,114 @@ def default_cache_dir() -> Path:
     return Path(base) / "reach_ros"
 
 
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # a directory of ours found at start-up is left from a previous life
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def check_members(
+    path: Path,
+    grid_shape: tuple[int, ...] | None = None,
+    horizon: int | None = None,
+    n_actions: int | None = None,
+) -> None:
+    """Raise :class:`TableFormatError` unless ``path`` is a plausible table file (module
+    docstring); reads only the zip directory and the ``.npy`` headers."""
+    expected_kind = {"values": "f", "policy": "i", "actions": "f", "safe_mask": "b",
+                     "target_mask": "b", "metadata": "U"}
+    with zipfile.ZipFile(path) as zf:
+        infos = zf.infolist()
+        names = sorted(i.filename for i in infos)
+        if names != sorted(f"{k}.npy" for k in TABLE_KEYS):
+            raise TableFormatError(f"members {names[:8]} are not a table's")
+        for info in infos:
+            key = info.filename[: -len(".npy")]
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise TableFormatError(f"member {key} has compression {info.compress_type}")
+            with zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version in ((2, 0), (3, 0)):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    raise TableFormatError(f"member {key}: npy format {version}")
+            if dtype.hasobject or dtype.kind != expected_kind[key]:
+                raise TableFormatError(f"member {key} has dtype {dtype}")
+            nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            if nbytes > info.file_size:
+                raise TableFormatError(f"member {key} declares shape {shape} ({nbytes} bytes) "
+                                       f"but holds {info.file_size} bytes")
+            _check_shape(key, tuple(shape), dtype, grid_shape, horizon, n_actions)
+
+
+def _check_shape(key, shape, dtype, grid_shape, horizon, n_actions) -> None:
+    want: tuple | None = None
+    if key in ("safe_mask", "target_mask") and grid_shape is not None:
+        want = grid_shape
+    elif key == "values" and grid_shape is not None and horizon is not None:
+        want = (horizon + 1, *grid_shape)
+    elif key == "policy" and grid_shape is not None and horizon is not None:
+        want = (horizon, *grid_shape)
+    elif key == "actions":
+        if len(shape) != 2 or shape[1] > 16 or (n_actions is not None and shape[0] != n_actions):
+            raise TableFormatError(f"member actions has shape {shape}")
+    elif key == "metadata" and (shape != () or dtype.itemsize > 4 * MAX_METADATA_CHARS):
+        raise TableFormatError(f"member metadata has shape {shape}, dtype {dtype}")
+    if want is not None and shape != tuple(want):
+        raise TableFormatError(f"member {key} has shape {shape}, expected {tuple(want)}")
+
+
 class TableCache:
     """Tables on disk under ``directory`` (created on the first store)."""
 
-    def __init__(self, directory: str | os.PathLike | None = None, log: Log | None = None):
+    def __init__(self, directory: str | os.PathLike | None = None, log: Log | None = None,
+                 max_bytes: int | None = None, stale_after: float = 600.0):
         self.directory = Path(directory) if directory else default_cache_dir()
         self._log = log or _LOGGER.warning
+        self.max_bytes = max_bytes or None
+        self.stale_after = stale_after
 
     def path(self, problem: str, key: str) -> Path:
         """Where the table of ``problem`` with cache key ``key`` lives."""
         return self.directory / f"{problem}-{key}.npz"
 
+    # -- reading --------------------------------------------------------------------------
     def load(
         self,
         problem: str,
         key: str,
         safe_mask: np.ndarray | None = None,
         target_mask: np.ndarray | None = None,
+        horizon: int | None = None,
+        n_actions: int | None = None,
     ) -> ValueTable | None:
-        """The cached table, or None on a miss or a defective file (reason logged)."""
+        """The cached table, or None on a miss or a defective file (reason logged; an
+        unreadable or implausible file is moved aside)."""
         path = self.path(problem, key)
         if not path.exists():
             return None
+        grid_shape = None if safe_mask is None else tuple(np.shape(safe_mask))
         try:
+            check_members(path, grid_shape, horizon, n_actions)
             table = ValueTable.load(path)
-        except TableFormatError as exc:
-            self._log(f"cache: ignoring defective file ({exc}); recomputing")
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - any defect of a file is a miss
+            detail = str(exc).replace(f"{path}: ", "")
+            if len(detail) > 300:
+                detail = detail[:300] + "..."
+            self._log(f"cache: ignoring defective file {path} ({type(exc).__name__}: "
+                      f"{detail}); {self._move_aside(path)}; recomputing")
             return None
         meta = table.metadata
         reason = None
@@ -71,15 +175,119 @@ class TableCache:
         if reason is not None:
             self._log(f"cache: ignoring {path}: {reason}; recomputing")
             return None
+        self._touch(path)
         return table
 
+    def _move_aside(self, path: Path) -> str:
+        aside = path.with_name(path.name + CORRUPT_SUFFIX)
+        try:
+            os.replace(path, aside)
+        except OSError as exc:
+            try:
+                path.unlink()
+            except OSError:
+                return f"could not move it aside ({exc})"
+            return "removed it"
+        return f"moved it aside to {aside.name}"
+
+    @staticmethod
+    def _touch(path: Path) -> None:
+        try:
+            os.utime(path)
+        except OSError:
+            pass
+
+    # -- writing --------------------------------------------------------------------------
     def store(self, problem: str, key: str, table: ValueTable) -> Path | None:
         """Write ``table`` atomically; returns the path, or None (reason logged) on failure."""
         if table.metadata.get("config_hash") != key:
             raise ValueError("table metadata config_hash does not match the cache key")
         path = self.path(problem, key)
+        staging = self.directory / f"{_STAGING}{os.getpid()}"
         try:
-            return table.save(path)
+            staged = table.save(staging / path.name)
+            os.replace(staged, path)
         except OSError as exc:
             self._log(f"cache: cannot write {path} ({exc}); continuing without caching")
             return None
+        finally:
+            try:
+                staging.rmdir()
+            except OSError:
+                pass
+        return path
+
+    # -- housekeeping ---------------------------------------------------------------------
+    def clean_stale(self) -> list[Path]:
+        """Remove what crashed writers left: staging directories of processes that are gone
+        and old ``.*.tmp`` files; the paths removed."""
+        removed: list[Path] = []
+        try:
+            entries = list(self.directory.iterdir())
+        except OSError:
+            return removed
+        now = time.time()
+        for entry in entries:
+            name = entry.name
+            try:
+                if name.startswith(_STAGING) and entry.is_dir():
+                    pid = name[len(_STAGING):]
+                    if not pid.isdigit() or not _pid_alive(int(pid)):
+                        shutil.rmtree(entry)
+                        removed.append(entry)
+                elif name.startswith(".") and name.endswith(".tmp") and entry.is_file():
+                    if now - entry.stat().st_mtime > self.stale_after:
+                        entry.unlink()
+                        removed.append(entry)
+            except OSError as exc:
+                self._log(f"cache: cannot remove stale {entry} ({exc})")
+        if removed:
+            self._log(f"cache: removed {len(removed)} stale temporary file(s) left by an "
+                      f"interrupted write: {', '.join(p.name for p in removed[:5])}")
+        return removed
+
+    def files(self) -> list[tuple[Path, int, float]]:
+        """(path, bytes, mtime) of the cached and moved-aside tables."""
+        out = []
+        try:
+            entries = list(self.directory.iterdir())
+        except OSError:
+            return out
+        for entry in entries:
+            if entry.name.endswith((".npz", ".npz" + CORRUPT_SUFFIX)):
+                try:
+                    st = entry.stat()
+                except OSError:
+                    continue
+                out.append((entry, st.st_size, st.st_mtime))
+        return out
+
+    def trim(self, keep: Iterable[Path] = ()) -> list[Path]:
+        """Evict least recently used files until the cache fits ``max_bytes``; never ``keep``.
+        Moved-aside files go first. The paths evicted."""
+        if self.max_bytes is None:
+            return []
+        keep_set = {Path(p) for p in keep}
+        files = self.files()
+        total = sum(size for _, size, _ in files)
+        evicted: list[Path] = []
+        order = sorted(files, key=lambda f: (not f[0].name.endswith(CORRUPT_SUFFIX), f[2]))
+        for path, size, _ in order:
+            if total <= self.max_bytes:
+                break
+            if path in keep_set:
+                continue
+            try:
+                path.unlink()
+            except OSError as exc:
+                self._log(f"cache: cannot evict {path} ({exc})")
+                continue
+            total -= size
+            evicted.append(path)
+        if evicted:
+            self._log(f"cache: evicted {len(evicted)} least recently used file(s) to stay "
+                      f"within {self.max_bytes / 2**20:g} MiB")
+        if total > self.max_bytes:
+            self._log(f"cache: the tables in use take {total / 2**20:.1f} MiB, more than the "
+                      f"bound of {self.max_bytes / 2**20:g} MiB")
+        return evicted

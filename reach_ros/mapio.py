@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from .core.grid import Grid
+from .limits import SizeError, check_map_size
 
 
 class MapFormatError(ValueError):
@@ -36,31 +37,20 @@ class OccupancyMap:
             )
 
 
-def read_pgm(path: Path) -> np.ndarray:
-    """Read a binary (P5) or ASCII (P2) PGM into a uint16 array (rows from the top)."""
+def read_pgm(path: Path, max_cells: int | None = None) -> np.ndarray:
+    """Read a binary (P5) or ASCII (P2) PGM into a uint16 array (rows from the top).
+
+    With ``max_cells``, an image of more pixels is refused (:class:`MapFormatError`) from its
+    header, before the pixels are read."""
+    if max_cells is not None:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+        try:
+            _pgm_header(head, path, max_cells)
+        except _Truncated:
+            pass  # a header longer than 64 KiB (comments): checked again below
     raw = path.read_bytes()
-    tokens: list[bytes] = []
-    pos = 0
-    while len(tokens) < 4:
-        while pos < len(raw) and raw[pos : pos + 1].isspace():
-            pos += 1
-        if pos < len(raw) and raw[pos : pos + 1] == b"#":
-            while pos < len(raw) and raw[pos : pos + 1] not in (b"\n", b"\r"):
-                pos += 1
-            continue
-        start = pos
-        while pos < len(raw) and not raw[pos : pos + 1].isspace():
-            pos += 1
-        if start == pos:
-            raise MapFormatError(f"{path}: truncated PGM header")
-        tokens.append(raw[start:pos])
-    magic = tokens[0]
-    try:
-        width, height, maxval = (int(t) for t in tokens[1:4])
-    except ValueError:
-        raise MapFormatError(f"{path}: PGM header has non-integer size fields") from None
-    if width < 1 or height < 1 or not 0 < maxval < 65536:
-        raise MapFormatError(f"{path}: PGM size {width}x{height} / maxval {maxval} invalid")
+    magic, width, height, maxval, pos = _pgm_header(raw, path, max_cells)
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype("u1")
         body = raw[pos + 1 :]
@@ -79,8 +69,46 @@ def read_pgm(path: Path) -> np.ndarray:
     return np.rint(img.astype(float) * scale).astype(np.uint16)
 
 
-def load_map_yaml(path: str | Path) -> OccupancyMap:
-    """Load a map_server YAML (and its image) as an :class:`OccupancyMap`."""
+class _Truncated(MapFormatError):
+    pass
+
+
+def _pgm_header(raw: bytes, path: Path,
+                max_cells: int | None) -> tuple[bytes, int, int, int, int]:
+    """(magic, width, height, maxval, offset of the byte after maxval) of a PGM."""
+    tokens: list[bytes] = []
+    pos = 0
+    while len(tokens) < 4:
+        while pos < len(raw) and raw[pos : pos + 1].isspace():
+            pos += 1
+        if pos < len(raw) and raw[pos : pos + 1] == b"#":
+            while pos < len(raw) and raw[pos : pos + 1] not in (b"\n", b"\r"):
+                pos += 1
+            continue
+        start = pos
+        while pos < len(raw) and not raw[pos : pos + 1].isspace():
+            pos += 1
+        if start == pos:
+            raise _Truncated(f"{path}: truncated PGM header")
+        tokens.append(raw[start:pos])
+    magic = tokens[0]
+    try:
+        width, height, maxval = (int(t) for t in tokens[1:4])
+    except ValueError:
+        raise MapFormatError(f"{path}: PGM header has non-integer size fields") from None
+    if width < 1 or height < 1 or not 0 < maxval < 65536:
+        raise MapFormatError(f"{path}: PGM size {width}x{height} / maxval {maxval} invalid")
+    if max_cells is not None:
+        try:
+            check_map_size((width, height), max_cells, f"{path}: image")
+        except SizeError as exc:
+            raise MapFormatError(str(exc)) from None
+    return magic, width, height, maxval, pos
+
+
+def load_map_yaml(path: str | Path, max_cells: int | None = None) -> OccupancyMap:
+    """Load a map_server YAML (and its image) as an :class:`OccupancyMap`; an image of more
+    than ``max_cells`` pixels is refused from its header."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -120,7 +148,7 @@ def load_map_yaml(path: str | Path) -> OccupancyMap:
         raise MapFormatError(f"{path}: field 'image' names a missing file {img_path}")
     if img_path.suffix.lower() != ".pgm":
         raise MapFormatError(f"{path}: field 'image' must be a .pgm file, got {img_path.name}")
-    pixels = read_pgm(img_path).astype(float)
+    pixels = read_pgm(img_path, max_cells).astype(float)
     occ = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
     if mode == "trinary":
         data = np.full(occ.shape, -1, np.int8)

@@ -19,11 +19,15 @@ from std_msgs.msg import ColorRGBA, Float32MultiArray, Header, MultiArrayDimensi
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.grid import Grid
+from ..limits import SizeError, check_map_size
 from ..mapio import OccupancyMap
+from .guard import clip
 from .plan import PlanPoint
 
 #: label of the leading (size 1) dimension of ``values``: ``horizon=<h>``
 HORIZON_LABEL = "horizon="
+#: how far from 1 the norm of a map origin's quaternion may be
+QUATERNION_TOL = 1e-3
 
 
 class InputError(ValueError):
@@ -225,15 +229,22 @@ def policy_markers(
     return out
 
 
-def occupancy_from_msg(msg: OccupancyGrid, frame_id: str) -> OccupancyMap:
-    """An OccupancyMap from a client's OccupancyGrid, or :class:`InputError` saying why not."""
+def occupancy_from_msg(msg: OccupancyGrid, frame_id: str,
+                       max_cells: int | None = None) -> OccupancyMap:
+    """An OccupancyMap from a client's OccupancyGrid, or :class:`InputError` saying why not
+    (a map of more than ``max_cells`` cells is refused before its data is converted)."""
     info = msg.info
     if msg.header.frame_id not in ("", frame_id):
-        raise InputError(f"map frame_id {msg.header.frame_id!r} is not the node's frame "
+        raise InputError(f"map frame_id {clip(msg.header.frame_id)} is not the node's frame "
                          f"{frame_id!r}")
     width, height, n = int(info.width), int(info.height), len(msg.data)
     if width < 1 or height < 1:
         raise InputError(f"map size {width} x {height} is empty")
+    if max_cells is not None:
+        try:
+            check_map_size((width, height), max_cells)
+        except SizeError as exc:
+            raise InputError(str(exc)) from None
     if width * height != n:
         raise InputError(f"map width x height = {width} x {height} = {width * height} differs "
                          f"from the data length {n}")
@@ -243,6 +254,10 @@ def occupancy_from_msg(msg: OccupancyGrid, frame_id: str) -> OccupancyMap:
     pos, q = info.origin.position, info.origin.orientation
     if not all(math.isfinite(v) for v in (pos.x, pos.y, q.x, q.y, q.z, q.w)):
         raise InputError("map origin is not finite")
+    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if abs(norm - 1.0) > QUATERNION_TOL:
+        raise InputError(f"map origin orientation is not a unit quaternion (norm {norm:g}; "
+                         "the identity is w = 1)")
     if abs(quaternion_yaw(q)) > 1e-6:
         raise InputError("map origin is rotated (only yaw = 0 is supported)")
     data = np.array(msg.data, dtype=np.int8).reshape(height, width)

@@ -10,6 +10,11 @@ logged reason. Topics per problem ``~/<problem>/{risk_map, safe_set, values, pol
 change of ``threshold`` or ``default_horizon``; ``/diagnostics`` reports status and table age.
 Node-wide services: ``~/recompute`` (std_srvs/Trigger) and ``~/set_map`` (nav_msgs/SetMap);
 the per-problem query services live in :mod:`reach_ros.ros.server`.
+
+The logic is in :class:`ReachServing`, shared by the plain :class:`ReachNode` (configured and
+active from its construction) and the managed node of :mod:`reach_ros.ros.lifecycle`, whose
+transitions call :meth:`ReachServing.configure`, :meth:`~ReachServing.activate`,
+:meth:`~ReachServing.deactivate` and :meth:`~ReachServing.cleanup`.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -28,6 +34,7 @@ from nav_msgs.srv import SetMap
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
@@ -35,17 +42,21 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
-from ..mapio import MapFormatError, OccupancyMap
-from ..model import build_grid, build_regions, load_environment_map
+from ..limits import check_grid
+from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
+from ..model import build_grid, build_regions, resolve_path
+from . import entry
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
+from .guard import Faults, ServingThread, WarningLimiter, clip, guarded
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
+    SectionError,
     check_params_files,
+    declare,
     parameter_values,
-    read_config,
 )
-from .server import QueryServer, ServingState, Settings
+from .server import QueryServer, ServingState, Settings, service_qos
 from .worker import Job, Snapshot, Worker
 
 #: QoS of the latched map topics (and of the map_topic subscription)
@@ -61,19 +72,8 @@ TOPICS = (
     ("values", Float32MultiArray),
     ("policy_markers", MarkerArray),
 )
-_IMPORTED = time.time()
-
-
-def process_start_time() -> float:
-    """Wall-clock time at which this process started (Linux /proc; else module import)."""
-    try:
-        with open("/proc/self/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        with open("/proc/uptime") as f:
-            uptime = float(f.read().split()[0])
-        return time.time() - uptime + int(fields[19]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return _IMPORTED
+#: parameters that can change at run time but never be deleted (all of them, in fact)
+_DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); set a value instead"
 
 
 def _settings(cfg: ReachConfig) -> Settings:
@@ -86,67 +86,169 @@ def needs_safe_set(problems: Sequence[str]) -> bool:
     return any(not p.startswith("reach_m") for p in problems)
 
 
-class ReachNode(Node):
-    """The node: parameters, worker, topics, diagnostics, ``recompute`` and ``set_map``."""
+def load_map_file(cfg: ReachConfig) -> OccupancyMap | None:
+    """The map of ``map.yaml_file`` (None without one), refused above ``max_cells``."""
+    if not cfg["map.yaml_file"]:
+        return None
+    return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]), cfg["max_cells"])
 
-    def __init__(self, files: ParamsFiles | None = None):
-        super().__init__(NODE_NAME)
-        self.started = process_start_time()
+
+class ReachServing:
+    """Tables, topics, services and diagnostics of ``reach_node``, on ``self`` (a Node).
+
+    Subclasses are rclpy nodes; they call :meth:`_init_serving` from their constructor, after
+    the node itself exists.
+    """
+
+    # -- construction ---------------------------------------------------------------------
+    def _init_serving(self, files: ParamsFiles | None, fatal_start_up: bool) -> None:
+        self.started = entry.STARTED or time.time()
         self.fatal: str | None = None
-        log = self.get_logger()
-        files = files or ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
-        self._base_dir = files.base_dir
-        self.config = read_config(self, files.source, self._base_dir)
+        self._fatal_start_up = fatal_start_up
+        self._files = files or ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
+        self._base_dir = self._files.base_dir
+        self.faults = Faults()
+        self.limiter = WarningLimiter()
+        self.config: ReachConfig | None = None
+        self.state: ServingState | None = None
+        self.queries: QueryServer | None = None
+        self._query_executor: SingleThreadedExecutor | None = None
+        self._query_thread: ServingThread | None = None
+        self._worker: Worker | None = None
+        self._pubs: dict[str, dict[str, Any]] = {}
+        self._diag_pub = None
+        self._diag_timer = None
+        self._map_sub = None
+        self._control: list = []
+        self._active = False
+        self._last_error = ""
+        self._environment = "not configured"
+        self._occupancy: OccupancyMap | None = None
+        self._pub_lock = threading.Lock()
+        self._values = declare(self, self._files.source)
+        self._check_sections()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def _check_sections(self) -> None:
+        files = self._files
         overrides = getattr(self, "_parameter_overrides", None)
         if overrides is not None and files.names - set(overrides):
             fqn = self.get_fully_qualified_name()
-            raise ConfigError(files.source, fqn, f"a section that applies to {fqn}: rcl "
-                              f"matches sections by fully qualified name, so write '{fqn}:', "
-                              f"'/**/{self.get_name()}:' or '/**:'")
-        cfg = self.config
+            raise SectionError(files.source, fqn, self.get_name(), files.sections, applies=False)
+
+    # -- lifecycle of the serving parts ---------------------------------------------------
+    def configure(self) -> None:
+        """Validate the parameters, load the map, create publishers and the worker, and start
+        computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
+        cfg = validate(dict(self._values), self._files.source, self._base_dir)
+        check_grid(cfg)
         self._grid = build_grid(cfg)
-        self._occupancy: OccupancyMap | None = load_environment_map(cfg)
-        self._environment = "map file" if self._occupancy is not None else "parameters"
-        build_regions(cfg, self._occupancy)  # box/polygon errors fail start-up here
-        if cfg["map.topic"] and self._occupancy is None:
+        occupancy = load_map_file(cfg)
+        build_regions(cfg, occupancy)  # box/polygon errors fail here
+        self.config = cfg
+        self._occupancy = occupancy
+        self._environment = "map file" if occupancy is not None else "parameters"
+        if cfg["map.topic"] and occupancy is None:
             self._environment = "waiting for " + cfg["map.topic"]
-        self.state = ServingState(_settings(cfg))
-        self._last_error = ""
-        self._pub_lock = threading.Lock()
+        if self.state is None:
+            self.state = ServingState(_settings(cfg))
+        else:
+            self.state.settings = _settings(cfg)
         self._pubs = {
             problem: {name: self.create_publisher(kind, f"~/{problem}/{name}", LATCHED)
                       for name, kind in TOPICS}
             for problem in cfg["problems"]
         }
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_service(Trigger, "~/recompute", self._recompute)
-        self.create_service(SetMap, "~/set_map", self._set_map)
         if cfg["map.topic"]:
-            self.create_subscription(OccupancyGrid, cfg["map.topic"], self._on_map, LATCHED)
-        self.queries = QueryServer(self, self.state, list(cfg["problems"]))
-        # made before the worker starts: a failing start-up job shuts the context down
-        self._query_executor = SingleThreadedExecutor(context=self.context)
-        self._query_executor.add_node(self.queries.node)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self)
-        cache = TableCache(os.path.expanduser(cfg["cache_dir"]) or None, log=log.warning)
-        self._worker = Worker(cache, self._on_ready, self._on_error, log.info)
+            self._map_sub = self.create_subscription(
+                OccupancyGrid, cfg["map.topic"],
+                guarded("map topic", self._on_map, lambda _: None, self.faults, self._error),
+                LATCHED)
+        max_bytes = int(cfg["cache_max_mb"] * 2**20) or None
+        cache = TableCache(os.path.expanduser(cfg["cache_dir"]) or None, log=self._warn,
+                           max_bytes=max_bytes)
+        cache.clean_stale()
+        self._cache = cache
+        self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._log_interface(cache)
+
+    def start_computing(self) -> None:
+        """Queue the first computation (or wait for the first map of ``map.topic``)."""
+        cfg = self.config
         if cfg["map.topic"] and self._occupancy is None:
             self.state.not_ready_reason = f"waiting for the first map on {cfg['map.topic']}"
-            log.info(self.state.not_ready_reason)
-        else:
+            self._info(self.state.not_ready_reason)
+        elif self.state.served is None:
             self._worker.request(cfg, self._occupancy, "start-up")
 
-    # -- start-up and shutdown ------------------------------------------------------------
-    def _log_interface(self, cache: TableCache) -> None:
+    def activate(self) -> None:
+        """Create the services (query services on their own executor thread) and publish."""
+        cfg = self.config
+        qos = service_qos(cfg["service_queue_depth"])
+        self._control = [
+            self.create_service(Trigger, "~/recompute",
+                                guarded("recompute", self._recompute, _failed_trigger,
+                                        self.faults, self._error), qos_profile=qos),
+            self.create_service(SetMap, "~/set_map",
+                                guarded("set_map", self._set_map, _failed_set_map,
+                                        self.faults, self._error), qos_profile=qos),
+        ]
+        self.queries = QueryServer(self, self.state, list(cfg["problems"]),
+                                   cfg["service_queue_depth"], self.faults, self.limiter)
+        self._query_executor = SingleThreadedExecutor(context=self.context)
+        self._query_executor.add_node(self.queries.node)
+        self._query_thread = ServingThread(self._query_executor.spin, "reach_queries",
+                                           (ExternalShutdownException, KeyboardInterrupt))
+        self._query_thread.start()
+        self._active = True
+        self._publish(maps=True, values=True, markers=True)
+
+    def deactivate(self) -> None:
+        """Remove the services (the tables stay in memory) and stop publishing."""
+        self._active = False
+        for srv in self._control:
+            self.destroy_service(srv)
+        self._control = []
+        if self._query_thread is not None:
+            self._query_thread.stopping = True
+        if self._query_executor is not None:
+            self._query_executor.shutdown(timeout_sec=5.0)
+        if self._query_thread is not None:
+            self._query_thread.join(5.0)
+        if self.queries is not None:
+            self.queries.destroy()
+        self.queries = self._query_executor = self._query_thread = None
+
+    def cleanup(self) -> None:
+        """Stop the worker and release publishers, subscription and timer (and the tables)."""
+        if self._active:
+            self.deactivate()
+        if self._worker is not None and not self._worker.stop(timeout=30.0):
+            self._warn("worker did not stop within 30 s")
+        self._worker = None
+        for pubs in self._pubs.values():
+            for pub in pubs.values():
+                self.destroy_publisher(pub)
+        self._pubs = {}
+        if self._map_sub is not None:
+            self.destroy_subscription(self._map_sub)
+            self._map_sub = None
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        self.config = None
+        self.state = None
+        self._environment = "not configured"
+
+    def log_interface(self) -> None:
+        cache = self._cache
         base = self.get_fully_qualified_name()
         topics = [f"{base}/{p}/{name}" for p in self._pubs for name, _ in TOPICS]
-        services = [f"{base}/recompute", f"{base}/set_map", *self.queries.names]
-        self.get_logger().info(
+        services = [f"{base}/recompute", f"{base}/set_map"]
+        services += self.queries.names if self.queries is not None else []
+        self._info(
             f"problems {', '.join(self.config['problems'])} in frame "
             f"'{self.config['frame_id']}', environment: {self._environment}; "
             f"cache {cache.directory}"
@@ -154,53 +256,69 @@ class ReachNode(Node):
             + "\n  services: " + "\n            ".join(services)
         )
 
-    def spin(self) -> None:
-        """Spin this node (calling thread) and the query node (own thread) until shutdown."""
-        queries = self._query_executor
-        thread = threading.Thread(target=_spin_quietly, args=(queries,), name="reach_queries",
-                                  daemon=True)
-        thread.start()
-        try:
-            self._executor.spin()
-        finally:
-            queries.shutdown(timeout_sec=5.0)
-            self._executor.shutdown(timeout_sec=5.0)
-            thread.join(5.0)
+    # -- logging that survives the end of the context ---------------------------------------
+    def _emit(self, level: str, message: str) -> None:
+        # one call site per severity: rclpy refuses a call site whose severity changes
+        if not self.context.ok():  # rosout is gone with the context: say it on stderr
+            print(f"[{level.upper()}] [{self.get_name()}]: {message}", file=sys.stderr,
+                  flush=True)
+        elif level == "info":
+            self.get_logger().info(message)
+        elif level == "warning":
+            self.get_logger().warning(message)
+        elif level == "error":
+            self.get_logger().error(message)
+        else:
+            self.get_logger().fatal(message)
 
-    def close(self) -> None:
-        """Stop the worker (a job in progress is abandoned, nothing half-written is kept)."""
-        print("reach_node: shutting down", file=sys.stderr)
-        if not self._worker.stop(timeout=30.0):
-            self.get_logger().warning("worker did not stop within 30 s")
-        self.queries.destroy()
-        self.destroy_node()
+    def _info(self, message: str) -> None:
+        self._emit("info", message)
+
+    def _warn(self, message: str) -> None:
+        self._emit("warning", message)
+
+    def _error(self, message: str) -> None:
+        self._emit("error", message)
+
+    def _bad(self, key: str, message: str) -> None:
+        line = self.limiter.admit(key, message)
+        if line is not None:
+            self._warn(line)
 
     # -- worker callbacks (worker thread) -------------------------------------------------
     def _on_ready(self, snapshot: Snapshot) -> None:
-        self.state.install(snapshot, self.get_clock().now().to_msg())
+        state = self.state
+        if state is None:
+            return
+        state.install(snapshot, self.get_clock().now().to_msg())
         self._last_error = ""
         sources = ", ".join(f"{p} {s}" for p, s in snapshot.sources.items())
-        self.get_logger().info(
+        self._info(
             f"tables ready: generation {snapshot.generation} ({snapshot.reason}; {sources}) in "
-            f"{snapshot.seconds:.2f} s, {time.time() - self.started:.2f} s after process start"
+            f"{snapshot.seconds:.2f} s, {time.time() - self.started:.2f} s after "
+            f"{self.get_name()} started"
         )
         self._publish(maps=True, values=True, markers=True)
         self._diagnostics()
 
     def _on_error(self, job: Job, message: str) -> None:
         self._last_error = f"generation {job.generation} ({job.reason}): {message}"
-        if job.reason == "start-up" and self.state.served is None:
-            self.fatal = message
-            self.get_logger().fatal(f"start-up computation failed: {message}")
-            rclpy.try_shutdown(context=self.context)
-            return
-        self.get_logger().error(f"{self._last_error}; still serving the previous tables")
+        if job.reason == "start-up" and self.state is not None and self.state.served is None:
+            if self._fatal_start_up:
+                self.fatal = message
+                self._emit("fatal", f"start-up computation failed: {message}")
+                rclpy.try_shutdown(context=self.context)
+                return
+            self.state.not_ready_reason = f"the computation failed: {message}"
+        self._error(f"{self._last_error}; still serving the previous tables")
 
     # -- publishing -----------------------------------------------------------------------
     def _publish(self, maps: bool, values: bool, markers: bool) -> None:
         """Publish the current snapshot's topics (read under the lock: never an older one)."""
         state = self.state
         with self._pub_lock:
+            if state is None or not self._active or not self.context.ok():
+                return
             served = state.served
             if served is None:
                 return
@@ -221,29 +339,49 @@ class ReachNode(Node):
                         policy, table.actions[:, 0], table.values_at(h), table.grid,
                         served.snapshot.frame_id, served.stamp, problem))
 
-    def _diagnostics(self) -> None:
-        served = self.state.served
-        now = time.time()
-        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: tables",
-                                  hardware_id=self.get_fully_qualified_name())
-        values = {"environment": self._environment, "computing": str(self._worker.busy),
-                  "last_error": self._last_error}
+    def health(self) -> tuple[int, str, dict[str, str]]:
+        """(level, message, values) of the ``/diagnostics`` status."""
+        state = self.state
+        worker = self._worker
+        values = {"environment": self._environment,
+                  "computing": str(worker.busy if worker is not None else False),
+                  "last_error": self._last_error,
+                  "handler_errors": str(self.faults.count),
+                  "last_handler_error": self.faults.last}
+        thread = self._query_thread
+        dead = thread.health() if thread is not None else None
+        if state is None:
+            return DiagnosticStatus.WARN, "not configured", values
+        served = state.served
+        if dead is not None:
+            values["query_thread"] = dead
+            return (DiagnosticStatus.ERROR, f"query services stopped ({dead}); restart the node",
+                    values)
+        inactive = "" if self._active else " (inactive: services off)"
         if served is None:
-            status.level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.WARN
-            status.message = f"not ready: {self.state.not_ready_reason}"
-        else:
-            snap = served.snapshot
-            status.level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.OK
-            status.message = (f"serving generation {snap.generation}" +
-                              (" (recomputing)" if self._worker.busy else ""))
-            values.update({
-                "generation": str(snap.generation),
-                "table_age_s": f"{now - snap.finished:.1f}",
-                "compute_time_s": f"{snap.seconds:.3f}",
-                "sources": ", ".join(f"{p}={s}" for p, s in snap.sources.items()),
-                "default_horizon": str(self.state.settings.default_horizon),
-                "threshold": f"{self.state.settings.threshold:g}",
-            })
+            level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.WARN
+            return level, f"not ready: {state.not_ready_reason}{inactive}", values
+        snap = served.snapshot
+        level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.OK
+        message = (f"serving generation {snap.generation}" +
+                   (" (recomputing)" if worker is not None and worker.busy else "") + inactive)
+        values.update({
+            "generation": str(snap.generation),
+            "table_age_s": f"{time.time() - snap.finished:.1f}",
+            "compute_time_s": f"{snap.seconds:.3f}",
+            "sources": ", ".join(f"{p}={s}" for p, s in snap.sources.items()),
+            "default_horizon": str(state.settings.default_horizon),
+            "threshold": f"{state.settings.threshold:g}",
+        })
+        return level, message, values
+
+    def _diagnostics(self) -> None:
+        if not self.context.ok():
+            return
+        level, message, values = self.health()
+        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: tables",
+                                  hardware_id=self.get_fully_qualified_name(),
+                                  level=level, message=message)
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -251,48 +389,58 @@ class ReachNode(Node):
 
     # -- parameters -----------------------------------------------------------------------
     def _candidate(self, params) -> ReachConfig:
-        merged = dict(self.config.params)
+        merged = dict(self._values)
         merged.update(parameter_values(params))
         return validate(merged, "parameter set", self._base_dir)
 
     def _check_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.type_ == Parameter.Type.NOT_SET:
+                reason = _DELETE_REFUSED.format(p.name)
+                self._bad("parameters", f"rejected parameter change: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
         try:
             self._candidate(params)
         except ConfigError as exc:
-            self.get_logger().warning(f"rejected parameter change: {exc}")
+            self._bad("parameters", f"rejected parameter change: {clip(str(exc), 300)}")
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params) -> None:
+        candidate = self._candidate(params)
+        self._values.update(parameter_values(params))
+        if self.config is None or self.state is None:
+            return
         old = self.state.settings
-        self.config = self._candidate(params)
-        self.state.settings = new = _settings(self.config)
+        self.config = candidate
+        self.state.settings = new = _settings(candidate)
         names = {p.name for p in params}
-        if "diagnostics_period" in names:
+        if "diagnostics_period" in names and self._diag_timer is not None:
             self.destroy_timer(self._diag_timer)
-            self._diag_timer = self.create_timer(self.config["diagnostics_period"],
+            self._diag_timer = self.create_timer(candidate["diagnostics_period"],
                                                  self._diagnostics)
         horizon_changed = new.default_horizon != old.default_horizon
         if self.state.served is not None and (horizon_changed or new.threshold != old.threshold):
             self._publish(maps=True, values=horizon_changed, markers=horizon_changed)
-            self.get_logger().info(f"republished maps for default_horizon {new.default_horizon}, "
-                                   f"threshold {new.threshold:g}")
+            self._info(f"republished maps for default_horizon {new.default_horizon}, "
+                       f"threshold {new.threshold:g}")
 
     # -- environment ----------------------------------------------------------------------
     def _accept_map(self, msg: OccupancyGrid, reason: str) -> str | None:
         """Make ``msg`` the environment and recompute; None, or why it was refused."""
+        cfg = self.config
         try:
-            occupancy = occupancy_from_msg(msg, self.config["frame_id"])
+            occupancy = occupancy_from_msg(msg, cfg["frame_id"], cfg["max_cells"])
         except InputError as exc:
             return str(exc)
-        safe, _ = build_regions(self.config, occupancy)
-        if needs_safe_set(self.config["problems"]) and not safe.mask(self._grid).any():
+        safe, _ = build_regions(cfg, occupancy)
+        if needs_safe_set(cfg["problems"]) and not safe.mask(self._grid).any():
             return "the map leaves no free cell of the grid in the safe set"
         self._occupancy = occupancy
         self._environment = reason
-        gen = self._worker.request(self.config, occupancy, reason)
+        gen = self._worker.request(cfg, occupancy, reason)
         g = occupancy.grid
-        self.get_logger().info(
+        self._info(
             f"{reason}: new {g.counts[0]} x {g.counts[1]} map at {g.resolution[0]:g} m; "
             f"recomputing as generation {gen} (the current tables are served until then)")
         return None
@@ -300,14 +448,15 @@ class ReachNode(Node):
     def _set_map(self, request: SetMap.Request, response: SetMap.Response) -> SetMap.Response:
         refused = self._accept_map(request.map, "set_map")
         if refused is not None:
-            self.get_logger().warning(f"set_map: refused: {refused}")
+            self._bad("set_map", f"set_map: refused: {refused}")
         response.success = refused is None
         return response
 
     def _on_map(self, msg: OccupancyGrid) -> None:
-        refused = self._accept_map(msg, f"map topic {self.config['map.topic']}")
+        topic = self.config["map.topic"]
+        refused = self._accept_map(msg, f"map topic {topic}")
         if refused is not None:
-            self.get_logger().warning(f"map topic {self.config['map.topic']}: ignored: {refused}")
+            self._bad("map topic", f"map topic {topic}: ignored: {refused}")
 
     def _recompute(self, request: Trigger.Request, response: Trigger.Response):
         if self._environment.startswith("waiting"):
@@ -317,53 +466,96 @@ class ReachNode(Node):
             occupancy = self._occupancy
             if self._environment == "map file":
                 try:
-                    occupancy = load_environment_map(self.config)
+                    occupancy = load_map_file(self.config)
                 except (MapFormatError, OSError) as exc:
                     response.success = False
                     response.message = f"not recomputing: {exc}"
-                    self.get_logger().warning(f"recompute: {response.message}")
+                    self._bad("recompute", f"recompute: {response.message}")
                     return response
                 self._occupancy = occupancy
             gen = self._worker.request(self.config, occupancy, "recompute", use_cache=False)
             response.success = True
             response.message = f"recomputing as generation {gen}"
-        self.get_logger().info(f"recompute: {response.message}")
+        self._info(f"recompute: {response.message}")
         return response
 
 
-def _spin_quietly(executor: SingleThreadedExecutor) -> None:
-    try:
-        executor.spin()
-    except (ExternalShutdownException, KeyboardInterrupt):
-        pass
+def _failed_trigger(response: Trigger.Response | None) -> Trigger.Response:
+    return Trigger.Response(success=False, message="internal error (see the node's log)")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``reach_node``; returns the exit status (0, or 2 on a bad start-up)."""
+def _failed_set_map(response: SetMap.Response | None) -> SetMap.Response:
+    return SetMap.Response(success=False)
+
+
+class ReachNode(ReachServing, Node):
+    """The plain node: configured, computing and serving from its construction."""
+
+    def __init__(self, files: ParamsFiles | None = None):
+        Node.__init__(self, NODE_NAME)
+        self._init_serving(files, fatal_start_up=True)
+        self.configure()
+        # the query executor exists before the worker starts: a failing start-up job shuts
+        # the context down, after which no executor can be made
+        self.activate()
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
+        self.log_interface()
+        self.start_computing()
+
+    def spin(self) -> None:
+        """Spin this node (calling thread); the query node spins in its own thread."""
+        self._executor.spin()
+
+    def close(self) -> None:
+        """Stop the worker (a job in progress is abandoned, nothing half-written is kept)."""
+        print(f"{self.get_name()}: shutting down", file=sys.stderr, flush=True)
+        self._executor.shutdown(timeout_sec=5.0)
+        self.cleanup()
+        self.destroy_node()
+
+
+def run_node(make, argv: Sequence[str] | None, name: str) -> int:
+    """Check the parameters files, init rclpy, make the node, spin, and close quietly."""
+    entry.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
         files = check_params_files(args)
     except ConfigError as exc:
-        print(f"reach_node: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     rclpy.init(args=args)
+    entry.set_phase("running")
     try:
-        node = ReachNode(files)
+        node = make(files)
     except (ConfigError, MapFormatError, OSError) as exc:
-        print(f"reach_node: error: {exc}", file=sys.stderr)
+        entry.set_phase("closing")
+        print(f"{name}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        entry.set_phase("closing")  # a signal ended the context while the node was made
+        rclpy.try_shutdown()
+        return 0
     try:
         node.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        entry.set_phase("closing")
         node.close()
         rclpy.try_shutdown()
     if node.fatal:
-        print(f"reach_node: error: {node.fatal}", file=sys.stderr)
+        print(f"{name}: error: {node.fatal}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``reach_node``; returns the exit status (0, or 2 on a bad start-up)."""
+    return run_node(ReachNode, argv, NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -29,16 +29,21 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..config import (
+    BOUNDED_BY,
     NODE_NAME,
     PARAMETERS,
     SPECS,
     ConfigError,
     ParamSpec,
     ReachConfig,
+    SectionError,
+    bounded_expected,
     flatten,
     load_params_file,
     validate,
 )
+
+__all__ = ["SectionError", "ParamsFiles", "check_params_files", "declare", "descriptor"]
 
 _INT_BOUND = 2**63 - 1
 #: the configuration's source text when no parameters file is given
@@ -60,7 +65,7 @@ def descriptor(spec: ParamSpec, max_horizon: int | None = None) -> ParameterDesc
     )
     if spec.kind in ("int", "double") and (spec.minimum is not None or spec.maximum is not None):
         lo, hi = spec.minimum, spec.maximum
-        if spec.name == "default_horizon" and max_horizon is not None:
+        if spec.name in BOUNDED_BY and max_horizon is not None:
             hi = max_horizon
         if spec.kind == "int":
             desc.integer_range = [IntegerRange(
@@ -101,8 +106,8 @@ def declare(node: Node, source: str) -> dict[str, Any]:
         except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
             override = getattr(node, "_parameter_overrides", {}).get(spec.name)
             expected = spec.expected()
-            if spec.name == "default_horizon" and max_h is not None:
-                expected = f"an integer in [0, {max_h}] (at most horizon)"
+            if spec.name in BOUNDED_BY and max_h is not None:
+                expected = bounded_expected(spec, max_h)
             raise ConfigError(source, spec.name, expected,
                               override.value if override is not None else str(exc)) from None
         values[spec.name] = _plain(spec, param.value)
@@ -162,14 +167,15 @@ class ParamsFiles:
     source: str  # text naming the files (for messages)
     base_dir: Path  # where relative paths in the parameters resolve
     names: frozenset[str]  # the parameters the files set
+    sections: tuple[str, ...] = ()  # the section keys that held them
 
 
-def _section_names(path: Path, node: str) -> set[str]:
+def _section_names(path: Path, node: str) -> tuple[str | None, set[str]]:
     doc = yaml.safe_load(path.read_text())
     for key in (node, f"/{node}", f"/**/{node}", "/**", "**"):
         if key in doc:
-            return set(flatten(doc[key]["ros__parameters"]))
-    return set()
+            return key, set(flatten(doc[key]["ros__parameters"]))
+    return None, set()
 
 
 def check_params_files(argv: Sequence[str]) -> ParamsFiles:
@@ -186,10 +192,14 @@ def check_params_files(argv: Sequence[str]) -> ParamsFiles:
     name = node_name(argv)
     base_dir = files[-1].resolve().parent
     names: set[str] = set()
+    sections: list[str] = []
     for path in files:
         cfg = load_params_file(path, name)
-        names |= _section_names(path, name)
+        key, found = _section_names(path, name)
+        names |= found
+        if key is not None and key not in sections:
+            sections.append(key)
         if cfg["map.yaml_file"]:
             base_dir = cfg.base_dir
     source = str(files[0]) if len(files) == 1 else ", ".join(str(f) for f in files)
-    return ParamsFiles(source, base_dir, frozenset(names))
+    return ParamsFiles(source, base_dir, frozenset(names), tuple(sections))

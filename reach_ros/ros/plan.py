@@ -4,9 +4,14 @@ From a start state x_0 with horizon h (steps remaining), the plan applies the ta
 action mu_{N-h}(x_0), moves by the noise-free dynamics x_1 = f(x_0, u, w = 0), applies
 mu_{N-h+1}(x_1), and so on. It stops after h steps, on entering a cell where the problem's
 value is fixed (the target, or outside the safe set: the problem's "continue" set ends), on
-leaving the grid, or where no action matters (policy -1). Each point carries the yaw of the
-action applied there; the last point carries the yaw it was reached with, and a point where no
-action is applied and that was not reached by one carries None.
+leaving the grid, or where no action matters (policy -1); :data:`STOP_REASONS` names each
+case and :meth:`Planner.plan_with_reason` returns which one ended a plan. Each point carries
+the yaw of the action applied there; the last point carries the yaw it was reached with, and a
+point where no action is applied and that was not reached by one carries None.
+
+Coordinates may be any float: the cell lookup compares the scaled offset with the grid's
+extent before converting it to an integer, so huge, infinite or NaN coordinates are simply off
+the grid (``math.floor`` of an infinite offset would raise OverflowError).
 """
 
 from __future__ import annotations
@@ -20,6 +25,15 @@ from ..core.systems import System
 from ..core.tables import ValueTable
 
 PlanPoint = tuple[float, float, float | None]
+
+#: why a plan ended, by code (the codes are what :meth:`Planner.plan_with_reason` returns)
+STOP_REASONS = {
+    "horizon": "the horizon was reached (every step of it planned)",
+    "target": "entered the target set (the value is fixed there)",
+    "unsafe": "left the safe set (the value is fixed there)",
+    "off_grid": "left the grid",
+    "no_action": "no action matters here (policy -1: every action is equally good)",
+}
 
 
 class PlanError(ValueError):
@@ -58,12 +72,11 @@ class Planner:
 
     def cell(self, x: float, y: float) -> int:
         """Flat cell index of (x, y), -1 off the grid (or not finite)."""
-        if not (math.isfinite(x) and math.isfinite(y)):
-            return -1
-        j = math.floor((x - self._ox) / self._rx)
-        i = math.floor((y - self._oy) / self._ry)
-        if 0 <= j < self._nx and 0 <= i < self._ny:
-            return i * self._nx + j
+        fx = (x - self._ox) / self._rx
+        fy = (y - self._oy) / self._ry
+        # compared as floats first: NaN fails both tests, and no infinity reaches int()
+        if 0.0 <= fx < self._nx and 0.0 <= fy < self._ny:
+            return min(int(fy), self._ny - 1) * self._nx + min(int(fx), self._nx - 1)
         return -1
 
     def _step(self, x: float, y: float, a: int) -> tuple[float, float]:
@@ -92,14 +105,24 @@ class Planner:
 
     def plan(self, x: float, y: float, horizon: int) -> list[PlanPoint]:
         """The nominal plan from (x, y) with ``horizon`` steps remaining (module docstring)."""
+        return self.plan_with_reason(x, y, horizon)[0]
+
+    def plan_with_reason(self, x: float, y: float,
+                         horizon: int) -> tuple[list[PlanPoint], str]:
+        """The plan and why it ended: a key of :data:`STOP_REASONS`."""
         if not 0 <= horizon <= self._n:
             raise PlanError(f"horizon must be in [0, {self._n}], got {horizon}")
         c = self.check_start(x, y)
         points: list[list] = [[x, y, None]]
         h = horizon
-        while h > 0 and self._cont[c]:
+        reason = "horizon"
+        while h > 0:
+            if not self._cont[c]:
+                reason = "unsafe" if not self._safe[c] else "target"
+                break
             a = int(self._policy[self._n - h, c])
             if a < 0:
+                reason = "no_action"
                 break
             yaw = self._yaw[a] if self._yaw is not None else None
             points[-1][2] = yaw
@@ -108,5 +131,8 @@ class Planner:
             h -= 1
             c = self.cell(x, y)
             if c < 0:
+                reason = "off_grid"
                 break
-        return [(p[0], p[1], p[2]) for p in points]
+        if h == 0 and reason == "horizon" and c >= 0 and not self._cont[c] and len(points) > 1:
+            reason = "unsafe" if not self._safe[c] else "target"
+        return [(p[0], p[1], p[2]) for p in points], reason

@@ -6,11 +6,15 @@ Grammar: ``<layer>[?<key>=<value>[&<key>=<value>...]]`` with layer ``risk`` (ali
 the ``threshold`` parameter). :func:`parse_map_url` raises :class:`QueryError` whose ``kind``
 is ``"unknown_layer"`` or ``"bad_argument"``; the node answers those with LoadMap's
 ``RESULT_MAP_DOES_NOT_EXIST`` and ``RESULT_INVALID_MAP_METADATA``.
+
+Numbers are plain ASCII: ``int()`` and ``float()`` would also take other scripts' digits
+(``'١٠'``) and underscores (``'1_0'``), which no other ROS tool reads as numbers.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 from .layers import LAYERS
@@ -34,12 +38,23 @@ class MapQuery:
     p: float
 
 
+_INTEGER = re.compile(r"[+-]?[0-9]+\Z", re.ASCII)
+_NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z", re.ASCII)
+_SPECIAL = frozenset({"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity",
+                      "-infinity"})
+
+
+def _shown(text: str, limit: int = 40) -> str:
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}... ({len(text)} chars)"
+
+
 def parse_horizon(text: str, max_horizon: int) -> int:
     """An integer horizon in [0, max_horizon] from text, else :class:`QueryError`."""
-    try:
-        h = int(text.strip())
-    except ValueError:
-        raise QueryError("bad_argument", f"horizon must be an integer, got {text!r}") from None
+    t = text.strip()
+    if not _INTEGER.match(t) or len(t) > 20:
+        raise QueryError("bad_argument",
+                         f"horizon must be an integer (ASCII digits), got {_shown(text)}")
+    h = int(t)
     if not 0 <= h <= max_horizon:
         raise QueryError("bad_argument", f"horizon must be in [0, {max_horizon}], got {h}")
     return h
@@ -47,12 +62,12 @@ def parse_horizon(text: str, max_horizon: int) -> int:
 
 def parse_p(text: str) -> float:
     """A threshold in [0, 1] from text, else :class:`QueryError`."""
-    try:
-        p = float(text.strip())
-    except ValueError:
-        raise QueryError("bad_argument", f"p must be a number, got {text!r}") from None
+    t = text.strip()
+    if not (_NUMBER.match(t) or t.lower() in _SPECIAL) or len(t) > 64:
+        raise QueryError("bad_argument", f"p must be a number (ASCII), got {_shown(text)}")
+    p = float(t)
     if not (math.isfinite(p) and 0.0 <= p <= 1.0):
-        raise QueryError("bad_argument", f"p must be in [0, 1], got {text.strip()}")
+        raise QueryError("bad_argument", f"p must be in [0, 1], got {t}")
     return p
 
 
@@ -62,22 +77,23 @@ def parse_map_url(url: str, default_horizon: int, default_p: float, max_horizon:
     layer = LAYERS.get(layer_text.strip())
     if layer is None:
         known = ", ".join(sorted(LAYERS))
-        raise QueryError("unknown_layer", f"unknown layer {layer_text!r}; known: {known}")
+        raise QueryError("unknown_layer",
+                         f"unknown layer {_shown(layer_text)}; known: {known}")
     args: dict[str, str] = {}
     for part in query.split("&") if query else []:
         key, eq, value = part.partition("=")
         key = key.strip()
         if not eq or not key:
-            raise QueryError("bad_argument", f"argument {part!r} is not key=value")
+            raise QueryError("bad_argument", f"argument {_shown(part)} is not key=value")
         if key in args:
-            raise QueryError("bad_argument", f"argument {key!r} given twice")
+            raise QueryError("bad_argument", f"argument {_shown(key)} given twice")
         args[key] = value
     allowed = {"horizon", "p"} if layer == "safe_set" else {"horizon"}
     extra = sorted(set(args) - allowed)
     if extra:
         raise QueryError(
             "bad_argument",
-            f"layer {layer!r} takes {' and '.join(sorted(allowed))}, not {extra[0]!r}",
+            f"layer {layer!r} takes {' and '.join(sorted(allowed))}, not {_shown(extra[0])}",
         )
     horizon = parse_horizon(args["horizon"], max_horizon) if "horizon" in args else default_horizon
     p = parse_p(args["p"]) if "p" in args else default_p

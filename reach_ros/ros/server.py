@@ -25,14 +25,27 @@ from dataclasses import dataclass
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, GetPlan, LoadMap
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .convert import empty_grid, occupancy_grid, path_msg, time_seconds
-from .layers import layer_data
-from .plan import PlanError, Planner
+from .convert import empty_grid, occupancy_grid, path_msg
+from .guard import Faults, WarningLimiter, clip, guarded
+from .layers import LAYERS, layer_data
+from .plan import STOP_REASONS, PlanError, Planner
 from .queries import MapQuery, QueryError, parse_map_url
 from .worker import Snapshot
+
+#: the largest ``builtin_interfaces/Time.sec`` (int32)
+MAX_STAMP_SEC = 2**31 - 1
+
+
+def service_qos(depth: int) -> QoSProfile:
+    """QoS of every service: reliable, volatile, a request queue of ``depth`` (bursts)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
 
 #: LoadMap result codes per QueryError kind
 QUERY_CODES = {
@@ -105,32 +118,54 @@ class ServingState:
         return MapQuery(layer, s.default_horizon, s.threshold)
 
 
-def check_frame(frame_id: str, node_frame: str) -> None:
-    """Empty means the node's frame; anything else must equal it."""
-    if frame_id not in ("", node_frame):
-        raise PlanError(f"frame_id {frame_id!r} is not the node's frame {node_frame!r}")
+def _stamp_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def plan_horizon(request: GetPlan.Request, settings: Settings, max_horizon: int) -> int:
     """The horizon of a plan request: ``default_horizon`` when ``goal.header.stamp`` is zero,
-    else the whole steps from ``start.header.stamp`` to the goal stamp (the deadline)."""
+    else the whole steps from ``start.header.stamp`` to the goal stamp (the deadline).
+
+    Refused (:class:`PlanError`) when it is outside [0, ``max_horizon``], or when the poses'
+    stamps (start + i steps, i = 0..horizon) would pass the largest ``Time.sec`` (int32)."""
     goal = request.goal.header.stamp
+    start_ns = _stamp_ns(request.start.header.stamp)
+    step_ns = int(round(settings.step_period * 1e9))
     if goal.sec == 0 and goal.nanosec == 0:
-        return settings.default_horizon
-    steps = (time_seconds(goal) - time_seconds(request.start.header.stamp)) / settings.step_period
-    h = math.floor(steps + 1e-6)
-    if not 0 <= h <= max_horizon:
-        raise PlanError(f"goal stamp gives horizon {h}; it must be in [0, {max_horizon}] steps "
-                        f"of {settings.step_period:g} s after the start stamp")
+        h = settings.default_horizon
+    else:
+        steps = (_stamp_ns(goal) - start_ns) / step_ns
+        h = math.floor(steps + 1e-6)
+        if not 0 <= h <= max_horizon:
+            raise PlanError(f"goal stamp gives horizon {h}; it must be in [0, {max_horizon}] "
+                            f"steps of {settings.step_period:g} s after the start stamp")
+    last_sec = (start_ns + h * step_ns) // 1_000_000_000
+    if last_sec > MAX_STAMP_SEC:
+        raise PlanError(f"horizon {h} from start stamp {request.start.header.stamp.sec} s: the "
+                        f"last pose's stamp ({last_sec} s) would pass the largest Time stamp "
+                        f"({MAX_STAMP_SEC} s, int32)")
     return h
 
 
-class QueryServer:
-    """Creates the helper node and the per-problem query services on it."""
+def _failed_query(response: LoadMap.Response) -> LoadMap.Response:
+    return LoadMap.Response(result=NOT_READY_CODE)
 
-    def __init__(self, owner: Node, state: ServingState, problems: list[str]):
+
+class QueryServer:
+    """Creates the helper node and the per-problem query services on it.
+
+    Every handler is :func:`~reach_ros.ros.guard.guarded`: an unexpected exception is logged,
+    counted in :attr:`faults` and answered with the defined failed response (empty map, LoadMap
+    code 255, empty path); warnings about bad requests go through a :class:`WarningLimiter`.
+    """
+
+    def __init__(self, owner: Node, state: ServingState, problems: list[str],
+                 queue_depth: int = 1000, faults: Faults | None = None,
+                 limiter: WarningLimiter | None = None):
         self.state = state
         self._log = owner.get_logger()
+        self.faults = faults or Faults()
+        self.limiter = limiter or WarningLimiter()
         self.node = Node(
             f"_{owner.get_name()}_queries",
             namespace=owner.get_namespace(),
@@ -140,21 +175,41 @@ class QueryServer:
             enable_rosout=False,
             parameter_overrides=[Parameter("start_type_description_service", value=False)],
         )
+        qos = service_qos(queue_depth)
         base = owner.get_fully_qualified_name().rstrip("/")
         self.names: list[str] = []
+        frame = lambda: self.state.settings.frame_id  # noqa: E731 - read at failure time
+
+        def failed_plan(response: GetPlan.Response) -> GetPlan.Response:
+            response = GetPlan.Response()
+            response.plan.header.frame_id = frame()
+            return response
+
+        def failed_map(response: GetMap.Response) -> GetMap.Response:
+            response = GetMap.Response()
+            response.map = empty_grid(frame())
+            return response
+
         for problem in problems:
-            for suffix, srv, handler in (
-                ("get_risk_map", GetMap, self._get_map(problem, "risk")),
-                ("get_safe_set", GetMap, self._get_map(problem, "safe_set")),
-                ("query_map", LoadMap, self._query_map(problem)),
-                ("get_plan", GetPlan, self._get_plan(problem)),
+            for suffix, srv, handler, fallback in (
+                ("get_risk_map", GetMap, self._get_map(problem, "risk"), failed_map),
+                ("get_safe_set", GetMap, self._get_map(problem, "safe_set"), failed_map),
+                ("query_map", LoadMap, self._query_map(problem), _failed_query),
+                ("get_plan", GetPlan, self._get_plan(problem), failed_plan),
             ):
                 name = f"{base}/{problem}/{suffix}"
-                self.node.create_service(srv, name, handler)
+                self.node.create_service(srv, name, self._guard(f"{problem}/{suffix}", handler,
+                                                                fallback), qos_profile=qos)
                 self.names.append(name)
         self._handlers = {p: self._query_map(p) for p in problems}
-        self.node.create_service(LoadMap, f"{base}/query_map", self._query_any)
+        self.node.create_service(LoadMap, f"{base}/query_map",
+                                 self._guard("query_map", self._query_any, _failed_query),
+                                 qos_profile=qos)
         self.names.append(f"{base}/query_map")
+
+    def _guard(self, service: str, handler, fallback):
+        return guarded(service, handler, fallback, self.faults,
+                       lambda text: self._log.error(text))
 
     def destroy(self) -> None:
         self.node.destroy_node()
@@ -163,12 +218,13 @@ class QueryServer:
     def _served(self, service: str) -> Served | None:
         served = self.state.served
         if served is None:
-            self._log.warning(f"{service}: not ready ({self.state.not_ready_reason})",
-                              throttle_duration_sec=1.0)
+            self._bad(service, f"not ready ({self.state.not_ready_reason})")
         return served
 
     def _bad(self, service: str, reason: str) -> None:
-        self._log.warning(f"{service}: {reason}")
+        line = self.limiter.admit(service, f"{service}: {reason}")
+        if line is not None:
+            self._log.warning(line)
 
     # -- handlers -------------------------------------------------------------------------
     def _get_map(self, problem: str, layer: str):
@@ -198,7 +254,7 @@ class QueryServer:
             try:
                 query = parse_map_url(request.map_url, s.default_horizon, s.threshold, n)
             except QueryError as exc:
-                self._bad(service, f"map_url {request.map_url!r}: {exc.reason}")
+                self._bad(service, f"map_url {clip(request.map_url)}: {exc.reason}")
                 response.result = QUERY_CODES[exc.kind]
                 return response
             response.map = self.state.map_msg(served, problem, query)
@@ -209,12 +265,21 @@ class QueryServer:
 
     def _query_any(self, request: LoadMap.Request, response: LoadMap.Response):
         """Node-wide ``~/query_map``: ``map_url`` is ``<problem>/<layer>[?...]``."""
-        problem, sep, rest = request.map_url.strip().partition("/")
+        url = request.map_url.strip()
+        problem, sep, rest = url.partition("/")
         handler = self._handlers.get(problem)
         if handler is None or not sep:
             known = ", ".join(self._handlers)
-            self._bad("query_map", f"map_url {request.map_url!r}: unknown problem "
-                      f"{problem!r}; served: {known} (use '<problem>/<layer>?...')")
+            if handler is not None:
+                why = (f"names problem {problem!r} but no layer: use '{problem}/<layer>[?...]' "
+                       f"with a layer of {', '.join(sorted(LAYERS))}")
+            elif problem.partition("?")[0] in LAYERS:
+                why = (f"names layer {clip(problem.partition('?')[0])} but no problem: use "
+                       f"'<problem>/{problem}' with a problem of {known}")
+            else:
+                why = (f"unknown problem {clip(problem)}; served: {known} "
+                       "(use '<problem>/<layer>?...')")
+            self._bad("query_map", f"map_url {clip(request.map_url)}: {why}")
             response.result = LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
             return response
         request.map_url = rest
@@ -222,6 +287,7 @@ class QueryServer:
 
     def _get_plan(self, problem: str):
         service = f"{problem}/get_plan"
+        log = self._log
 
         def handle(request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
             served = self._served(service)
@@ -233,17 +299,20 @@ class QueryServer:
             settings = self.state.settings
             start = request.start
             try:
-                check_frame(start.header.frame_id, frame)
+                if start.header.frame_id not in ("", frame):
+                    raise PlanError(f"frame_id {clip(start.header.frame_id)} is not the node's "
+                                    f"frame {frame!r}")
                 horizon = plan_horizon(request, settings, planner.horizon)
                 pos = start.pose.position
-                points = planner.plan(pos.x, pos.y, horizon)
+                points, reason = planner.plan_with_reason(pos.x, pos.y, horizon)
             except PlanError as exc:
                 self._bad(service, str(exc))
                 return response
-            stamp = start.header.stamp
-            start_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+            if log.is_enabled_for(LoggingSeverity.DEBUG):
+                log.debug(f"{service}: {len(points)} poses from ({pos.x:g}, {pos.y:g}), horizon "
+                          f"{horizon}: stopped: {STOP_REASONS[reason]}")
             step_ns = int(round(settings.step_period * 1e9))
-            response.plan = path_msg(points, frame, start_ns, step_ns)
+            response.plan = path_msg(points, frame, _stamp_ns(start.header.stamp), step_ns)
             return response
 
         return handle

@@ -165,13 +165,15 @@ class Worker:
         model = self._model(job)
         tables: dict[str, ValueTable] = {}
         sources: dict[str, str] = {}
+        keep: list = []
         for problem in job.config["problems"]:
             if self._superseded(job):
                 raise Cancelled
             key = table_key(model, problem)
             table = None
             if self._cache is not None and job.use_cache:
-                table = self._cache.load(problem, key, model.safe_mask, model.target_mask)
+                table = self._cache.load(problem, key, model.safe_mask, model.target_mask,
+                                         job.config["horizon"], model.system.n_actions)
             if table is not None:
                 sources[problem] = "cache"
             else:
@@ -185,6 +187,9 @@ class Worker:
                 if self._cache is not None and not self._superseded(job):
                     self._cache.store(problem, key, table)
             tables[problem] = table
+            keep.append(self._cache.path(problem, key) if self._cache is not None else None)
+        if self._cache is not None:
+            self._cache.trim(keep=[k for k in keep if k is not None])
         return Snapshot(job.generation, model, tables, sources, time.perf_counter() - t0,
                         time.time(), job.reason)
 
