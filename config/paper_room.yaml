@@ -3,7 +3,9 @@
 # and a target in the top-left corner; 1 m cells, 18 headings, horizon 100.
 # The exact wall layout is not recoverable from the paper's figure; this is ours
 # (docs/paper_reproduction.md). Coordinates: metres in the map frame (REP 103/105).
-reach_node:
+# The section '/**' applies to the node under any name and namespace (-r __node:=reach2,
+# -r __ns:=/robot1), and the reach-ros CLI reads it as well.
+/**:
   ros__parameters:
     frame_id: map
     problems: [reach_avoid_max, invariance_max]

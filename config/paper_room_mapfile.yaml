@@ -2,9 +2,9 @@
 # (paper_room_map.yaml + paper_room_map.pgm: 1 m cells, free = 0, walls = 100) instead of
 # obstacle boxes; both files give the same safe set and the same tables. A relative
 # map.yaml_file resolves against the directory of this parameters file, so this works from
-# the repository and from an install (share/reach_ros/config). The section key '/**/reach_node'
-# applies to a node named reach_node in any namespace.
-/**/reach_node:
+# the repository and from an install (share/reach_ros/config). The section key '/**' applies
+# to the node under any name and in any namespace.
+/**:
   ros__parameters:
     frame_id: map
     problems: [reach_avoid_max, invariance_max]
