@@ -17,8 +17,8 @@ the tests use: its executor spins in its own thread; a call is call_async + an e
 client-side cost of deserialising one plan response (part of every get_plan round trip).
 
 Start-up: from process start to the first non-empty get_plan answer seen by an already running
-client, cold (empty cache) and from the cache (the node's own "N s after process start" log
-line is reported next to it).
+client, cold (empty cache) and from the cache (the node's own "N s after reach_node started"
+log line, measured from its entry point, is reported next to it).
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def time_to_first_plan(client: Client, params: Path, cache: Path, log: Path,
                 served = time.perf_counter() - t0
                 break
             time.sleep(0.002)
-        match = re.search(r"tables ready: .* ([0-9.]+) s after process start", log.read_text())
+        match = re.search(r"tables ready: .* ([0-9.]+) s after (?:process start|\S+ started)", log.read_text())
         return served, float(match.group(1)) if match else None
     finally:
         proc.send_signal(signal.SIGINT)

@@ -8,21 +8,28 @@
         reach.plan(10.0, 5.0).points           # nominal closed-loop path, via ~/get_plan
         reach.safe_set(0.99, horizon=20).contains(10.0, 5.0)   # via ~/query_map
 
+        reach.set_map(load_map_yaml("room.yaml"))   # via ~/set_map (the tables recompute)
+        reach.recompute()                      # via ~/recompute
+        reach.status()                         # the node's /diagnostics status
+
 The client runs its own rclpy context, node and executor thread, so it works next to (or
 without) the caller's own ROS code. Failures raise :class:`ReachClientError` with the reason.
+The ``reach-ros plan | query | set-map | recompute | status`` commands are built on it.
 """
 
 from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
-from nav_msgs.srv import GetPlan, LoadMap
+from nav_msgs.srv import GetPlan, LoadMap, SetMap
 from rcl_interfaces.srv import GetParameters
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -30,12 +37,25 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
+from std_srvs.srv import Trigger
 
 from .core.grid import Grid
-from .ros.convert import grid_from_info, quaternion_yaw, time_seconds, values_from_msg
+from .mapio import OccupancyMap
+from .ros.convert import (
+    grid_from_info,
+    map_info,
+    quaternion_yaw,
+    time_msg,
+    time_seconds,
+    values_from_msg,
+)
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: QoS of the client's service clients: every client of a service receives every response of
+#: that service on its response reader, so a burst of other clients' answers can push its own
+#: out of rclpy's default history of 10 (docs/node.md, "Bursts")
+_SERVICE = QoSProfile(depth=256, reliability=ReliabilityPolicy.RELIABLE)
 _RESULTS = {
     LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST: "unknown layer",
     LoadMap.Response.RESULT_INVALID_MAP_DATA: "invalid map data",
@@ -91,6 +111,7 @@ class ReachClient:
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         self._latest: dict[str, Any] = {}
+        self._services: dict[tuple, Any] = {}
         self._got = threading.Condition()
         try:
             problems = list(self.parameter("problems"))
@@ -104,8 +125,8 @@ class ReachClient:
             raise
         self.problem = problem
         base = f"{self.node_name}/{problem}"
-        self._plan = self._node.create_client(GetPlan, f"{base}/get_plan")
-        self._query = self._node.create_client(LoadMap, f"{base}/query_map")
+        self._plan = self._node.create_client(GetPlan, f"{base}/get_plan", qos_profile=_SERVICE)
+        self._query = self._node.create_client(LoadMap, f"{base}/query_map", qos_profile=_SERVICE)
         for name, kind in (("values", Float32MultiArray), ("risk_map", OccupancyGrid)):
             self._node.create_subscription(kind, f"{base}/{name}",
                                            lambda msg, n=name: self._on_msg(n, msg), _LATCHED)
@@ -197,6 +218,74 @@ class ReachClient:
             np.array(yaws),
             np.array([time_seconds(p.header.stamp) - t0 for p in poses]),
         )
+
+    def query(self, url: str, problem: str | None = None) -> OccupancyGrid:
+        """The map of a ``query_map`` request, e.g. ``safe_set?p=0.99&horizon=20``, for this
+        client's problem or another served one (via the node-wide ``~/query_map``)."""
+        if problem is None or problem == self.problem:
+            client, full = self._query, url
+        else:
+            client = self._service(LoadMap, f"{self.node_name}/query_map")
+            full = f"{problem}/{url}"
+        response = self._call(client, LoadMap.Request(map_url=full))
+        if response.result != LoadMap.Response.RESULT_SUCCESS:
+            reason = _RESULTS.get(response.result, f"result {response.result}")
+            raise ReachClientError(f"query_map {full!r} failed: {reason} (the node's log says "
+                                   "why)")
+        return response.map
+
+    def set_map(self, occupancy: OccupancyMap, frame_id: str = "") -> None:
+        """Make ``occupancy`` the node's environment (``~/set_map``; the tables are rebuilt in
+        the background). Raises :class:`ReachClientError` if the node refuses it."""
+        msg = OccupancyGrid()
+        msg.header.frame_id = frame_id
+        msg.header.stamp = time_msg(time.time())
+        msg.info = map_info(occupancy.grid, msg.header.stamp)
+        msg.data = np.ascontiguousarray(occupancy.data, np.int8).ravel().tolist()
+        client = self._service(SetMap, f"{self.node_name}/set_map")
+        if not self._call(client, SetMap.Request(map=msg)).success:
+            raise ReachClientError(f"{client.srv_name} refused the map (the node's log says "
+                                   "why)")
+
+    def recompute(self) -> str:
+        """Ask the node to rebuild its tables (``~/recompute``); its answer."""
+        client = self._service(Trigger, f"{self.node_name}/recompute")
+        response = self._call(client, Trigger.Request())
+        if not response.success:
+            raise ReachClientError(f"{client.srv_name}: {response.message}")
+        return response.message
+
+    def status(self) -> dict[str, Any]:
+        """The node's latest ``/diagnostics`` status: ``level`` (0 OK, 1 WARN, 2 ERROR),
+        ``message`` and the key/value pairs under ``values``."""
+        got: list[Any] = []
+        event = threading.Event()
+
+        def on_msg(msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                if st.hardware_id == self.node_name and not event.is_set():
+                    got.append(st)
+                    event.set()
+
+        sub = self._node.create_subscription(DiagnosticArray, "/diagnostics", on_msg, 10)
+        try:
+            if not event.wait(self.timeout):
+                raise ReachClientError(f"no /diagnostics from {self.node_name} within "
+                                       f"{self.timeout} s")
+        finally:
+            self._node.destroy_subscription(sub)
+        st = got[0]
+        return {"level": int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                else int(st.level), "message": st.message,
+                "values": {kv.key: kv.value for kv in st.values}}
+
+    def _service(self, srv_type: type, name: str):
+        key = (srv_type, name)
+        client = self._services.get(key)
+        if client is None:
+            client = self._services[key] = self._node.create_client(srv_type, name,
+                                                                    qos_profile=_SERVICE)
+        return client
 
     def action(self, x: float, y: float, horizon: int | None = None) -> float | None:
         """The optimal yaw (rad) at (x, y), or None where no action matters."""

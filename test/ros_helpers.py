@@ -66,10 +66,10 @@ def small_params(tmp: Path, **changes: Any) -> dict[str, Any]:
 class NodeProcess:
     """``reach_node`` in a subprocess (in :data:`NAMESPACE`), its output in a log file."""
 
-    def __init__(self, params_file: Path | None, log_path: Path, *extra: str):
+    def __init__(self, params_file: Path | None, log_path: Path, *extra: str,
+                 module: str = "reach_ros.ros.node"):
         self.log_path = log_path
-        args = [sys.executable, "-m", "reach_ros.ros.node", "--ros-args", "-r",
-                f"__ns:={NAMESPACE}"]
+        args = [sys.executable, "-m", module, "--ros-args", "-r", f"__ns:={NAMESPACE}"]
         if params_file is not None:
             args += ["--params-file", str(params_file)]
         args += list(extra)
@@ -189,11 +189,12 @@ class RosClient:
 
 
 def start_node(tmp: Path, params: dict[str, Any] | None = None, *extra: str,
-               name: str = "node") -> NodeProcess:
-    """Write ``params`` (default: :func:`small_params`) and start the node on them."""
+               name: str = "node", module: str = "reach_ros.ros.node") -> NodeProcess:
+    """Write ``params`` (default: :func:`small_params`) and start the node (``module``: the
+    executable's module, e.g. ``reach_ros.ros.lifecycle``) on them."""
     params = small_params(tmp) if params is None else params
     path = write_params(tmp / f"{name}.yaml", params)
-    return NodeProcess(path, tmp / f"{name}.log", *extra)
+    return NodeProcess(path, tmp / f"{name}.log", *extra, module=module)
 
 
 def wait_ready(proc: NodeProcess, count: int = 1) -> str:

@@ -141,3 +141,142 @@ def test_default_directory_follows_xdg(monkeypatch, tmp_path):
     assert default_cache_dir() == tmp_path / "reach_ros"
     monkeypatch.delenv("XDG_CACHE_HOME")
     assert default_cache_dir() == Path(os.path.expanduser("~")) / ".cache" / "reach_ros"
+
+
+# -- issue 11, item 2: no file can crash the loader --------------------------------------------
+SMALL = {"problems": ["reach_avoid_max"], "horizon": 3, "default_horizon": 3,
+         "grid.size": [4.0, 4.0], "system.num_actions": 3, "target.boxes": [0.0, 3.0, 1.0, 4.0]}
+
+
+@pytest.fixture(scope="module")
+def small():
+    model = build_model(validate(SMALL))
+    return model, solve(model, "reach_avoid_max")
+
+
+def _expect(model):
+    return dict(safe_mask=model.safe_mask, target_mask=model.target_mask,
+                horizon=model.config["horizon"], n_actions=model.system.n_actions)
+
+
+def test_fuzzed_cache_files_never_escape_the_loader(small, tmp_path):
+    """Thousands of single-byte mutations (every byte of the zip directory and headers,
+    random bytes elsewhere): each loads as the original table or is refused; none raises."""
+    model, table = small
+    key = table_key(model, "reach_avoid_max")
+    logged: list[str] = []
+    store = TableCache(tmp_path / "c", log=logged.append)
+    path = store.store("reach_avoid_max", key, table)
+    good = path.read_bytes()
+    rng = np.random.default_rng(0)
+    positions = list(range(min(len(good), 300))) + list(range(max(0, len(good) - 400), len(good)))
+    positions += rng.integers(0, len(good), 1300).tolist()
+    refused = 0
+    for pos in positions:
+        raw = bytearray(good)
+        raw[pos] = (raw[pos] + int(rng.integers(1, 256))) % 256
+        path.write_bytes(bytes(raw))
+        got = store.load("reach_avoid_max", key, **_expect(model))
+        if got is None:
+            refused += 1
+            assert not path.exists()  # moved aside: a restart does not meet it again
+        else:
+            assert _equal(got, table) or np.array_equal(got.values, table.values)
+    assert refused > len(positions) // 2 and len(logged) >= refused
+
+
+@pytest.mark.parametrize("member, shape", [("values", (31, 100000, 100000)),
+                                           ("policy", (2**40,)), ("safe_mask", (4, 5))])
+def test_a_header_declaring_a_huge_or_wrong_shape_is_refused_before_allocating(
+        small, tmp_path, member, shape):
+    model, table = small
+    key = table_key(model, "reach_avoid_max")
+    logged: list[str] = []
+    store = TableCache(tmp_path / "c", log=logged.append)
+    path = store.store("reach_avoid_max", key, table)
+    raw = path.read_bytes()
+    real = repr(getattr(table, member).shape)
+    fake = repr(shape)
+    at = raw.index(f"'shape': {real}".encode(), raw.index(f"{member}.npy".encode()))
+    # same header length: pad the dict with spaces (npy headers are space padded)
+    header_end = raw.index(b"\n", at)
+    old = raw[at:header_end]
+    new = old.replace(real.encode(), fake.encode())
+    new = new.rstrip(b" ")
+    assert len(new) <= len(old), "the test's fake shape does not fit in the header"
+    new = new + b" " * (len(old) - len(new))
+    path.write_bytes(raw[:at] + new + raw[header_end:])
+    assert store.load("reach_avoid_max", key, **_expect(model)) is None
+    assert "defective" in logged[-1] and "moved it aside" in logged[-1]
+    assert path.with_name(path.name + ".corrupt").exists() and not path.exists()
+
+
+def test_a_restart_after_a_corrupt_file_recomputes_and_replaces_it(small, tmp_path):
+    model, table = small
+    key = table_key(model, "reach_avoid_max")
+    store = TableCache(tmp_path / "c", log=lambda m: None)
+    path = store.store("reach_avoid_max", key, table)
+    path.write_bytes(b"PK\x03\x04" + b"\xff" * 100)
+    for _ in range(3):  # every "restart" meets a miss, never an exception
+        assert store.load("reach_avoid_max", key, **_expect(model)) is None
+    store.store("reach_avoid_max", key, table)
+    assert _equal(store.load("reach_avoid_max", key, **_expect(model)), table)
+
+
+# -- item 7: bounded size, least recently used first; stale temporaries ----------------------
+def _fake(store: TableCache, name: str, size: int, age: float) -> Path:
+    store.directory.mkdir(parents=True, exist_ok=True)
+    path = store.directory / name
+    path.write_bytes(b"\0" * size)
+    t = __import__("time").time() - age
+    os.utime(path, (t, t))
+    return path
+
+
+def test_trim_evicts_least_recently_used_first_and_never_the_tables_in_use(small, tmp_path):
+    model, table = small
+    store = TableCache(tmp_path / "c", log=lambda m: None, max_bytes=10_000)
+    old = _fake(store, "reach_avoid_max-old.npz", 4000, 300)
+    mid = _fake(store, "reach_avoid_max-mid.npz", 4000, 200)
+    new = _fake(store, "reach_avoid_max-new.npz", 4000, 100)
+    corrupt = _fake(store, "x.npz.corrupt", 1000, 1)
+    in_use = store.store("reach_avoid_max", table_key(model, "reach_avoid_max"), table)
+    os.utime(in_use, (0, 0))  # the oldest of all, but in use
+    evicted = store.trim(keep=[in_use])
+    assert corrupt in evicted and old in evicted
+    assert in_use.exists() and new.exists()
+    assert sum(size for _, size, _ in store.files()) <= 10_000 or not mid.exists()
+    # a cache hit makes a file recently used
+    key = table_key(model, "reach_avoid_max")
+    assert store.load("reach_avoid_max", key) is not None
+    assert in_use.stat().st_mtime > new.stat().st_mtime
+
+
+def test_distinct_maps_do_not_grow_the_cache_without_bound(small, tmp_path):
+    model, table = small
+    store = TableCache(tmp_path / "c", log=lambda m: None, max_bytes=3 * 4096)
+    size = len(store.store("reach_avoid_max", table_key(model, "reach_avoid_max"),
+                           table).read_bytes())
+    for i in range(20):  # twenty "environments", each a new key
+        meta = {**table.metadata, "config_hash": f"{i:064x}"}
+        t = ValueTable(table.values, table.policy, table.actions, table.safe_mask,
+                       table.target_mask, meta)
+        kept = store.store("reach_avoid_max", f"{i:064x}", t)
+        store.trim(keep=[kept])
+        assert sum(s for _, s, _ in store.files()) <= max(3 * 4096, size)
+
+
+def test_stale_temporaries_are_removed_at_start_up(tmp_path):
+    store = TableCache(tmp_path / "c", log=lambda m: None, stale_after=600)
+    dead = store.directory / ".staging-999999999"
+    dead.mkdir(parents=True)
+    (dead / ".x.npz.abc.tmp").write_bytes(b"\0" * 1000)
+    mine = store.directory / f".staging-{os.getpid()}"  # left by a previous life of this pid
+    mine.mkdir()
+    alive = store.directory / f".staging-{os.getppid()}"  # a live writer: kept
+    alive.mkdir()
+    old_tmp = _fake(store, ".reach_avoid_max-k.npz.q1.tmp", 100, 3600)
+    fresh_tmp = _fake(store, ".reach_avoid_max-k.npz.q2.tmp", 100, 1)
+    removed = store.clean_stale()
+    assert set(removed) == {dead, mine, old_tmp}
+    assert alive.exists() and fresh_tmp.exists()

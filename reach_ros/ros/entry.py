@@ -46,6 +46,9 @@ def install(name: str = "reach_node") -> None:
     if STARTED is None:
         STARTED = time.time()
     _NAME = name
+    if not os.environ.get("AMENT_PREFIX_PATH") and os.path.isdir(
+            os.path.join(sys.prefix, "share", "ament_index")):
+        os.environ["AMENT_PREFIX_PATH"] = sys.prefix  # an install's own index, unsourced
     try:
         signal.signal(signal.SIGINT, _handler)
         signal.signal(signal.SIGTERM, _handler)

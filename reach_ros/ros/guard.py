@@ -38,6 +38,11 @@ def clip(value: Any, limit: int = CLIP_CHARS) -> str:
     return f"{shown}... ({len(text)} chars)"
 
 
+def shorten(text: str, limit: int = 200) -> str:
+    """Plain ``text`` (no quotes) cut to ``limit`` characters."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} chars)"
+
+
 class Faults:
     """Thread-safe count of unexpected handler exceptions, with the latest one."""
 
@@ -50,7 +55,7 @@ class Faults:
         """Count one exception; the one-line description that was stored."""
         frame = traceback.extract_tb(exc.__traceback__)[-1:] if exc.__traceback__ else []
         at = f" at {frame[0].filename.rsplit('/', 1)[-1]}:{frame[0].lineno}" if frame else ""
-        text = f"{where}: {type(exc).__name__}: {clip(str(exc), 200)}{at}"
+        text = f"{where}: {type(exc).__name__}: {shorten(str(exc))}{at}"
         with self._lock:
             self.count += 1
             self.last = text
@@ -105,7 +110,7 @@ class ServingThread:
         except self._expected:
             pass
         except BaseException as exc:  # noqa: BLE001 - recorded for /diagnostics
-            self.failure = f"{type(exc).__name__}: {clip(str(exc), 200)}"
+            self.failure = f"{type(exc).__name__}: {shorten(str(exc))}"
             return
         if not self.stopping:
             self.failure = "the executor returned while the node was still running"

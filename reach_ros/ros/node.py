@@ -47,7 +47,7 @@ from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
 from ..model import build_grid, build_regions, resolve_path
 from . import entry
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
-from .guard import Faults, ServingThread, WarningLimiter, clip, guarded
+from .guard import Faults, ServingThread, WarningLimiter, guarded, shorten
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
@@ -402,7 +402,7 @@ class ReachServing:
         try:
             self._candidate(params)
         except ConfigError as exc:
-            self._bad("parameters", f"rejected parameter change: {clip(str(exc), 300)}")
+            self._bad("parameters", f"rejected parameter change: {shorten(str(exc), 300)}")
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
