@@ -143,6 +143,49 @@ _rr_bootstrap() {
   fi
 }
 
+_rr_activate_hook() {
+  # `source .venv/bin/activate` must give the environment the scripts export: the venv is the
+  # ROS install prefix, so AMENT_PREFIX_PATH must name it (ament_index lookups, `ros2 run`).
+  # Appended once to the venv's activate script; its `deactivate` restores the old value.
+  local activate=$VENV/bin/activate marker="# >>> reach_ros: AMENT_PREFIX_PATH (v2) >>>"
+  [ -f "$activate" ] || return 0
+  grep -qF "$marker" "$activate" && return 0
+  _rr_log "adding AMENT_PREFIX_PATH to $activate"
+  # an older version of the block goes first
+  sed -i.bak '/^# >>> reach_ros: AMENT_PREFIX_PATH/,/^# <<< reach_ros: AMENT_PREFIX_PATH/d' \
+    "$activate" && rm -f "$activate.bak"
+  cat >>"$activate" <<'HOOK'
+# >>> reach_ros: AMENT_PREFIX_PATH (v2) >>>
+# Added by reach_ros's scripts/bootstrap.sh: the venv is the ROS install prefix of reach_ros
+# (share/ament_index, share/reach_ros, lib/reach_ros). deactivate restores the old value;
+# sourcing activate again keeps the value from before the first activation.
+if [ -z "${_REACH_ROS_AMENT_SAVED-}" ]; then
+    _REACH_ROS_OLD_AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH-}"
+    _REACH_ROS_HAD_AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH+x}"
+    _REACH_ROS_AMENT_SAVED=1
+fi
+case ":${AMENT_PREFIX_PATH-}:" in
+  *":$VIRTUAL_ENV:"*) ;;
+  *) AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" ;;
+esac
+export AMENT_PREFIX_PATH
+eval "_reach_ros_venv_$(declare -f deactivate)"
+deactivate () {
+    if [ -n "${_REACH_ROS_HAD_AMENT_PREFIX_PATH-}" ]; then
+        export AMENT_PREFIX_PATH="$_REACH_ROS_OLD_AMENT_PREFIX_PATH"
+    else
+        unset AMENT_PREFIX_PATH
+    fi
+    unset _REACH_ROS_OLD_AMENT_PREFIX_PATH _REACH_ROS_HAD_AMENT_PREFIX_PATH _REACH_ROS_AMENT_SAVED
+    _reach_ros_venv_deactivate "$@"
+    if [ "${1-}" != nondestructive ]; then
+        unset -f _reach_ros_venv_deactivate
+    fi
+}
+# <<< reach_ros: AMENT_PREFIX_PATH <<<
+HOOK
+}
+
 _rr_with_lock() {
   # Serialise concurrent bootstraps (e.g. scripts/run and scripts/test started together).
   # (`python -m venv` is happy to fill an existing, empty directory.)
@@ -151,9 +194,11 @@ _rr_with_lock() {
     (
       flock 9
       _rr_bootstrap
+      _rr_activate_hook
     ) 9>"$VENV/.reach_ros_bootstrap.lock"
   else
     _rr_bootstrap
+    _rr_activate_hook
   fi
 }
 
@@ -172,4 +217,4 @@ unset _ROS_WHEELS_BOOTSTRAP_COMPLETE
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
 unset -f _rr_log _rr_pip _rr_sha256 _rr_package_files _rr_requirements_hash _rr_package_hash \
-  _rr_bootstrap _rr_with_lock
+  _rr_bootstrap _rr_activate_hook _rr_with_lock

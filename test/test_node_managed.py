@@ -23,8 +23,9 @@ def _change(ros, transition: int) -> bool:
     return ros.call(ChangeState, f"{NODE}/change_state", req, timeout=60).success
 
 
-def _services(ros) -> set[str]:
-    return {name for name, _ in ros.node.get_service_names_and_types()}
+def _served(ros, name: str = PLAN) -> bool:
+    """Whether a server (not just a client, which the graph lists too) offers ``name``."""
+    return ros.node.count_services(name) > 0
 
 
 def _plan(ros) -> list:
@@ -59,12 +60,12 @@ def node(tmp_path_factory):
 
 def test_transitions_configure_activate_deactivate_cleanup_shutdown(node, ros):
     assert _state(ros) == State.PRIMARY_STATE_UNCONFIGURED
-    assert PLAN not in _services(ros) and "tables ready" not in node.log()
+    assert not _served(ros) and "tables ready" not in node.log()
 
     assert _change(ros, Transition.TRANSITION_CONFIGURE)
     assert _state(ros) == State.PRIMARY_STATE_INACTIVE
     node.wait_for_log(r"tables ready: generation 1 \(start-up; reach_avoid_max computed")
-    assert PLAN not in _services(ros)  # inactive: nothing served yet
+    assert not _served(ros)  # inactive: nothing served yet
 
     assert _change(ros, Transition.TRANSITION_ACTIVATE)
     assert _state(ros) == State.PRIMARY_STATE_ACTIVE
@@ -74,7 +75,7 @@ def test_transitions_configure_activate_deactivate_cleanup_shutdown(node, ros):
 
     assert _change(ros, Transition.TRANSITION_DEACTIVATE)
     assert _state(ros) == State.PRIMARY_STATE_INACTIVE
-    ros.wait_until(lambda: PLAN not in _services(ros), what="get_plan to disappear")
+    ros.wait_until(lambda: not _served(ros), what="get_plan to disappear")
 
     assert _change(ros, Transition.TRANSITION_ACTIVATE)  # the tables survived
     assert len(_plan(ros)) >= 2
