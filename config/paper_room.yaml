@@ -26,6 +26,14 @@
       method: auto
       samples: 1000
       seed: 0
+    # A transition fails when the straight 3 m motion meets an inflated wall or leaves the
+    # room, not only when it lands there (docs/design.md, "Path semantics").
+    safety:
+      path: swept
+    # A robot about 1 m across. With the room's 1 m cells and walls on whole metres, the
+    # inflated boundaries fall on cell edges, so no cell whose centre is free touches a wall.
+    robot:
+      radius: 0.5
     safe_set:
       boxes: [0.0, 0.0, 50.0, 50.0]
     obstacles:

@@ -25,6 +25,10 @@
       method: auto
       samples: 1000
       seed: 0
+    safety:
+      path: swept
+    robot:
+      radius: 0.5
     map:
       yaml_file: paper_room_map.yaml
     target:

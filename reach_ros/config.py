@@ -27,12 +27,14 @@ from typing import Any
 
 import yaml
 
-from .core.kernel import KERNEL_METHODS
+from .core.kernel import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
 from .core.problems import PROBLEMS
 
 METHODS = ("dp", "lp", "lp-joint", "rbf")
 SYSTEM_TYPES = ("heading_robot", "double_integrator")
 NODE_NAME = "reach_node"
+#: beyond this many intermediate states per step the path check costs more than it resolves
+MAX_SUBSTEPS = 1000
 
 
 class ConfigError(ValueError):
@@ -142,6 +144,24 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        choices=KERNEL_METHODS),
     _p("kernel.samples", "int", 1000, "Monte Carlo samples per state-action pair.", minimum=1),
     _p("kernel.seed", "int", 0, "Seed of the kernel's random draws.", minimum=0),
+    _p("kernel.start", "string", "cell",
+       "Where in its cell a transition starts: uniform over the cell (the kernel is the cell "
+       "average, so a pose anywhere in the cell is served fairly) or the cell's centre (the "
+       "paper's gridding).", choices=START_RULES),
+    _p("kernel.start_points", "int", 8,
+       "Quadrature kernel with start 'cell': midpoint-rule start points per axis.",
+       minimum=1, maximum=64),
+    _p("safety.path", "string", "swept",
+       "Path semantics: swept (a transition fails when the motion between two steps meets an "
+       "(inflated) obstacle, leaves the safe set or the grid) or landing (the paper's: only "
+       "the landing point counts).", choices=PATH_SEMANTICS),
+    _p("robot.radius", "double", 0.0,
+       "Robot footprint radius, metres: obstacles (boxes, polygons, maps) grow and the safe "
+       "set shrinks by it before gridding, as Nav2 inflates lethal cells.", minimum=0.0),
+    _p("system.substeps", "int", 8,
+       "Swept semantics: intermediate states of the dynamics checked per step (systems whose "
+       "motion is a straight segment, the heading robot, are checked exactly).",
+       minimum=1, maximum=MAX_SUBSTEPS),
     _p("safe_set.boxes", "double_array", [],
        "Safe set A as a union of boxes, flat [xmin, ymin, xmax, ymax, ...]; empty: whole grid.",
        multiple_of=4),

@@ -16,8 +16,17 @@ import numpy as np
 from .config import ConfigError, ReachConfig, parse_polygon
 from .core.dp import solve_dp
 from .core.grid import Grid
-from .core.kernel import Kernel, build_kernel
-from .core.regions import Box, Everything, Nothing, OccupancyRegion, Polygon, Region, Union
+from .core.kernel import Kernel, SweptStencilKernel, build_kernel
+from .core.regions import (
+    Box,
+    Nothing,
+    OccupancyRegion,
+    Polygon,
+    Region,
+    Union,
+    erode,
+    inflate,
+)
 from .core.systems import HeadingRobot, System, double_integrator
 from .core.tables import ValueTable
 from .mapio import OccupancyMap, load_map_yaml
@@ -89,18 +98,47 @@ def load_environment_map(cfg: ReachConfig) -> OccupancyMap | None:
     return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]))
 
 
-def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None) -> tuple[Region, Region]:
-    """Safe set A = (safe_set boxes/polygons, or everything) & map free space - obstacles."""
+def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
+                  grid: Grid | None = None) -> tuple[Region, Region]:
+    """Safe set A and target T as continuous regions, with the robot's footprint applied.
+
+    A = (safe_set boxes/polygons, or the grid's box) & map free space - obstacles. With
+    ``robot.radius`` r > 0 the robot is a disc: the safe_set (and the grid's edge, which is the
+    room's outer boundary where no safe_set is given) shrinks by r, the map's non-free cells
+    grow by r on the map raster, and obstacles grow by r (docs/design.md, "Footprint"). Under
+    swept semantics T is cut to A, since the robot cannot stand where it would collide.
+    """
+    grid = grid or build_grid(cfg)
+    radius = cfg["robot.radius"]
     safe_parts = _region(cfg, "safe_set")
-    safe: Region = Union(tuple(safe_parts)) if safe_parts else Everything()
+    room = Box(grid.origin, grid.upper)
+    safe: Region = erode(Union(tuple(safe_parts)) if safe_parts else room, radius)
+    if safe_parts and radius > 0:
+        safe = safe & erode(room, radius)
     if occupancy is not None:
-        safe = safe & OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
+        free = OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
+        safe = safe & free.inflated(radius)
     obstacles = _region(cfg, "obstacles")
     if obstacles:
-        safe = safe - Union(tuple(obstacles))
+        safe = safe - inflate(Union(tuple(obstacles)), radius)
     target_parts = _region(cfg, "target")
     target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
+    if cfg["safety.path"] == "swept" and target_parts:
+        target = target & safe
     return safe, target
+
+
+def _reusable(kernel: Kernel | None, grid: Grid, path: str, safe_mask: np.ndarray
+              ) -> Kernel | None:
+    """``kernel`` adapted to this map, or None where it must be rebuilt."""
+    if kernel is None or kernel.grid != grid or kernel.path != path:
+        return None
+    if path == "landing":
+        return kernel
+    if isinstance(kernel, SweptStencilKernel):
+        return kernel.with_traversable(safe_mask)
+    same = np.array_equal(getattr(kernel, "traversable", None), safe_mask)
+    return kernel if same else None
 
 
 def build_model(
@@ -111,17 +149,26 @@ def build_model(
     system = build_system(cfg)
     if occupancy is None:
         occupancy = load_environment_map(cfg)
-    safe, target = build_regions(cfg, occupancy)
+    safe, target = build_regions(cfg, occupancy, grid)
     safe_mask = safe.mask(grid)
     target_mask = target.mask(grid)
-    if not safe_mask.any() and cfg["problems"] and any(
-        not p.startswith("reach_m") for p in cfg["problems"]
-    ):
+    path = cfg["safety.path"]
+    needs_safe = path == "swept" or any(not p.startswith("reach_m") for p in cfg["problems"])
+    if not safe_mask.any() and cfg["problems"] and needs_safe:
+        if cfg["robot.radius"] > 0:
+            bare = build_regions(cfg.replace(**{"robot.radius": 0.0}), occupancy, grid)[0]
+            if bare.mask(grid).any():
+                raise ConfigError(cfg.source, "robot.radius",
+                                  "a radius that leaves at least one free cell after inflating "
+                                  "the obstacles", cfg["robot.radius"])
         raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell")
     t0 = time.perf_counter()
-    if kernel is None or kernel.grid != grid:
+    kernel = _reusable(kernel, grid, path, safe_mask)
+    if kernel is None:
         kernel = build_kernel(system, grid, cfg["kernel.method"], cfg["kernel.samples"],
-                              cfg["kernel.seed"])
+                              cfg["kernel.seed"], path, safe_mask if path == "swept" else None,
+                              cfg["system.substeps"], cfg["kernel.start"],
+                              cfg["kernel.start_points"])
     env_key = ""
     if occupancy is not None:
         import hashlib
@@ -142,6 +189,8 @@ def table_metadata(model: Model, problem: str) -> dict:
         "config_hash": table_key(model, problem),
         "config_source": cfg.source,
         "action_units": "yaw_rad" if isinstance(model.system, HeadingRobot) else "input",
+        "safety": {"path": cfg["safety.path"], "robot_radius": cfg["robot.radius"],
+                   "substeps": cfg["system.substeps"]},
     }
 
 

@@ -26,10 +26,17 @@ def test_paper_room_file_describes_the_papers_example(repo_root):
     assert model.system.n_actions == 18 and model.system.step_length == 3.0
     np.testing.assert_allclose(model.system.heading_noise_std, np.pi / 5)
     assert cfg["kernel.samples"] == 1000 and cfg["horizon"] == 100
-    # three interior walls, target in the top-left corner
-    assert 0 < (~model.safe_mask).sum() < 0.1 * model.grid.n_cells
-    rows, cols = np.nonzero(model.target_mask)
+    # three interior walls, target in the top-left corner; the paper's point robot
+    bare = build_model(cfg.replace(**{"robot.radius": 0.0, "safety.path": "landing"}))
+    assert 0 < (~bare.safe_mask).sum() < 0.1 * bare.grid.n_cells
+    rows, cols = np.nonzero(bare.target_mask)
     assert rows.min() >= 40 and cols.max() < 10
+    # the served robot is a 0.5 m disc whose motion is checked: every wall is three cells
+    # thick, the outer ring of cells is unsafe, and the target is cut to the safe set
+    assert cfg["safety.path"] == "swept" and cfg["robot.radius"] == 0.5
+    assert not model.safe_mask[:, 0].any() and not model.safe_mask[0, :].any()
+    assert not model.safe_mask[33:36, 1:30].any() and model.safe_mask[32, 1:31].all()
+    assert np.array_equal(model.target_mask, bare.target_mask & model.safe_mask)
 
 
 @pytest.mark.parametrize(

@@ -14,9 +14,20 @@ less than one. Three builders:
 
 All three expose ``expectation(v) -> Q`` with ``Q[a] = sum_c' T(c' | c, a) v[c']`` shaped
 ``(m, *grid.shape)``, and ``matrices()`` with the per-action CSR matrices.
+
+Path semantics (``path``): under ``landing`` (the paper's) a transition's mass goes to the cell
+of x'; under ``swept`` it goes there only if the motion from x to x' passes through traversable
+cells alone (:mod:`reach_ros.core.motion`), and is lost otherwise. The swept kernel depends on
+the map, so it is no longer a pure stencil; for translation-invariant dynamics it is built as
+:class:`SweptStencilKernel`: the landing stencil applied to ``1_trav * v`` minus a sparse
+correction that holds, for the cells near untraversable ones, the mass of the motions that
+would cross them (the samples or arcs of each action are grouped by landing offset and by the
+set of cells they cross, and each set's clearance is a shifted AND of the traversable mask).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
@@ -24,6 +35,7 @@ import scipy.sparse as sp
 from scipy.special import ndtr
 
 from .grid import Grid
+from .motion import path_clear, path_offsets, segment_cells
 from .systems import HeadingRobot, System
 
 #: expectations below this (absolute) are FFT round-off and are flushed to exactly 0
@@ -31,6 +43,11 @@ ROUNDOFF_FLOOR = 1e-14
 #: grids up to this many cells apply a stencil kernel as a stacked CSR mat-vec
 SPARSE_BACKEND_MAX_CELLS = 4096
 _MAX_SAMPLES_PER_CHUNK = 1 << 24
+#: swept kernels check every crossed cell of a sample: fewer samples per chunk
+_MAX_SWEPT_SAMPLES_PER_CHUNK = 1 << 20
+PATH_SEMANTICS = ("swept", "landing")
+#: where a transition starts inside its cell: uniform over the cell, or the paper's centre
+START_RULES = ("cell", "centre")
 
 
 class Kernel:
@@ -40,6 +57,8 @@ class Kernel:
     n_actions: int
     method: str
     info: dict
+    #: path semantics the kernel was built with (``landing`` or ``swept``)
+    path: str = "landing"
 
     def expectation(self, values: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -110,8 +129,10 @@ class StencilKernel(Kernel):
         allo = np.concatenate(self.offsets) if self.offsets else np.zeros((1, grid.ndim), int)
         if len(allo) == 0:
             allo = np.zeros((1, grid.ndim), int)
-        self._lo = allo.min(axis=0)
-        self._hi = allo.max(axis=0)
+        # the window always holds offset 0, so that the halos are never negative (a stencil
+        # that only drifts one way, e.g. a single action, is still correlated correctly)
+        self._lo = np.minimum(allo.min(axis=0), 0)
+        self._hi = np.maximum(allo.max(axis=0), 0)
         if backend not in ("auto", "fft", "sparse"):
             raise ValueError(f"backend must be auto, fft or sparse, got {backend!r}")
         #: ``auto``: a stacked CSR mat-vec on small grids (measured faster up to ~64 x 64
@@ -232,6 +253,211 @@ class StencilKernel(Kernel):
         return {**super().to_dict(), "stencil_nonzeros": nnz}
 
 
+@dataclass(frozen=True)
+class MotionStencil:
+    """The swept motions from a cell centre, independent of the map (translation invariant).
+
+    ``sets[s]`` is an ``(k_s, d)`` array of cell offsets (state-axis order) that motions of
+    set ``s`` cross strictly between their start cell and their landing cell; per action,
+    ``groups[a] = (landing offsets (g, d), set ids (g,), weights (g,))``: the probability of a
+    motion that lands at that offset after crossing that set.
+    """
+
+    sets: tuple[np.ndarray, ...]
+    groups: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+
+    @property
+    def reach(self) -> int:
+        """The largest |offset| on any axis of any crossed or landing cell."""
+        parts = [np.abs(s).max() for s in self.sets if len(s)]
+        parts += [np.abs(land).max() for land, _, _ in self.groups if len(land)]
+        return int(max(parts, default=0))
+
+    @classmethod
+    def from_paths(
+        cls,
+        landing: np.ndarray,
+        offsets: np.ndarray,
+        valid: np.ndarray,
+        weights: list[tuple[np.ndarray, np.ndarray]],
+    ) -> MotionStencil:
+        """Group motions by (landing offset, crossed set).
+
+        ``landing`` (R, d), ``offsets`` (R, K, d) and ``valid`` (R, K) describe R motions
+        (:func:`reach_ros.core.motion.path_offsets` from the start cell); ``weights[a] =
+        (rows, w)`` gives action a's motions and their probabilities.
+        """
+        d = landing.shape[1]
+        reach = int(max(np.abs(landing).max(initial=0), np.abs(offsets[valid]).max(initial=0)))
+        base = 2 * reach + 1
+        scale = base ** np.arange(d)
+
+        def encode(off: np.ndarray) -> np.ndarray:
+            return (off + reach) @ scale
+
+        land_key = encode(landing)
+        keys = encode(offsets)
+        between = valid & (keys != encode(np.zeros(d, np.int64))) & (keys != land_key[:, None])
+        rows = np.sort(np.where(between, keys, -1), axis=1)
+        uniq, set_id = _unique_rows(rows)
+        sets = []
+        for row in uniq:
+            k = row[row >= 0]
+            sets.append(np.stack([(k // base**a) % base - reach for a in range(d)], axis=1)
+                        if len(k) else np.zeros((0, d), np.int64))
+        groups = []
+        for idx, w in weights:
+            combo = land_key[idx] * len(uniq) + set_id[idx]
+            u, inv = np.unique(combo, return_inverse=True)
+            wsum = np.bincount(inv.reshape(-1), weights=w, minlength=len(u))
+            keep = wsum > 0
+            u, wsum = u[keep], wsum[keep]
+            lk = u // len(uniq)
+            land = np.stack([(lk // base**a) % base - reach for a in range(d)], axis=1)
+            groups.append((land.astype(np.int64), (u % len(uniq)).astype(np.int64), wsum))
+        return cls(tuple(sets), tuple(groups))
+
+
+def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(rows, axis=0, return_inverse=True)`` by a 64-bit row hash (much faster on
+    many short rows); every row is compared with its class's representative, and a collision
+    falls back to the exact sort."""
+    coeff = np.random.default_rng(12345).integers(1, 2**63, rows.shape[1], dtype=np.uint64) | 1
+    with np.errstate(over="ignore"):
+        h = (rows.astype(np.uint64) * coeff).sum(axis=1)
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if np.array_equal(rows[first][inverse], rows):
+        return rows[first], inverse
+    uniq, inverse = np.unique(rows, axis=0, return_inverse=True)
+    return uniq, inverse.reshape(-1)
+
+
+class SweptStencilKernel(Kernel):
+    """Swept-path kernel of translation-invariant dynamics on a map (module docstring).
+
+    ``Q[a] = 1_trav * (S_a(1_trav v) - C_a (1_trav v))`` with ``S_a`` the landing stencil and
+    ``C_a`` the mass of the motions from traversable cells that cross an untraversable cell
+    (or leave the grid) on the way; ``C`` has rows only near untraversable cells.
+    """
+
+    path = "swept"
+
+    def __init__(self, landing: StencilKernel, motion: MotionStencil, traversable: np.ndarray):
+        self.grid = landing.grid
+        self.landing = landing
+        self.motion = motion
+        self.traversable = np.asarray(traversable, bool).reshape(self.grid.shape)
+        self.n_actions = landing.n_actions
+        self.method = landing.method
+        self.info = dict(landing.info)
+        self._stacked = None
+        self._matrices = None
+        self._trav_flat = self.traversable.reshape(-1).astype(float)
+        self._correction = self._build_correction()
+
+    def with_traversable(self, traversable: np.ndarray) -> SweptStencilKernel:
+        """The same motions on another map (self where the mask is unchanged)."""
+        mask = np.asarray(traversable, bool).reshape(self.grid.shape)
+        if np.array_equal(mask, self.traversable):
+            return self
+        return SweptStencilKernel(self.landing, self.motion, mask)
+
+    def _build_correction(self) -> sp.csr_matrix:
+        grid, motion = self.grid, self.motion
+        n, m, d = grid.n_cells, self.n_actions, grid.ndim
+        counts = np.asarray(grid.counts)
+        r = max(motion.reach, 1)
+        # traversable mask padded by r untraversable cells on every side (off the grid)
+        padded = np.pad(self.traversable, r, constant_values=False)
+        pcounts = counts + 2 * r
+        pstrides = np.concatenate([[1], np.cumprod(pcounts[:-1])]).astype(np.int64)
+        # candidate start cells: traversable and within r cells of an untraversable one
+        from scipy.ndimage import maximum_filter
+
+        near = maximum_filter((~padded).astype(np.uint8), size=2 * r + 1, mode="constant",
+                              cval=1)[(slice(r, -r),) * d].astype(bool)
+        cand = np.flatnonzero((near & self.traversable).reshape(-1))
+        shape = self.grid.shape
+        if cand.size == 0:
+            return sp.csr_matrix((m * n, n))
+        axes = np.stack(np.unravel_index(cand, shape)[::-1], axis=1)  # state-axis order
+        pflat = (axes + r) @ pstrides
+        trav_flat = padded.reshape(-1)
+        # blocked[s, i]: a motion of crossed set s from candidate i meets an untraversable cell;
+        # one gather per distinct crossed offset, then a sparse (sets x offsets) product
+        sizes = [len(c) for c in motion.sets]
+        flat_off = (np.concatenate([c for c in motion.sets if len(c)]) @ pstrides
+                    if sum(sizes) else np.zeros(0, np.int64))
+        uniq_off, which = np.unique(flat_off, return_inverse=True)
+        hits = (~trav_flat[pflat[None, :] + uniq_off[:, None]]).astype(np.float32)
+        incidence = sp.csr_matrix(
+            (np.ones(len(flat_off), np.float32),
+             (np.repeat(np.arange(len(sizes)), sizes), which.reshape(-1))),
+            shape=(len(sizes), len(uniq_off)))
+        blocked = np.asarray(incidence @ hits) > 0
+        # per (action, landing offset): the blocked mass from each candidate, a matrix product
+        # of the group weights (pairs x sets) with the blocked indicator (sets x candidates)
+        pair_rows, pair_cols, pair_w, pair_land, pair_action = [], [], [], [], []
+        for a, (land, sid, w) in enumerate(motion.groups):
+            uland, inv = np.unique(land, axis=0, return_inverse=True)
+            pair_rows.append(len(pair_land) + inv.reshape(-1))
+            pair_cols.append(sid)
+            pair_w.append(w)
+            pair_land += list(uland)
+            pair_action += [a] * len(uland)
+        weights = sp.csr_matrix((np.concatenate(pair_w), (np.concatenate(pair_rows),
+                                                          np.concatenate(pair_cols))),
+                                shape=(len(pair_land), len(motion.sets)))
+        p_land = np.asarray(pair_land, np.int64).reshape(-1, d)
+        p_action = np.asarray(pair_action, np.int64)
+        land_pflat = p_land @ pstrides  # the padding is as wide as the landing reach
+        land_flat = p_land @ grid.strides()
+        rows, cols, data = [], [], []
+        step = max(1, (1 << 24) // max(len(p_land), 1))
+        for first in range(0, len(cand), step):
+            sl = slice(first, first + step)
+            mass = np.asarray(weights @ blocked[:, sl].astype(float))  # (pairs, candidates)
+            mass *= trav_flat[pflat[None, sl] + land_pflat[:, None]]  # lands on the map
+            pi, ci = np.nonzero(mass)
+            src = cand[ci + first]
+            rows.append(p_action[pi] * n + src)
+            cols.append(src + land_flat[pi])
+            data.append(mass[pi, ci])
+        if not rows:
+            return sp.csr_matrix((m * n, n))
+        return sp.csr_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(m * n, n))
+
+    def expectation(self, values: np.ndarray) -> np.ndarray:
+        v = np.asarray(values, float).reshape(-1) * self._trav_flat
+        q = self.landing.expectation(v.reshape(self.grid.shape))
+        if self._correction.nnz:
+            q -= (self._correction @ v).reshape(q.shape)
+        q *= self._trav_flat.reshape(self.grid.shape)
+        q[q < ROUNDOFF_FLOOR] = 0.0  # cancellation round-off, as the FFT path flushes it
+        return q
+
+    def matrices(self) -> list[sp.csr_matrix]:
+        if self._matrices is not None:
+            return self._matrices
+        n = self.grid.n_cells
+        mask = sp.diags(self._trav_flat)
+        mats = []
+        for a, full in enumerate(self.landing.matrices()):
+            mat = sp.csr_matrix(mask @ (full - self._correction[a * n : (a + 1) * n]) @ mask)
+            mat.data[mat.data < ROUNDOFF_FLOOR] = 0.0
+            mat.eliminate_zeros()
+            mats.append(mat)
+        self._matrices = mats
+        return mats
+
+    def to_dict(self) -> dict:
+        return {**self.landing.to_dict(), "path": "swept",
+                "motion_sets": len(self.motion.sets),
+                "correction_nonzeros": int(self._correction.nnz)}
+
+
 def _offsets_from_displacement(disp: np.ndarray, grid: Grid) -> np.ndarray:
     """Cell offset of a displacement from a cell centre, per state axis."""
     res = np.asarray(grid.resolution)
@@ -244,12 +470,17 @@ def _histogram(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def stencil_kernel(
-    system: System, grid: Grid, samples: int = 1000, seed: int = 0
-) -> StencilKernel:
-    """Monte Carlo stencil: ``samples`` draws per action from one cell centre, shared by all cells.
+    system: System, grid: Grid, samples: int = 1000, seed: int = 0, path: str = "landing",
+    traversable: np.ndarray | None = None, substeps: int = 1, start: str = "centre",
+) -> StencilKernel | SweptStencilKernel:
+    """Monte Carlo stencil: ``samples`` draws per action from one cell, shared by all cells.
 
     Valid only for translation-invariant dynamics (``system.translation_invariant``); then it is
-    the paper's Monte Carlo kernel with common random numbers across cells.
+    the paper's Monte Carlo kernel with common random numbers across cells. The draws start at
+    the cell's centre (``start = 'centre'``, the paper's gridding) or uniformly in the cell
+    (``'cell'``: the kernel is the cell average of the transition probability). With ``path =
+    'swept'`` the same draws' motions (``system.path`` with ``substeps``) are grouped by the
+    cells they cross, and ``traversable`` (the gridded safe set) decides which are blocked.
     """
     if not system.translation_invariant:
         raise ValueError(
@@ -258,54 +489,153 @@ def stencil_kernel(
         )
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
+    _check_path(path, traversable, grid)
+    _check_start(start)
     rng = np.random.default_rng(seed)
+    centre_cell = np.asarray(np.unravel_index(grid.n_cells // 2, grid.shape)[::-1])
     centre = np.asarray(grid.centres()[grid.n_cells // 2])
     offsets, weights = [], []
+    motions = []
     for a in range(system.n_actions):
-        x = np.repeat(centre[None, :], samples, axis=0)
+        x = _start_points(rng, centre, samples, grid, start)
         u = np.repeat(system.actions[a : a + 1], samples, axis=0)
         w = system.sample_noise(rng, samples)
-        disp = system.next_state(x, u, w) - x
-        off, cnt = _histogram(_offsets_from_displacement(disp, grid))
+        if path == "swept":
+            states = system.path(x, u, w, substeps)
+            nxt = states[-1]
+            motions.append(path_offsets(grid, np.repeat(centre_cell[None], samples, 0), states))
+        else:
+            nxt = system.next_state(x, u, w)
+        landing = _landing_offsets(nxt, x, centre_cell, grid, start)
+        off, cnt = _histogram(landing)
         offsets.append(off)
         weights.append(cnt / samples)
-    return StencilKernel(grid, offsets, weights, "stencil", {"samples": samples, "seed": seed})
+        if path == "swept":
+            motions[-1] = (landing, *motions[-1])
+    kernel = StencilKernel(grid, offsets, weights, "stencil",
+                           {"samples": samples, "seed": seed, "start": start})
+    if path == "landing":
+        return kernel
+    width = max(m[1].shape[1] for m in motions)
+    land = np.concatenate([m[0] for m in motions])
+    offs = np.concatenate([np.pad(m[1], ((0, 0), (0, width - m[1].shape[1]), (0, 0)))
+                           for m in motions])
+    valid = np.concatenate([np.pad(m[2], ((0, 0), (0, width - m[2].shape[1])))
+                            for m in motions])
+    rows = [(np.arange(a * samples, (a + 1) * samples), np.full(samples, 1.0 / samples))
+            for a in range(system.n_actions)]
+    motion = MotionStencil.from_paths(land, offs, valid, rows)
+    return SweptStencilKernel(kernel, motion, traversable)
 
 
-def quadrature_kernel(robot: HeadingRobot, grid: Grid) -> StencilKernel:
-    """The heading robot's kernel integrated exactly over the heading noise.
+def _start_points(rng: np.random.Generator, centres: np.ndarray, samples: int, grid: Grid,
+                  start: str) -> np.ndarray:
+    """``samples`` start states per row of ``centres``: the centre, or uniform in the cell."""
+    x = np.repeat(np.asarray(centres, float).reshape(-1, grid.ndim), samples, axis=0)
+    if start == "cell":
+        x += rng.uniform(-0.5, 0.5, x.shape) * np.asarray(grid.resolution)
+    return x
 
-    From a cell centre the end point ``L (sin theta, cos theta)`` moves along a circle; the
-    circle's crossings with the cell boundaries split [0, 2 pi) into arcs that each lie in one
-    cell, and the probability of an arc (a, b) under theta = u + w, w ~ N(0, sigma), is
-    ``sum_k Phi((b - u + 2 pi k)/sigma) - Phi((a - u + 2 pi k)/sigma)``.
-    """
-    if grid.ndim != 2:
-        raise ValueError("the heading robot lives on a 2-D grid")
+
+def _landing_offsets(nxt: np.ndarray, x: np.ndarray, start_cell: np.ndarray, grid: Grid,
+                     start: str) -> np.ndarray:
+    """Cell offsets of the landing points from the start cell."""
+    if start == "centre":
+        return _offsets_from_displacement(nxt - x, grid)
+    cells = np.floor((nxt - np.asarray(grid.origin)) / np.asarray(grid.resolution))
+    return cells.astype(np.int64) - start_cell
+
+
+def _check_start(start: str) -> None:
+    if start not in START_RULES:
+        raise ValueError(f"start must be one of {START_RULES}, got {start!r}")
+
+
+def _check_path(path: str, traversable: np.ndarray | None, grid: Grid) -> None:
+    if path not in PATH_SEMANTICS:
+        raise ValueError(f"path must be one of {PATH_SEMANTICS}, got {path!r}")
+    if path == "swept":
+        if traversable is None:
+            raise ValueError("a swept kernel needs the traversable mask (the gridded safe set)")
+        if np.shape(traversable) != grid.shape:
+            raise ValueError(f"traversable mask has shape {np.shape(traversable)}, "
+                             f"expected {grid.shape}")
+
+
+def _heading_arcs(robot: HeadingRobot, grid: Grid, start: np.ndarray, swept: bool
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arcs ``(lo, hi)`` of heading from a start point (cell-index coordinates inside cell 0)
+    on which the landing cell, and with ``swept`` the crossed cells, do not change; and each
+    arc's landing offset."""
     L = robot.step_length
-    hx, hy = grid.resolution
-    kx = np.arange(-np.ceil(L / hx) - 1, np.ceil(L / hx) + 1)
-    ky = np.arange(-np.ceil(L / hy) - 1, np.ceil(L / hy) + 1)
-    xs = (kx + 0.5) * hx
-    ys = (ky + 0.5) * hy
-    xs = xs[np.abs(xs) <= L]
-    ys = ys[np.abs(ys) <= L]
+    res = np.asarray(grid.resolution)
+    reach = np.ceil(L / res) + 2
+    lines = [(np.arange(-reach[a], reach[a] + 1) - start[a]) * res[a] for a in range(2)]
+    xs = lines[0][np.abs(lines[0]) <= L]
+    ys = lines[1][np.abs(lines[1]) <= L]
     ax = np.arcsin(xs / L)
     ay = np.arccos(ys / L)
     cuts = np.mod(np.concatenate([ax, np.pi - ax, ay, -ay]), 2 * np.pi)
+    if swept:
+        # headings through the cell corners within reach: the crossed set changes there
+        cx, cy = np.meshgrid(lines[0], lines[1])
+        corner = np.hypot(cx, cy) <= L
+        cuts = np.concatenate([cuts, np.mod(np.arctan2(cx[corner], cy[corner]), 2 * np.pi)])
     cuts = np.unique(np.concatenate([[0.0, 2 * np.pi], cuts]))
     a_lo, a_hi = cuts[:-1], cuts[1:]
     keep = a_hi - a_lo > 0
     a_lo, a_hi = a_lo[keep], a_hi[keep]
     mid = 0.5 * (a_lo + a_hi)
-    disp = np.stack([L * np.sin(mid), L * np.cos(mid)], axis=1)
-    arc_off = _offsets_from_displacement(disp, grid)
+    end = start + np.stack([L * np.sin(mid), L * np.cos(mid)], axis=1) / res
+    return a_lo, a_hi, end
+
+
+def quadrature_kernel(
+    robot: HeadingRobot, grid: Grid, path: str = "landing", traversable: np.ndarray | None = None,
+    start: str = "centre", start_points: int = 8,
+) -> StencilKernel | SweptStencilKernel:
+    """The heading robot's kernel integrated exactly over the heading noise.
+
+    From a start point the end point ``L (sin theta, cos theta)`` moves along a circle; the
+    circle's crossings with the cell boundaries split [0, 2 pi) into arcs that each lie in one
+    cell, and the probability of an arc (a, b) under theta = u + w, w ~ N(0, sigma), is
+    ``sum_k Phi((b - u + 2 pi k)/sigma) - Phi((a - u + 2 pi k)/sigma)``. With ``path =
+    'swept'`` the arcs are also split at the headings whose segment passes through a cell
+    corner (within reach L): between two such headings the segment crosses the same cells, so
+    every arc has one landing cell and one crossed set, and the kernel stays exact in the
+    heading. The start is the cell's centre (``start = 'centre'``, exact) or, for ``'cell'``,
+    the midpoint rule over ``start_points`` x ``start_points`` points of the cell (the cell
+    average of the transition probability, exact in the heading at each point).
+    """
+    if grid.ndim != 2:
+        raise ValueError("the heading robot lives on a 2-D grid")
+    _check_path(path, traversable, grid)
+    _check_start(start)
+    if start == "centre":
+        starts = np.array([[0.5, 0.5]])
+    else:
+        if int(start_points) < 1:
+            raise ValueError(f"start_points must be at least 1, got {start_points}")
+        k = int(start_points)
+        ticks = (np.arange(k) + 0.5) / k
+        starts = np.stack(np.meshgrid(ticks, ticks), axis=-1).reshape(-1, 2)
+    swept = path == "swept"
+    arcs = [(*_heading_arcs(robot, grid, p, swept), p) for p in starts]
+    a_lo = np.concatenate([arc[0] for arc in arcs])
+    a_hi = np.concatenate([arc[1] for arc in arcs])
+    end = np.concatenate([arc[2] for arc in arcs])
+    begin = np.concatenate([np.repeat(arc[3][None], len(arc[0]), 0) for arc in arcs])
+    arc_off = np.floor(end).astype(np.int64)
+    if start == "centre":  # the same offsets, bit for bit, as the displacement rule
+        arc_off = _offsets_from_displacement((end - begin) * np.asarray(grid.resolution), grid)
     uniq, inverse = np.unique(arc_off, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     sigma = robot.heading_noise_std
-    n_wrap = int(np.ceil(8 * sigma / (2 * np.pi))) + 1
+    n_wrap = int(np.ceil((8 * sigma + np.abs(robot.actions).max()) / (2 * np.pi))) + 1
     wraps = np.arange(-n_wrap, n_wrap + 1)
+    share = 1.0 / len(starts)
     offsets, weights = [], []
+    arc_weights: list[tuple[np.ndarray, np.ndarray]] = []
     for u in robot.actions[:, 0]:
         shift = 2 * np.pi * wraps[:, None]
         if sigma > 0:
@@ -313,11 +643,21 @@ def quadrature_kernel(robot: HeadingRobot, grid: Grid) -> StencilKernel:
         else:
             ud = np.mod(u, 2 * np.pi)
             p = ((a_lo <= ud) & (ud < a_hi)).astype(float)
+        p = p * share
         w = np.bincount(inverse, weights=p, minlength=len(uniq))
         nz = w > 0
         offsets.append(uniq[nz])
         weights.append(w[nz])
-    return StencilKernel(grid, offsets, weights, "quadrature", {"arcs": int(len(mid))})
+        arc_weights.append((np.arange(len(a_lo)), p))
+    info = {"arcs": int(len(a_lo)), "start": start}
+    if start == "cell":
+        info["start_points"] = int(len(starts))
+    kernel = StencilKernel(grid, offsets, weights, "quadrature", info)
+    if path == "landing":
+        return kernel
+    cells, valid = segment_cells(begin, end)
+    motion = MotionStencil.from_paths(arc_off, cells, valid, arc_weights)
+    return SweptStencilKernel(kernel, motion, traversable)
 
 
 def _bin_successors(
@@ -371,50 +711,78 @@ def _bin_successors(
 
 
 def monte_carlo_kernel(
-    system: System, grid: Grid, samples: int = 1000, seed: int = 0
+    system: System, grid: Grid, samples: int = 1000, seed: int = 0, path: str = "landing",
+    traversable: np.ndarray | None = None, substeps: int = 1, start: str = "centre",
 ) -> SparseKernel:
     """The paper's kernel: ``samples`` independent draws for every state-action pair.
 
-    Vectorised over cells, processed in chunks of at most 2^24 samples; see
-    :func:`_bin_successors` for the binning.
+    Vectorised over cells, processed in chunks of at most 2^24 samples (2^20 swept); see
+    :func:`_bin_successors` for the binning. With ``path = 'swept'`` a draw whose motion
+    (``system.path`` with ``substeps``) crosses an untraversable cell or leaves the grid is
+    dropped: its mass fails. The draws are the same as the landing kernel's. ``start``: from
+    each cell's centre, or uniform in the cell (:func:`stencil_kernel`).
     """
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
+    _check_path(path, traversable, grid)
+    _check_start(start)
     rng = np.random.default_rng(seed)
     n = grid.n_cells
     centres = grid.centres()
-    chunk = max(1, min(n, _MAX_SAMPLES_PER_CHUNK // samples))
+    budget = _MAX_SAMPLES_PER_CHUNK if path == "landing" else _MAX_SWEPT_SAMPLES_PER_CHUNK
+    chunk = max(1, min(n, budget // samples))
     mats = []
     for a in range(system.n_actions):
         parts = []
-        for start in range(0, n, chunk):
-            stop = min(n, start + chunk)
-            k = stop - start
-            x = np.repeat(centres[start:stop], samples, axis=0)
+        for first in range(0, n, chunk):
+            stop = min(n, first + chunk)
+            k = stop - first
+            x = _start_points(rng, centres[first:stop], samples, grid, start)
             u = np.repeat(system.actions[a : a + 1], k * samples, axis=0)
-            nxt = system.next_state(x, u, system.sample_noise(rng, k * samples))
-            src = np.repeat(np.arange(start, stop, dtype=np.int64), samples)
+            w = system.sample_noise(rng, k * samples)
+            src = np.repeat(np.arange(first, stop, dtype=np.int64), samples)
+            if path == "swept":
+                states = system.path(x, u, w, substeps)
+                clear = path_clear(grid, traversable, states)
+                src, nxt = src[clear], states[-1][clear]
+            else:
+                nxt = system.next_state(x, u, w)
             parts.append(_bin_successors(grid, src, nxt, samples))
         rows, cols, data = (np.concatenate(p) for p in zip(*parts))
         mats.append(sp.csr_matrix((data, (rows, cols)), shape=(n, n)))
-    return SparseKernel(grid, mats, "monte_carlo", {"samples": samples, "seed": seed})
+    kernel = SparseKernel(grid, mats, "monte_carlo",
+                          {"samples": samples, "seed": seed, "start": start})
+    if path == "swept":
+        kernel.path = path
+        kernel.traversable = np.asarray(traversable, bool).copy()
+        kernel.info["path"] = path
+    return kernel
 
 
 KERNEL_METHODS = ("auto", "stencil", "monte_carlo", "quadrature")
 
 
 def build_kernel(
-    system: System, grid: Grid, method: str = "auto", samples: int = 1000, seed: int = 0
+    system: System, grid: Grid, method: str = "auto", samples: int = 1000, seed: int = 0,
+    path: str = "landing", traversable: np.ndarray | None = None, substeps: int = 1,
+    start: str = "centre", start_points: int = 8,
 ) -> Kernel:
-    """Build the kernel by ``method``; ``auto`` takes the stencil path where it applies."""
+    """Build the kernel by ``method``; ``auto`` takes the stencil path where it applies.
+
+    ``path`` is the path semantics (``landing`` or ``swept``); a swept kernel needs
+    ``traversable``, the gridded safe set its motions must stay in. ``start`` says where in
+    its cell a transition starts (``centre`` or uniform over the ``cell``); ``start_points``
+    is the quadrature's midpoint rule per axis for ``cell``.
+    """
     if method == "auto":
         method = "stencil" if system.translation_invariant else "monte_carlo"
     if method == "stencil":
-        return stencil_kernel(system, grid, samples, seed)
+        return stencil_kernel(system, grid, samples, seed, path, traversable, substeps, start)
     if method == "monte_carlo":
-        return monte_carlo_kernel(system, grid, samples, seed)
+        return monte_carlo_kernel(system, grid, samples, seed, path, traversable, substeps,
+                                  start)
     if method == "quadrature":
         if not isinstance(system, HeadingRobot):
             raise ValueError("the quadrature kernel is defined for the heading robot only")
-        return quadrature_kernel(system, grid)
+        return quadrature_kernel(system, grid, path, traversable, start, start_points)
     raise ValueError(f"unknown kernel method {method!r}; expected one of {KERNEL_METHODS}")

@@ -3,6 +3,12 @@
 A region answers ``contains(points) -> bool[n]``; ``mask(grid)`` evaluates it on the cell
 centres (the gridding approximation represents a cell by its centre) and returns a boolean
 array shaped ``grid.shape``.
+
+The robot's footprint (a disc of radius r, docs/design.md "Footprint") enters through
+:func:`inflate` (obstacles grow by r: points within r of them) and :func:`erode` (the safe set
+shrinks by r: points at least r inside it), both exact for boxes and polygons
+(:meth:`Region.distance`, :meth:`Region.depth`); occupancy maps are inflated on their own
+raster the way Nav2's inflation layer marks lethal cells (:meth:`OccupancyRegion.inflated`).
 """
 
 from __future__ import annotations
@@ -23,6 +29,15 @@ class Region:
     def mask(self, grid: Grid) -> np.ndarray:
         """Boolean array shaped ``grid.shape``: True on cells whose centre is in the region."""
         return self.contains(grid.centres()).reshape(grid.shape)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Euclidean distance from each point to the region (0 inside)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be inflated")
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point to the region's complement (0 outside); a lower bound
+        where only that is known (unions), so that erosion stays on the safe side."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be eroded")
 
     def __or__(self, other: Region) -> Region:
         return Union((self, other))
@@ -63,6 +78,17 @@ class Box(Region):
             inside &= (col >= lo) & (col < hi)
         return inside
 
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float).reshape(-1, len(self.lower))
+        gap = np.maximum(np.maximum(np.asarray(self.lower) - pts, pts - np.asarray(self.upper)),
+                         0.0)
+        return np.sqrt((gap * gap).sum(axis=1))
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float).reshape(-1, len(self.lower))
+        inner = np.minimum(pts - np.asarray(self.lower), np.asarray(self.upper) - pts).min(axis=1)
+        return np.where(self.contains(pts), np.maximum(inner, 0.0), 0.0)
+
 
 @dataclass(frozen=True)
 class Polygon(Region):
@@ -88,6 +114,23 @@ class Polygon(Region):
         crossings = straddles & (x < x_cross)
         return (np.count_nonzero(crossings, axis=1) % 2) == 1
 
+    def edge_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point to the polygon's boundary."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        v = np.asarray(self.vertices)
+        a, b = v, np.roll(v, -1, axis=0)
+        ab = b - a
+        ap = pts[:, None, :] - a[None]
+        t = np.clip((ap * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
+        closest = a[None] + t[:, :, None] * ab[None]
+        return np.sqrt(((pts[:, None, :] - closest) ** 2).sum(axis=2)).min(axis=1)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        return np.where(self.contains(points), 0.0, self.edge_distance(points))
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        return np.where(self.contains(points), self.edge_distance(points), 0.0)
+
 
 @dataclass(frozen=True)
 class Union(Region):
@@ -95,10 +138,17 @@ class Union(Region):
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float)
-        out = np.zeros(len(pts.reshape(len(pts), -1)), bool)
+        out = np.zeros(len(pts), bool)
         for part in self.parts:
             out |= part.contains(pts)
         return out
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        return np.min([part.distance(points) for part in self.parts], axis=0)
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        # a disc inside one part lies inside the union: a lower bound (exact for one part)
+        return np.max([part.depth(points) for part in self.parts], axis=0)
 
 
 @dataclass(frozen=True)
@@ -107,7 +157,7 @@ class Intersection(Region):
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float)
-        out = np.ones(len(pts.reshape(len(pts), -1)), bool)
+        out = np.ones(len(pts), bool)
         for part in self.parts:
             out &= part.contains(pts)
         return out
@@ -122,15 +172,55 @@ class Complement(Region):
 
 
 @dataclass(frozen=True)
+class Inflated(Region):
+    """Points within ``radius`` of ``inner`` (closed): an obstacle grown by the robot's radius."""
+
+    inner: Region
+    radius: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        return self.inner.distance(points) <= self.radius
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        return np.maximum(self.inner.distance(points) - self.radius, 0.0)
+
+
+@dataclass(frozen=True)
+class Eroded(Region):
+    """Points of ``inner`` farther than ``radius`` from its complement: where a disc of that
+    radius centred at the point fits inside ``inner`` (conservative for unions)."""
+
+    inner: Region
+    radius: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        return self.inner.depth(points) > self.radius
+
+
+def inflate(region: Region, radius: float) -> Region:
+    """``region`` grown by ``radius`` (itself for radius 0)."""
+    if radius == 0:
+        return region
+    if isinstance(region, OccupancyRegion):
+        raise TypeError("inflate an occupancy map with OccupancyRegion.inflated")
+    return Inflated(region, float(radius))
+
+
+def erode(region: Region, radius: float) -> Region:
+    """``region`` shrunk by ``radius`` (itself for radius 0)."""
+    return region if radius == 0 else Eroded(region, float(radius))
+
+
+@dataclass(frozen=True)
 class Everything(Region):
     def contains(self, points: np.ndarray) -> np.ndarray:
-        return np.ones(len(np.asarray(points).reshape(len(points), -1)), bool)
+        return np.ones(len(np.asarray(points)), bool)
 
 
 @dataclass(frozen=True)
 class Nothing(Region):
     def contains(self, points: np.ndarray) -> np.ndarray:
-        return np.zeros(len(np.asarray(points).reshape(len(points), -1)), bool)
+        return np.zeros(len(np.asarray(points)), bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,3 +248,24 @@ class OccupancyRegion(Region):
     def contains(self, points: np.ndarray) -> np.ndarray:
         idx = self.grid.cell_index(points)
         return np.where(idx >= 0, self.free[np.maximum(idx, 0)], False)
+
+    def inflated(self, radius: float) -> OccupancyRegion:
+        """The free space left when every non-free map cell (and the outside of the map) grows
+        by ``radius``: a map cell stays free only if its centre is farther than ``radius``
+        from every non-free cell, each taken as the square it covers. This is Nav2's
+        inflation of lethal cells with the cell's extent counted, so that a map and the same
+        walls given as boxes inflate alike on a grid aligned with the map."""
+        if radius == 0:
+            return self
+        from scipy.ndimage import binary_dilation
+
+        res = np.asarray(tuple(reversed(self.grid.resolution)))  # array-axis order
+        reach = np.ceil(radius / res + 0.5).astype(int)
+        axes = np.meshgrid(*[np.arange(-k, k + 1) for k in reach], indexing="ij")
+        gap = [np.maximum(np.abs(o) - 0.5, 0.0) * h for o, h in zip(axes, res)]
+        disc = np.sqrt(sum(g * g for g in gap)) <= radius
+        free = self.free.reshape(self.grid.shape)
+        pad = [(int(k), int(k)) for k in reach]
+        blocked = binary_dilation(np.pad(~free, pad, constant_values=True), structure=disc)
+        keep = ~blocked[tuple(slice(int(k), -int(k)) for k in reach)]
+        return OccupancyRegion(np.where(keep, 0, 100).astype(np.int8), self.grid, 50.0)

@@ -5,6 +5,13 @@ action is the table's policy at the cell containing the current state, so the ro
 what the served policy achieves on the real, continuous dynamics. Success is judged with the
 continuous regions when given (else with the grid masks at the containing cell). The success
 rate comes with a Wilson score interval.
+
+Under swept semantics (the table's ``metadata['safety']['path']``, or ``path``) every step's
+motion (``system.path``) is checked along its length, at points at most ``path_spacing`` apart
+on each chord: a motion that meets the unsafe set fails the rollout there, even when it lands
+in a safe place. With ``path_spacing`` a few centimetres this stands for the continuous check
+(a wall inflated by the robot's radius is missed only by a graze shallower than about
+spacing^2 / (8 radius)).
 """
 
 from __future__ import annotations
@@ -39,6 +46,20 @@ def wilson_interval(
     return np.clip(centre - half, 0, 1), np.clip(centre + half, 0, 1)
 
 
+def _motion_safe(states: np.ndarray, in_safe, spacing: float) -> np.ndarray:
+    """True where every point of the polyline ``states`` (S + 1, n, d), sampled at most
+    ``spacing`` apart on each chord, is safe (the end points included)."""
+    ok = np.ones(states.shape[1], bool)
+    for a, b in zip(states[:-1], states[1:]):
+        pieces = int(np.ceil(np.max(np.linalg.norm(b - a, axis=1), initial=0.0) / spacing))
+        for t in np.linspace(0.0, 1.0, max(pieces, 1) + 1)[1:]:
+            live = np.flatnonzero(ok)
+            if live.size == 0:
+                return ok
+            ok[live] = in_safe(a[live] + t * (b[live] - a[live]))
+    return ok
+
+
 def rollout(
     table: ValueTable,
     system: System,
@@ -49,14 +70,24 @@ def rollout(
     target_region: Region | None = None,
     horizon: int | None = None,
     z: float = 1.96,
+    path: str | None = None,
+    path_spacing: float | None = None,
+    substeps: int | None = None,
 ) -> RolloutResult:
     """Success rate of the policy from each start over ``horizon`` steps (default N).
 
-    Vectorised over all rollouts; the only loop is over time steps.
+    Vectorised over all rollouts; the only loop is over time steps. ``path`` (default: the
+    table's semantics) ``swept`` checks each motion at points ``path_spacing`` apart (default
+    a twentieth of the smallest cell side) through ``substeps`` states of ``system.path``
+    (default: the table's).
     """
     prob = Problem(table.problem)
     grid = table.grid
     n_steps = table.horizon if horizon is None else int(horizon)
+    safety = table.metadata.get("safety", {})
+    path = path or safety.get("path", "landing")
+    substeps = int(substeps or safety.get("substeps", 1))
+    spacing = path_spacing or min(grid.resolution) / 20
     starts = np.asarray(starts, float).reshape(-1, grid.ndim)
     rng = np.random.default_rng(seed)
     x = np.repeat(starts, n_rollouts, axis=0)
@@ -101,7 +132,12 @@ def rollout(
         a = table.action_index_at(x[live], h)
         a = np.where(a < 0, 0, a)
         w = system.sample_noise(rng, len(live))
-        x[live] = system.next_state(x[live], system.actions[a], w)
+        if path == "swept":
+            states = system.path(x[live], system.actions[a], w, substeps)
+            alive[live[~_motion_safe(states, in_safe, spacing)]] = False
+            x[live] = states[-1]
+        else:
+            x[live] = system.next_state(x[live], system.actions[a], w)
     succ = success.reshape(len(starts), n_rollouts).sum(axis=1)
     lo, hi = wilson_interval(succ, n_rollouts, z)
     return RolloutResult(succ / n_rollouts, lo, hi, n_rollouts, z)

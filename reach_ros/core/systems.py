@@ -4,6 +4,12 @@ A system provides ``actions`` (m, du), ``sample_noise(rng, n)`` and a vectorised
 ``next_state(x, u, w)`` over rows. ``translation_invariant`` says that ``f(x, u, w) - x`` does
 not depend on ``x``, which lets the kernel be one stencil shared by every cell (DESIGN.md
 section 5).
+
+``path(x, u, w, substeps)`` gives the states the continuous motion passes through between two
+steps, for swept-path semantics (:mod:`reach_ros.core.motion`): the default joins x and x' by
+``substeps`` equal chords in state space (an approximation, stated in docs/design.md);
+systems that know their motion override it (the heading robot's straight segment is exact with
+one chord, the double integrator's constant-acceleration motion is sampled exactly).
 """
 
 from __future__ import annotations
@@ -22,8 +28,23 @@ class System:
     actions: np.ndarray
     translation_invariant: bool = False
 
+    #: True where one chord from x to x' is the exact motion (``substeps`` is then ignored)
+    straight_motion: bool = False
+
     def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
+
+    def path(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, substeps: int = 1) -> np.ndarray:
+        """States along the motion from x under (u, w): ``(S + 1, n, state_dim)``.
+
+        Entry 0 is x and entry S is ``next_state(x, u, w)``; S = 1 for straight motions, else
+        ``substeps``. The default interpolates linearly in state space.
+        """
+        x = np.asarray(x, float).reshape(-1, self.state_dim)
+        nxt = self.next_state(x, u, w)
+        s = 1 if self.straight_motion else int(substeps)
+        t = (np.arange(s + 1) / s)[:, None, None]
+        return x[None] + t * (nxt - x)[None]
 
     def next_state(
         self, x: np.ndarray, u: np.ndarray, w: np.ndarray
@@ -70,6 +91,7 @@ class HeadingRobot(System):
     state_dim: int = field(default=2, init=False)
     noise_dim: int = field(default=1, init=False)
     translation_invariant: bool = field(default=True, init=False)
+    straight_motion: bool = field(default=True, init=False)
 
     def __post_init__(self) -> None:
         if not self.step_length > 0:
@@ -149,17 +171,47 @@ class LinearGaussian(System):
         }
 
 
+@dataclass
+class DoubleIntegrator(LinearGaussian):
+    """A 1-D double integrator (position, velocity): constant acceleration u + eta over ``dt``.
+
+    The discrete noise is w = B eta (eta ~ N(0, noise_std^2), held over the step), so the
+    motion within the step is known exactly: p(t) = p + v t + (u + eta) t^2 / 2,
+    v(t) = v + (u + eta) t; :meth:`path` samples it at ``substeps`` equal times.
+    """
+
+    dt: float = 0.5
+
+    def path(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, substeps: int = 1) -> np.ndarray:
+        x = np.asarray(x, float).reshape(-1, 2)
+        acc = np.asarray(u, float).reshape(len(x)) + np.asarray(w, float).reshape(len(x), 2)[
+            :, 1] / self.dt
+        t = (np.arange(int(substeps) + 1) / int(substeps) * self.dt)[:, None]
+        pos = x[None, :, 0] + x[None, :, 1] * t + 0.5 * acc[None] * t * t
+        vel = x[None, :, 1] + acc[None] * t
+        out = np.stack([pos, vel], axis=2)
+        out[-1] = self.next_state(x, u, w)  # the end point exactly as the kernel lands it
+        return out
+
+    def to_dict(self) -> dict:
+        return {**super().to_dict(), "type": "double_integrator", "dt": self.dt}
+
+
 def double_integrator(dt: float = 0.5, accelerations=(-1.0, 0.0, 1.0), noise_std: float = 0.1):
-    """A 1-D double integrator (position, velocity) as a :class:`LinearGaussian`."""
+    """A 1-D double integrator (position, velocity) as a :class:`DoubleIntegrator`."""
     A = np.array([[1.0, dt], [0.0, 1.0]])
     B = np.array([[0.5 * dt * dt], [dt]])
     cov = noise_std**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) + 1e-12 * np.eye(2)
-    return LinearGaussian(A, B, np.asarray(accelerations, float)[:, None], cov)
+    return DoubleIntegrator(A, B, np.asarray(accelerations, float)[:, None], cov, dt=dt)
 
 
 @dataclass
 class CallableSystem(System):
-    """A user-defined system: ``next_state_fn(x, u, w)`` and ``noise_fn(rng, n)``, vectorised."""
+    """A user-defined system: ``next_state_fn(x, u, w)`` and ``noise_fn(rng, n)``, vectorised.
+
+    ``path_fn(x, u, w, substeps) -> (S + 1, n, state_dim)``, if given, is the motion between
+    two steps for swept-path semantics (else chords in state space, :meth:`System.path`).
+    """
 
     next_state_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
     noise_fn: Callable[[np.random.Generator, int], np.ndarray]
@@ -167,6 +219,7 @@ class CallableSystem(System):
     state_dim: int = 2
     translation_invariant: bool = False
     name: str = "callable"
+    path_fn: Callable[[np.ndarray, np.ndarray, np.ndarray, int], np.ndarray] | None = None
     noise_dim: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
@@ -181,6 +234,16 @@ class CallableSystem(System):
     def next_state(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         out = np.asarray(self.next_state_fn(x, u, w), float)
         return out.reshape(len(np.asarray(x).reshape(-1, self.state_dim)), self.state_dim)
+
+    def path(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, substeps: int = 1) -> np.ndarray:
+        if self.path_fn is None:
+            return super().path(x, u, w, substeps)
+        n = len(np.asarray(x).reshape(-1, self.state_dim))
+        out = np.asarray(self.path_fn(x, u, w, int(substeps)), float)
+        if out.ndim != 3 or out.shape[1:] != (n, self.state_dim) or len(out) < 2:
+            raise ValueError(f"path_fn must return (S + 1, {n}, {self.state_dim}) states with "
+                             f"S >= 1, got shape {out.shape}")
+        return out
 
     def to_dict(self) -> dict:
         return {"type": "callable", "name": self.name, "actions": self.actions.tolist()}
