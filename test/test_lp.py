@@ -338,7 +338,7 @@ def small_params_file(tmp_path: Path, **params) -> Path:
     import yaml
 
     doc = yaml.safe_load(PAPER_ROOM.read_text())
-    ros = doc["reach_node"]["ros__parameters"]
+    ros = (doc.get("/**") or doc["reach_node"])["ros__parameters"]  # the shipped '/**:' section
     ros["grid"]["resolution"] = 5.0
     ros["horizon"] = ros["default_horizon"] = 4
     for dotted, value in params.items():

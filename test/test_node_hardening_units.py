@@ -261,3 +261,13 @@ def test_plan_reports_why_it_stopped(fine):
                 reasons.add(reason)
     assert {"horizon", "target", "no_action"} <= reasons
     assert time.monotonic() > 0  # (no timing asserted)
+
+
+def test_cli_compute_refuses_tiny_cells_up_front(tmp_path, capsys):
+    from reach_ros.cli import main
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    grid:\n      resolution: 0.0001\n")
+    assert main(["compute", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "grid.resolution" in err and "500000 x 500000" in err

@@ -9,6 +9,7 @@ import time
 from ..config import METHODS, ConfigError, load_params_file
 from ..core.lp import LPError
 from ..core.problems import PROBLEMS
+from ..limits import check_grid
 from ..mapio import MapFormatError
 from ..model import build_model, solve
 from .progress import StderrProgress
@@ -54,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         if args.horizon is not None and args.horizon < 1:
             raise ConfigError("--horizon", "horizon", "a positive integer", args.horizon)
         problem = args.problem or cfg["problems"][0]
+        check_grid(cfg if args.horizon is None else cfg.replace(horizon=args.horizon,
+                                                                default_horizon=0))
         model = build_model(cfg)
         progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
         table = solve(model, problem, args.horizon, args.method, progress)
