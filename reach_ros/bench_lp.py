@@ -82,7 +82,7 @@ def bench_lp_rbf(
 ) -> list[dict]:
     """Run the benchmark (see the module docstring) and return its rows."""
     say = log or (lambda _msg: None)
-    cfg = load_params_file(params_file) if params_file else paper_config()
+    cfg = (load_params_file(params_file) if params_file else paper_config()).with_paper_semantics()
     horizon = 5 if quick else 20
     rbf_centres = (5, 10) if quick else (5, 20)
     sampling = {"states": 300, "inputs": 30, "noise_samples": 5} if quick else {

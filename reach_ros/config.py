@@ -35,6 +35,10 @@ SYSTEM_TYPES = ("heading_robot", "double_integrator")
 NODE_NAME = "reach_node"
 #: beyond this many intermediate states per step the path check costs more than it resolves
 MAX_SUBSTEPS = 1000
+#: the paper's own model (Schmid & Lygeros, section 5): a point robot whose transitions are
+#: judged by their landing point alone, each cell represented by its centre. ``reach-ros
+#: reproduce`` and the paper benches set it explicitly (docs/paper_reproduction.md).
+PAPER_SEMANTICS = {"safety.path": "landing", "robot.radius": 0.0, "kernel.start": "centre"}
 
 
 class ConfigError(ValueError):
@@ -248,6 +252,10 @@ class ReachConfig:
             default=str,
         )
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def with_paper_semantics(self) -> ReachConfig:
+        """A copy with :data:`PAPER_SEMANTICS` (landing-only, point robot, cell centres)."""
+        return self.replace(**PAPER_SEMANTICS)
 
     def replace(self, **changes: Any) -> ReachConfig:
         """A copy with some parameters changed (validated)."""

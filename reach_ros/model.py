@@ -29,6 +29,7 @@ from .core.regions import (
 )
 from .core.systems import HeadingRobot, System, double_integrator
 from .core.tables import ValueTable
+from .limits import check_grid
 from .mapio import OccupancyMap, load_map_yaml
 
 Progress = Callable[[int, int], None]
@@ -95,7 +96,7 @@ def load_environment_map(cfg: ReachConfig) -> OccupancyMap | None:
     """The map_server map named by ``map.yaml_file``, or None."""
     if not cfg["map.yaml_file"]:
         return None
-    return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]))
+    return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]), cfg["max_cells"])
 
 
 def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
@@ -145,6 +146,7 @@ def build_model(
     cfg: ReachConfig, occupancy: OccupancyMap | None = None, kernel: Kernel | None = None
 ) -> Model:
     """Grid, system, regions, masks and kernel (a given ``kernel`` on the same grid is reused)."""
+    check_grid(cfg)
     grid = build_grid(cfg)
     system = build_system(cfg)
     if occupancy is None:
@@ -231,7 +233,8 @@ def solve(
                           centres=tuple(cfg["rbf.centres"]), epsilon=cfg["rbf.epsilon"],
                           states=cfg["rbf.states"], inputs=cfg["rbf.inputs"],
                           noise_samples=cfg["rbf.noise_samples"], seed=cfg["rbf.seed"],
-                          form=cfg["rbf.form"], progress=progress)
+                          form=cfg["rbf.form"], progress=progress, path=cfg["safety.path"],
+                          substeps=cfg["system.substeps"])
     else:
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     table.metadata["compute_seconds"] = time.perf_counter() - t0

@@ -526,7 +526,7 @@ def run_reproduction(settings: ReproSettings, log: Log | None = None) -> ReproRe
     """Everything of ``reach-ros reproduce``; see the module docstring."""
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
-    cfg = load_params_file(settings.params_file)
+    cfg = load_params_file(settings.params_file).with_paper_semantics()
     maps = value_maps(settings, cfg, log)
     errors, timings = error_curves(settings, cfg, log)
     findings = compute_findings(errors)

@@ -33,7 +33,8 @@ CONFIG = REPO / "config"
 
 
 def _paper_room_occupancy() -> OccupancyMap:
-    cfg = load_params_file(CONFIG / "paper_room.yaml")
+    """The walls themselves (the map holds no footprint; the robot's radius inflates them)."""
+    cfg = load_params_file(CONFIG / "paper_room.yaml").replace(**{"robot.radius": 0.0})
     grid = build_grid(cfg)
     safe, _ = build_regions(cfg)
     return OccupancyMap(np.where(safe.mask(grid), 0, 100).astype(np.int8), grid)
@@ -62,7 +63,7 @@ def test_map_file_path_resolves_from_any_directory_and_an_install(tmp_path, monk
     install = tmp_path / "install" / "share" / "reach_ros" / "config"
     shutil.copytree(CONFIG, install)
     monkeypatch.chdir(tmp_path)
-    expected = _paper_room_occupancy().data
+    expected = np.where(build_model(load_params_file(CONFIG / "paper_room.yaml")).safe_mask, 0, 100)
     for params in (CONFIG / "paper_room_mapfile.yaml", install / "paper_room_mapfile.yaml"):
         model = build_model(load_params_file(params))
         assert np.array_equal(np.where(model.safe_mask, 0, 100), expected)

@@ -43,7 +43,7 @@ N_PAPER = 20
 
 @pytest.fixture(scope="module")
 def paper_cfg():
-    return load_params_file(PAPER_ROOM)
+    return load_params_file(PAPER_ROOM).with_paper_semantics()
 
 
 @pytest.fixture(scope="module")

@@ -92,7 +92,7 @@ def test_value_maps_have_the_paper_layout(quick):
     for row in (grid_row, rbf_row):
         assert row.min() >= 0.0 and row.max() <= 1.0
     # the reach-avoid value grows with the steps to go, and the target is worth 1 throughout
-    cfg = load_params_file(default_params_file())
+    cfg = load_params_file(default_params_file()).with_paper_semantics()
     from reach_ros.model import build_model
 
     target = build_model(cfg).target_mask

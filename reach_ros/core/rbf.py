@@ -88,6 +88,7 @@ import scipy.sparse as sp
 from .dp import select_policy
 from .grid import Grid
 from .lp import HighsModel, LPError, highs_version
+from .motion import path_clear
 from .problems import Problem
 from .regions import Box, Nothing, Region
 from .systems import System
@@ -279,6 +280,13 @@ class RBFApproximation:
     noise_samples: int
     seed: int
     info: dict = field(default_factory=dict)
+    #: swept-path semantics: ``motion(x, u, w)`` is 1 where the motion from x under (u, w)
+    #: stays clear of the unsafe set and 0 where it fails (None: landing semantics)
+    motion: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None
+
+    def _clear(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray | float:
+        """1/0 per transition under swept semantics, else the scalar 1."""
+        return 1.0 if self.motion is None else self.motion(x, u, w).astype(float)
 
     @property
     def horizon(self) -> int:
@@ -344,12 +352,14 @@ class RBFApproximation:
         w_all = np.tile(w, (m, 1))
         n = len(x)
         if n * m * L <= _CHUNK_ENTRIES:
-            nxt = system.next_state(np.repeat(x, m * L, axis=0), np.tile(u, (n, 1)),
-                                    np.tile(w_all, (n, 1)))
+            xs, us, ws = np.repeat(x, m * L, axis=0), np.tile(u, (n, 1)), np.tile(w_all, (n, 1))
+            nxt = system.next_state(xs, us, ws)
             codes = self._codes(nxt)
+            clear = self._clear(xs, us, ws)
 
             def cached(k: int) -> np.ndarray:
-                return self._successor_values(nxt, k, codes).reshape(n, m, L).mean(axis=2)
+                vals = self._successor_values(nxt, k, codes) * clear
+                return vals.reshape(n, m, L).mean(axis=2)
 
             return cached
         step = max(1, _CHUNK_ENTRIES // (m * L))
@@ -358,9 +368,10 @@ class RBFApproximation:
             out = np.empty((n, m))
             for s in range(0, n, step):
                 xs = x[s : s + step]
-                nxt = system.next_state(np.repeat(xs, m * L, axis=0), np.tile(u, (len(xs), 1)),
-                                        np.tile(w_all, (len(xs), 1)))
-                vals = self._successor_values(nxt, k)
+                xr, ur = np.repeat(xs, m * L, axis=0), np.tile(u, (len(xs), 1))
+                wr = np.tile(w_all, (len(xs), 1))
+                nxt = system.next_state(xr, ur, wr)
+                vals = self._successor_values(nxt, k) * self._clear(xr, ur, wr)
                 out[s : s + step] = vals.reshape(len(xs), m, L).mean(axis=2)
             return out
 
@@ -383,6 +394,14 @@ class RBFApproximation:
                                  np.tile(w, (m, 1))) - x0
         centres = grid.centres()[cells]
         codes = np.stack([self._codes(centres + d) for d in disp])  # (m * L, cells)
+        if self.motion is not None:
+            u_all = np.repeat(system.actions, L, axis=0)
+            w_rep = np.tile(w, (m, 1))
+            clear = np.stack([self._clear(centres, np.repeat(u_all[j : j + 1], len(cells), 0),
+                                          np.repeat(w_rep[j : j + 1], len(cells), 0))
+                              for j in range(m * L)])
+        else:
+            clear = 1.0
         axes = [grid.axis_centres(a) for a in range(grid.ndim)]
         step = max(1, _CHUNK_ENTRIES // (grid.n_cells * max(self.basis.counts)))
 
@@ -401,7 +420,7 @@ class RBFApproximation:
                     best = best.reshape(len(raw), grid.n_cells)[:, cells]
                     v[s : s + step] = np.where(inside[s : s + step], np.clip(best, 0.0, 1.0),
                                                v[s : s + step])
-            return v.reshape(m, L, len(cells)).mean(axis=1).T
+            return (v * clear).reshape(m, L, len(cells)).mean(axis=1).T
 
         return q_of
 
@@ -526,6 +545,7 @@ def fit_rbf(
     time_limit: float = 600.0,
     progress: ProgressFn | None = None,
     common_noise: bool = False,
+    motion: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> RBFApproximation:
     """Fit the RBF approximation stage by stage (see the module docstring).
 
@@ -537,7 +557,9 @@ def fit_rbf(
     of independent draws per state-input pair: the sampled right-hand side is then a smooth
     function of the state, and the upper fit no longer rides on the envelope of independent
     noise (on the paper room it cuts the distance to the fine-grid DP by 10-25 %).
-    ``time_limit`` bounds each HiGHS run, in seconds.
+    ``time_limit`` bounds each HiGHS run, in seconds. ``motion(x, u, w)`` (swept-path
+    semantics) is 1 where a sampled transition's motion stays clear and 0 where it fails:
+    the sampled right-hand sides then count only the clear motions.
     """
     prob = problem if isinstance(problem, Problem) else Problem(problem)
     if form not in FORMS:
@@ -564,7 +586,7 @@ def fit_rbf(
     rng = np.random.default_rng(seed)
 
     approx = RBFApproximation(prob, form, basis, system, safe_region, target_region, box, [],
-                              noise_samples, seed)
+                              noise_samples, seed, motion=motion)
     t0 = time.perf_counter()
     stage_stats: list[dict] = []
     if horizon > 0:
@@ -582,6 +604,7 @@ def fit_rbf(
             nxt = system.next_state(succ_x, succ_u, w)
             # V_{k+1} at the successors: stage k+1 is approx.coeffs[0] while fitting
             r = approx.value(nxt, 0 if approx.coeffs else horizon)
+            r = r * approx._clear(succ_x, succ_u, w)
             r = r.reshape(states, n_in, noise_samples).mean(axis=2)
             coeffs, stats = _solve_stage(models, prob, form, r, chosen, m, M, k)
             approx.coeffs.insert(0, coeffs)
@@ -682,6 +705,8 @@ def solve_rbf(
     progress: ProgressFn | None = None,
     common_noise: bool = False,
     time_limit: float = 600.0,
+    path: str = "landing",
+    substeps: int = 1,
 ) -> ValueTable:
     """The paper's RBF LP approximation, evaluated on the cell centres of ``grid``.
 
@@ -689,15 +714,24 @@ def solve_rbf(
     module docstring for the method. Returns a :class:`ValueTable` with
     ``metadata["method"] == "rbf"``, the RBF settings under ``metadata["rbf"]`` and the HiGHS
     statistics under ``metadata["solver"]``. Raises :class:`reach_ros.core.lp.LPError` if an
-    LP is not solved to optimality and ``ValueError`` for bad settings.
+    LP is not solved to optimality and ``ValueError`` for bad settings. With ``path =
+    'swept'`` a sampled transition counts only if its motion (``system.path`` with
+    ``substeps``) crosses gridded safe cells alone, as in the swept kernels.
     """
     prob = problem if isinstance(problem, Problem) else Problem(problem)
     t0 = time.perf_counter()
-    approx = fit_rbf(prob, system, safe_region, target_region, grid.origin, grid.upper,
-                     horizon, centres, epsilon, states, inputs, noise_samples, seed, form,
-                     time_limit=time_limit, progress=progress, common_noise=common_noise)
     safe_mask = safe_region.mask(grid)
     target_mask = target_region.mask(grid)
+    motion = None
+    if path == "swept":
+        def motion(x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+            return path_clear(grid, safe_mask, system.path(x, u, w, substeps))
+    elif path != "landing":
+        raise ValueError(f"path must be swept or landing, got {path!r}")
+    approx = fit_rbf(prob, system, safe_region, target_region, grid.origin, grid.upper,
+                     horizon, centres, epsilon, states, inputs, noise_samples, seed, form,
+                     time_limit=time_limit, progress=progress, common_noise=common_noise,
+                     motion=motion)
     if actions is None:
         actions = system.interface_actions()
     actions = np.asarray(actions, float).reshape(system.n_actions, -1)
@@ -717,6 +751,7 @@ def solve_rbf(
         "seed": int(seed),
         "objective": "sample average over the sampled states (uniform c on the continue set)",
         "clip": "V_{k+1} at successors and the table values are clipped to [0, 1]",
+        "path": path,
     }
     meta["solver"] = {
         "name": "highs",
