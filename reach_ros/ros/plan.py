@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from ..core.motion import path_clear, segment_cells_2d
 from ..core.problems import Problem
 from ..core.systems import System
 from ..core.tables import ValueTable
@@ -33,6 +34,8 @@ STOP_REASONS = {
     "unsafe": "left the safe set (the value is fixed there)",
     "off_grid": "left the grid",
     "no_action": "no action matters here (policy -1: every action is equally good)",
+    "blocked": "the next nominal motion would cross an (inflated) obstacle or leave the safe "
+               "set (swept semantics): the plan stops before it, at the last pose",
 }
 
 
@@ -65,6 +68,10 @@ class Planner:
                                                            for d in disp]
         else:
             self._disp = None
+        safety = table.metadata.get("safety", {})
+        self._swept = safety.get("path") == "swept"
+        self._substeps = int(safety.get("substeps", 1))
+        self._grid = grid
 
     @property
     def horizon(self) -> int:
@@ -87,6 +94,17 @@ class Planner:
         nxt = system.next_state(np.array([[x, y]]), system.actions[a : a + 1],
                                 np.zeros((1, system.noise_dim)))
         return float(nxt[0, 0]), float(nxt[0, 1])
+
+    def _motion_clear(self, x: float, y: float, a: int, nx: float, ny: float) -> bool:
+        """Swept semantics: the nominal motion from (x, y) under action a meets only safe
+        cells (the exact segment for straight motions, else ``system.path``'s polyline)."""
+        if self._system.straight_motion:
+            cells = segment_cells_2d(self._grid, x, y, nx, ny)
+            return all(c >= 0 and self._safe[c] for c in cells)
+        system = self._system
+        states = system.path(np.array([[x, y]]), system.actions[a : a + 1],
+                             np.zeros((1, system.noise_dim)), self._substeps)
+        return bool(path_clear(self._grid, np.reshape(self._safe, self._grid.shape), states)[0])
 
     def check_start(self, x: float, y: float) -> int:
         """The start's cell, or :class:`PlanError` if it is not finite, off the grid or unsafe."""
@@ -126,7 +144,11 @@ class Planner:
                 break
             yaw = self._yaw[a] if self._yaw is not None else None
             points[-1][2] = yaw
-            x, y = self._step(x, y, a)
+            nx, ny = self._step(x, y, a)
+            if self._swept and not self._motion_clear(x, y, a, nx, ny):
+                reason = "blocked"
+                break
+            x, y = nx, ny
             points.append([x, y, yaw])
             h -= 1
             c = self.cell(x, y)
