@@ -313,9 +313,9 @@ def test_double_integrator_motion_is_the_constant_acceleration_path():
     grid = Grid((-2.0, -3.0), (0.1, 0.2), (40, 30))
     free = np.ones(grid.shape, bool)
     free[:, 23] = False  # positions in [0.3, 0.4)
-    fast = np.array([[0.0, 3.0]])
-    brake = di.path(fast, np.array([[-12.0]]), np.zeros((1, 2)), substeps=16)
-    assert brake[-1, 0, 0] < 0.3 < brake[:, 0, 0].max()  # turns back at 3^2 / 24 m
+    fast = np.array([[0.0, 2.9]])
+    brake = di.path(fast, np.array([[-11.6]]), np.zeros((1, 2)), substeps=16)
+    assert abs(brake[-1, 0, 0]) < 1e-9 < 0.3 < brake[:, 0, 0].max()  # turns at 2.9^2 / 23.2 m
     assert not path_clear(grid, free, brake)[0]
     assert path_clear(grid, free, brake[[0, -1]])[0]
 
