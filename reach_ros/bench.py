@@ -14,6 +14,7 @@ import time
 import tracemalloc
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from .config import ReachConfig, load_params_file
@@ -65,46 +66,101 @@ def paper_config(repo_config: Path | None = None) -> ReachConfig:
     return load_params_file(path)
 
 
+def cold_and_warm(cfg: ReachConfig, problem: str, horizon: int, repeat: int = REPEAT
+                  ) -> tuple[float, float, float, float]:
+    """Kernel build, first (cold) solve and median warm solve of ``cfg``, and the peak MB.
+
+    The cold solve runs on a freshly built kernel, so it pays the kernel's lazy preparation
+    (FFT plans, CSR expansion); warm solves reuse it. Each of ``repeat`` rounds builds anew.
+    """
+    builds, colds, warms = [], [], []
+    for _ in range(repeat):
+        gc.collect()
+        t0 = time.perf_counter()
+        model = build_model(cfg)
+        t1 = time.perf_counter()
+        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        t2 = time.perf_counter()
+        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        warms.append(time.perf_counter() - t2)
+        builds.append(t1 - t0)
+        colds.append(t2 - t1)
+    gc.collect()
+    tracemalloc.start()
+    try:
+        model = build_model(cfg)
+        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+    med = statistics.median
+    return med(builds), med(colds), med(warms), peak
+
+
 def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[Row]:
-    """Kernel build and DP for Grid25/50/100 at horizons 20 and 100 (paper robot, 18 actions)."""
+    """Kernel build and DP for Grid25/50/100 (paper robot, 18 actions).
+
+    The paper's model (landing, point robot, centre start; compared with the paper's times)
+    and the served model (swept, 0.5 m robot, cell start; compared with the same model under
+    landing semantics, measured in the same run), each as kernel build, cold first solve and
+    warm repeats.
+    """
     base = paper_config()
     rows: list[Row] = []
     grids = {"Grid25": 2.0, "Grid50": 1.0} if quick else GRIDS
     for name, res in grids.items():
-        cfg = base.replace(**{"grid.resolution": res})
-        model, t_kernel, peak_k = measure(lambda cfg=cfg: build_model(cfg), REPEAT)
-        samples = cfg["kernel.samples"]
-        rows.append(Row(f"{name} kernel (stencil, {samples} samples/action)", t_kernel, peak_k))
+        served = base.replace(**{"grid.resolution": res})
+        paper = served.with_paper_semantics()
         for horizon in (20, 100):
-            table, t_dp, peak = measure(lambda m=model, h=horizon: solve_dp(
-                problem, m.kernel, m.safe_mask, m.target_mask, h), REPEAT)
-            notes = {"dp_s": t_dp}
+            t_k, t_cold, t_warm, peak = cold_and_warm(paper, problem, horizon)
+            notes = {"kernel_s": t_k, "cold_dp_s": t_cold, "warm_dp_s": t_warm}
             if horizon == 20 and name in PAPER_SECONDS_20:
                 notes["paper_20_step_s"] = PAPER_SECONDS_20[name]
-                notes["speedup_vs_paper"] = PAPER_SECONDS_20[name] / (t_kernel + t_dp)
-            rows.append(Row(f"{name} N={horizon} kernel+DP {problem}", t_kernel + t_dp,
-                            max(peak, peak_k), notes))
+                notes["speedup_vs_paper"] = PAPER_SECONDS_20[name] / (t_k + t_cold)
+            rows.append(Row(f"{name} N={horizon} kernel+DP {problem} (paper: landing)",
+                            t_k + t_cold, peak, notes))
+        t_k, t_cold, t_warm, peak = cold_and_warm(served, problem, 100)
+        l_k, l_cold, l_warm, _ = cold_and_warm(served.replace(**{"safety.path": "landing"}),
+                                               problem, 100)
+        rows.append(Row(f"{name} N=100 kernel+DP {problem} (served: swept)", t_k + t_cold, peak,
+                        {"kernel_s": t_k, "cold_dp_s": t_cold, "warm_dp_s": t_warm,
+                         "landing_s": l_k + l_cold, "landing_kernel_s": l_k,
+                         "landing_warm_dp_s": l_warm,
+                         "swept_over_landing": (t_k + t_cold) / (l_k + l_cold)}))
         # the same DP on the same kernel expanded to stacked CSR (the straightforward way)
+        model = build_model(paper)
         csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
         csr.stacked()
         _, t_csr, peak_csr = measure(lambda m=model, k=csr: solve_dp(
             problem, k, m.safe_mask, m.target_mask, 100), REPEAT)
         _, t_fft, _ = measure(lambda m=model: solve_dp(
             problem, m.kernel, m.safe_mask, m.target_mask, 100), REPEAT)
-        rows.append(Row(f"{name} N=100 DP on stacked CSR (baseline)", t_csr, peak_csr,
-                        {"stencil_dp_s": t_fft, "stencil_speedup": t_csr / t_fft}))
+        rows.append(Row(f"{name} N=100 warm DP on stacked CSR (baseline)", t_csr, peak_csr,
+                        {"stencil_warm_dp_s": t_fft, "stencil_speedup": t_csr / t_fft}))
         if name != "Grid100" or not quick:
+            samples = paper["kernel.samples"]
             mc_samples = 100 if quick else samples
-            mc_cfg = cfg.replace(**{"kernel.method": "monte_carlo", "kernel.samples": mc_samples})
-            _, t_mc, peak_mc = measure(lambda c=mc_cfg, m=model: build_kernel(
-                m.system, m.grid, "monte_carlo", c["kernel.samples"], c["kernel.seed"]))
+            seed = paper["kernel.seed"]
+            _, t_mc, peak_mc = measure(partial(build_kernel, model.system, model.grid,
+                                               "monte_carlo", mc_samples, seed))
+            _, t_st, _ = measure(partial(build_kernel, model.system, model.grid, "stencil",
+                                         samples, seed), REPEAT)
             rows.append(Row(f"{name} kernel (per-pair Monte Carlo, {mc_samples} samples/pair)",
-                            t_mc, peak_mc, {"stencil_speedup": t_mc / max(t_kernel, 1e-9)}))
+                            t_mc, peak_mc, {"stencil_speedup": t_mc / max(t_st, 1e-9)}))
+        if name != "Grid100":
+            swept = build_model(served)
+            mc_samples = 100 if quick else served["kernel.samples"]
+            _, t_mc, peak_mc = measure(partial(
+                build_kernel, swept.system, swept.grid, "monte_carlo", mc_samples,
+                served["kernel.seed"], "swept", swept.safe_mask, start=served["kernel.start"]))
+            rows.append(Row(f"{name} kernel (per-pair Monte Carlo, swept, {mc_samples}/pair)",
+                            t_mc, peak_mc, {"swept_stencil_s": t_k}))
     return rows
 
 
 def bench_large_site(quick: bool = False) -> list[Row]:
-    """A 500 m square site at 0.5 m cells (1000 x 1000), same robot, N = 100 (or 20 quick)."""
+    """A 500 m square site at 0.5 m cells (1000 x 1000), same robot, N = 100 (or 20 quick):
+    the served model (swept, 0.5 m robot) against the same site under landing semantics."""
     base = paper_config()
     size = 200.0 if quick else 500.0
     cfg = base.replace(**{
@@ -116,12 +172,19 @@ def bench_large_site(quick: bool = False) -> list[Row]:
         "target.boxes": [0.0, size - 20.0, 20.0, size],
     })
     horizon = 20 if quick else 100
-    model, t_kernel, peak_k = measure(lambda: build_model(cfg))
-    _, t_dp, peak = measure(lambda: solve_dp("reach_avoid_max", model.kernel, model.safe_mask,
-                                             model.target_mask, horizon))
-    n = model.grid.counts
-    return [Row(f"site {n[0]}x{n[1]} (0.5 m) N={horizon} kernel+DP reach_avoid_max",
-                t_kernel + t_dp, max(peak, peak_k), {"kernel_s": t_kernel, "dp_s": t_dp})]
+    rows = []
+    for path in ("swept", "landing"):
+        c = cfg.replace(**{"safety.path": path})
+        model, t_kernel, peak_k = measure(lambda c=c: build_model(c))
+        _, t_dp, peak = measure(lambda m=model: solve_dp("reach_avoid_max", m.kernel,
+                                                         m.safe_mask, m.target_mask, horizon))
+        n = model.grid.counts
+        rows.append(Row(f"site {n[0]}x{n[1]} (0.5 m) N={horizon} kernel+DP ({path})",
+                        t_kernel + t_dp, max(peak, peak_k),
+                        {"kernel_s": t_kernel, "cold_dp_s": t_dp}))
+        del model
+    rows[0].notes["swept_over_landing"] = rows[0].seconds / rows[1].seconds
+    return rows
 
 
 def format_rows(rows: list[Row]) -> str:

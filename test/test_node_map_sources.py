@@ -82,7 +82,12 @@ def test_node_on_the_map_file_serves_the_boxes_tables(tmp_path):
         boxes = build_model(load_params_file(CONFIG / "paper_room.yaml"))
         v = solve(boxes, "reach_avoid_max").values_at(100)
         got = ros.call(GetMap, f"{NODE}/reach_avoid_max/get_risk_map", GetMap.Request()).map
-        assert np.array_equal(np.asarray(got.data, np.int8).reshape(50, 50), risk_percent(v))
+        risk = np.asarray(got.data, np.int8).reshape(50, 50)
+        assert np.array_equal(risk, risk_percent(v))
+        # the published map shows the inflated walls: the 1 m wall at y in [34, 35) covers
+        # rows 33..35 once grown by the 0.5 m robot, and the outer ring is unsafe too
+        assert np.all(risk[33:36, 1:30] == 100) and np.all(risk[:, 0] == 100)
+        assert np.all(risk[~boxes.safe_mask] == 100)
     finally:
         ros.close()
         assert proc.stop() == 0, proc.log()

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-SUITES = ("grid", "site", "lp", "node")
+SUITES = ("grid", "site", "lp", "node", "physics")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
             new = bench.bench_grids(args.quick)
         elif suite == "site":
             new = bench.bench_large_site(args.quick)
+        elif suite == "physics":
+            from ..bench_physics import bench_physics
+
+            new = bench_physics(args.quick)
         elif suite == "lp":
             from ..bench_lp import bench_lp_rbf
 

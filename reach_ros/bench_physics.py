@@ -1,0 +1,73 @@
+"""Physical truth of the served values (``reach-ros bench --suite physics``), measured.
+
+For the paper's room, the served model (swept paths, 0.5 m robot, start anywhere in the cell)
+and the paper's model (landing only, point robot, cell centres) are each compared with an
+independent continuous simulation: the robot starts uniformly in the free part of a random
+cell, drives the served time-indexed policy, and every straight 3 m motion is checked against
+the true inflated walls every 5 cm (:func:`reach_ros.core.simulate.rollout`). Per horizon it
+reports the share of sampled cells where the served V exceeds the empirical success by more
+than 0.02, the mean and the worst (empirical - V), and the mean's standard error.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .bench import Row, paper_config
+from .config import ReachConfig
+from .core.simulate import rollout
+from .model import Model, build_model, solve
+
+#: a cell counts as optimistic when V exceeds the empirical success by more than this
+OPTIMISM_MARGIN = 0.02
+
+
+def free_starts(model: Model, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` start points, uniform in the free part of distinct random continue cells."""
+    cells = np.flatnonzero(model.safe_mask.ravel() & ~model.target_mask.ravel())
+    centres = model.grid.centres()[rng.choice(cells, min(n, len(cells)), replace=False)]
+    res = np.asarray(model.grid.resolution)
+    starts = centres + rng.uniform(-0.5, 0.5, centres.shape) * res
+    for _ in range(1000):
+        bad = ~model.safe_region.contains(starts)
+        if not bad.any():
+            break
+        starts[bad] = centres[bad] + rng.uniform(-0.5, 0.5, (int(bad.sum()), 2)) * res
+    return starts[model.safe_region.contains(starts)]
+
+
+def physical_gap(served: ReachConfig, truth: Model, horizon: int, starts: np.ndarray,
+                 rollouts: int, seed: int) -> dict:
+    """Served V against the continuous robot from ``starts`` under ``served``'s policy."""
+    model = build_model(served)
+    table = solve(model, "reach_avoid_max", horizon=horizon)
+    result = rollout(table, model.system, starts, n_rollouts=rollouts, seed=seed,
+                     safe_region=truth.safe_region, target_region=truth.target_region,
+                     path="swept", path_spacing=0.05)
+    v = table.value_at(starts, horizon)
+    gap = result.success_rate - v
+    emp = result.success_rate
+    se = np.sqrt((np.maximum(emp * (1 - emp), 0.25 / rollouts) / rollouts).sum()) / len(emp)
+    return {"optimistic_share": float(np.mean(-gap > OPTIMISM_MARGIN)),
+            "mean_gap": float(gap.mean()), "worst_gap": float(gap.min()),
+            "mean_gap_se": float(se), "starts": int(len(starts))}
+
+
+def bench_physics(quick: bool = False) -> list[Row]:
+    """The table of issue 8 for both models, horizons 10, 17, 25, 40 (quick: 10, 25)."""
+    served = paper_config()
+    truth = build_model(served)
+    paper = served.with_paper_semantics()
+    horizons = (10, 25) if quick else (10, 17, 25, 40)
+    n_starts, rollouts = (60, 200) if quick else (150, 400)
+    rows = []
+    for h in horizons:
+        starts = free_starts(truth, n_starts, np.random.default_rng(h))
+        for name, cfg in (("served: swept, 0.5 m robot, cell start", served),
+                          ("paper: landing, point robot, centre", paper)):
+            t0 = time.perf_counter()
+            stats = physical_gap(cfg, truth, h, starts, rollouts, seed=h)
+            rows.append(Row(f"physics h={h} {name}", time.perf_counter() - t0, 0.0, stats))
+    return rows
