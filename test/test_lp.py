@@ -3,7 +3,8 @@
 On a grid with a weight c > 0 on every free cell, the optimum of the stage-wise and of the
 joint LP is the DP value function, for all six problems; the policy read from the LP's tight
 constraints attains the DP value; and every failure (non-optimal status, malformed input, a
-joint LP too big) is an :class:`LPError` with a message that says what happened.
+joint LP too big) is an :class:`LPError`, and malformed input a ``ValueError``, with a message
+that says what happened.
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ import scipy.sparse as sp
 from reach_ros.config import load_params_file
 from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
+from reach_ros.core.highs import highs_solve
 from reach_ros.core.kernel import SparseKernel, build_kernel
-from reach_ros.core.lp import LPError, estimate_joint_size, highs_solve, solve_lp
+from reach_ros.core.lp import LPError, estimate_joint_size, solve_lp
 from reach_ros.core.problems import PROBLEMS, Problem
 from reach_ros.core.systems import double_integrator
 from reach_ros.core.tables import ValueTable
+from reach_ros.frames import interface_actions
 from reach_ros.model import build_model, solve
 
 REPO = Path(__file__).resolve().parents[1]
@@ -196,7 +199,7 @@ def test_reach_duality_theorem_with_lp():
 def test_metadata_and_round_trip(medium_room, tmp_path):
     m = medium_room
     table = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 4,
-                     actions=m.system.interface_actions(), metadata={"frame_id": "map"})
+                     actions=interface_actions(m.system)[0], metadata={"frame_id": "map"})
     meta = table.metadata
     assert meta["method"] == "lp" and meta["problem"] == "reach_avoid_max"
     assert meta["frame_id"] == "map" and meta["kernel"]["method"] == m.kernel.method
@@ -226,7 +229,8 @@ def test_progress_is_reported_per_stage(small_room):
         calls: list[tuple[int, int]] = []
         solve_lp("reach_max", m.kernel, m.safe_mask, m.target_mask, 5, joint=joint,
                  progress=lambda done, total, log=calls: log.append((done, total)))
-        assert calls[-1] == (5, 5) and len(calls) == 5
+        stages = [c for c in calls if c[0] > 0]  # the joint LP also polls (0, N) while HiGHS runs
+        assert stages[-1] == (5, 5) and len(stages) == 5
         assert [d for d, _ in calls] == sorted(d for d, _ in calls)
 
 
@@ -261,14 +265,14 @@ def test_unbounded_lp_raises():
 
 def test_malformed_lp_input_raises():
     a = sp.csr_matrix(np.array([[1.0, 2.0]]))
-    with pytest.raises(LPError, match="malformed"):
+    with pytest.raises(ValueError, match="malformed"):
         highs_solve(np.array([1.0, np.nan]), a, np.array([0.0]), np.array([1.0]))
-    with pytest.raises(LPError, match="malformed"):
+    with pytest.raises(ValueError, match="malformed"):
         highs_solve(np.array([1.0]), a, np.array([0.0]), np.array([1.0]))  # cost too short
-    with pytest.raises(LPError, match="malformed"):
+    with pytest.raises(ValueError, match="malformed"):
         highs_solve(np.array([1.0, 1.0]), a, np.array([2.0]), np.array([1.0]))  # lo > hi
     bad = sp.csr_matrix(np.array([[1.0, np.inf]]))
-    with pytest.raises(LPError, match="malformed"):
+    with pytest.raises(ValueError, match="malformed"):
         highs_solve(np.array([1.0, 1.0]), bad, np.array([0.0]), np.array([1.0]))
 
 
@@ -284,12 +288,12 @@ def test_bad_weights_raise(small_room):
     _, _, cont = Problem("invariance_max").sets(m.safe_mask, m.target_mask)
     w = np.ones(m.grid.shape)
     w[np.nonzero(cont)[0][0], np.nonzero(cont)[1][0]] = 0.0
-    with pytest.raises(LPError, match="positive"):
+    with pytest.raises(ValueError, match="positive"):
         solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3, weights=w)
-    with pytest.raises(LPError, match="weights"):
+    with pytest.raises(ValueError, match="weights"):
         solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3,
                  weights=np.ones(7))
-    with pytest.raises(LPError, match="unknown LP weights"):
+    with pytest.raises(ValueError, match="unknown LP weights"):
         solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3, weights="lebesgue")
     # zero weight outside the free cells is allowed (c only has to be positive where V is free)
     w2 = np.where(cont, 1.0, 0.0)
@@ -303,19 +307,19 @@ def test_malformed_kernel_raises():
     target = np.zeros(grid.shape, bool)
     mats = [m.copy() for m in good.matrices()]
     mats[1] = mats[1] * 1.5  # rows sum to 1.5
-    with pytest.raises(LPError, match="sums to"):
+    with pytest.raises(ValueError, match="sums to"):
         solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
     mats = [m.copy() for m in good.matrices()]
     mats[0].data[0] = np.nan
-    with pytest.raises(LPError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN"):
         solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
     mats = [m.copy() for m in good.matrices()]
     mats[0].data[0] = -0.5
-    with pytest.raises(LPError, match="negative"):
+    with pytest.raises(ValueError, match="negative"):
         solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
-    with pytest.raises(LPError, match="masks"):
+    with pytest.raises(ValueError, match="masks"):
         solve_lp("invariance_max", good, np.ones((2, 2), bool), np.zeros((2, 2), bool), 2)
-    with pytest.raises(LPError, match="horizon"):
+    with pytest.raises(ValueError, match="horizon"):
         solve_lp("invariance_max", good, safe, target, -1)
 
 

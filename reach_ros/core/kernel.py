@@ -48,6 +48,75 @@ _MAX_SWEPT_SAMPLES_PER_CHUNK = 1 << 20
 PATH_SEMANTICS = ("swept", "landing")
 #: where a transition starts inside its cell: uniform over the cell, or the paper's centre
 START_RULES = ("cell", "centre")
+#: how a :class:`StencilKernel` applies its stencil
+BACKENDS = ("auto", "fft", "sparse")
+#: tolerance of the kernel checks (row sums at most one, entries non-negative)
+KERNEL_TOL = 1e-9
+
+
+class KernelError(ValueError):
+    """A kernel is malformed: wrong shapes, NaN, negative entries or rows summing above one."""
+
+
+def _positive_int(name: str, value: int) -> int:
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _check_entries(data: np.ndarray, what: str) -> None:
+    """Raise :class:`KernelError` for non-finite or negative transition probabilities."""
+    if not np.all(np.isfinite(data)):
+        raise KernelError(f"malformed kernel: {what} contains NaN or infinity")
+    if data.size and data.min() < -KERNEL_TOL:
+        raise KernelError(f"malformed kernel: {what} has a negative transition probability "
+                          f"{data.min():g}")
+
+
+def _check_matrices(kernel: Kernel) -> None:
+    """The per-action CSR check: shapes, entries and row sums of ``kernel.matrices()``."""
+    n = kernel.grid.n_cells
+    mats = kernel.matrices()
+    if len(mats) != kernel.n_actions or kernel.n_actions < 1:
+        raise KernelError(f"malformed kernel: {len(mats)} matrices for {kernel.n_actions} "
+                          "actions")
+    for a, m in enumerate(mats):
+        if m.shape != (n, n):
+            raise KernelError(f"malformed kernel: matrix {a} has shape {m.shape}, expected "
+                              f"{(n, n)}")
+    stacked = kernel.stacked()
+    _check_entries(stacked.data, "the transition matrix")
+    sums = np.asarray(stacked.sum(axis=1)).reshape(-1)
+    if sums.size and sums.max() > 1.0 + KERNEL_TOL:
+        worst = int(sums.argmax())
+        raise KernelError(
+            f"malformed kernel: row {worst % n} of action {worst // n} sums to {sums.max():.6g} "
+            "> 1 (a stochastic kernel's rows sum to at most one)"
+        )
+
+
+def validate_kernel(kernel: Kernel) -> Kernel:
+    """Check ``kernel`` once (the result is remembered on it); the same check for every solver.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        The transition kernel a solver is about to use.
+
+    Returns
+    -------
+    Kernel
+        ``kernel`` itself, after :meth:`Kernel.validate` passed.
+
+    Raises
+    ------
+    KernelError
+        Wrong shapes, NaN or infinite or negative probabilities, or a row that sums above one.
+    """
+    if not getattr(kernel, "_validated", False):
+        kernel.validate()
+        kernel._validated = True
+    return kernel
 
 
 class Kernel:
@@ -71,6 +140,10 @@ class Kernel:
         if getattr(self, "_stacked", None) is None:
             self._stacked = sp.vstack(self.matrices(), format="csr")
         return self._stacked
+
+    def validate(self) -> None:
+        """Raise :class:`KernelError` unless every row is a sub-probability vector."""
+        _check_matrices(self)
 
     def to_dict(self) -> dict:
         return {"method": self.method, "n_actions": self.n_actions, **self.info}
@@ -133,40 +206,65 @@ class StencilKernel(Kernel):
         # that only drifts one way, e.g. a single action, is still correlated correctly)
         self._lo = np.minimum(allo.min(axis=0), 0)
         self._hi = np.maximum(allo.max(axis=0), 0)
-        if backend not in ("auto", "fft", "sparse"):
-            raise ValueError(f"backend must be auto, fft or sparse, got {backend!r}")
-        #: ``auto``: a stacked CSR mat-vec on small grids (measured faster up to ~64 x 64
-        #: cells), FFT correlation on tiles beyond
         self.backend = backend
-        self.tile_size = int(tile_size)
-        self.tiles_per_batch = int(tiles_per_batch)
-        self._fft_ready = False
+        self.tile_size = tile_size
+        self.tiles_per_batch = tiles_per_batch
+        self._plan: _FFTPlan | None = None
 
-    def _prepare_fft(self) -> None:
-        # Array axes are the state axes reversed (rows = y in 2-D).
-        lo, hi = self._lo[::-1], self._hi[::-1]
-        win = hi - lo + 1
-        shape = np.asarray(self.grid.shape)
-        tile = np.minimum(shape, self.tile_size)
-        patch = tile + win - 1
-        self._tile = tile
-        self._patch = patch
-        self._fft_shape = tuple(scipy.fft.next_fast_len(int(p), real=True) for p in patch)
-        self._pad_lo = -lo
-        n_tiles = -(-shape // tile)
-        self._n_tiles = n_tiles
-        self._pad_hi = n_tiles * tile - shape + hi
-        kernels = np.zeros((self.n_actions, *win))
-        for a, (off, w) in enumerate(zip(self.offsets, self.weights)):
-            if len(w) == 0:
-                continue
-            # flipped kernel G[t'] = K[hi - t']: Q[c] = (patch (*) G)[c + hi], circularly exact
-            idx = tuple((hi - off[:, ::-1]).T)
-            np.add.at(kernels[a], idx, w)
-        axes = tuple(range(1, 1 + self.grid.ndim))
-        self._kernel_fft = scipy.fft.rfftn(kernels, s=self._fft_shape, axes=axes)
-        self._out_slices = tuple(slice(int(h - l), int(h - l + t)) for h, l, t in zip(hi, lo, tile))
-        self._fft_ready = True
+    @property
+    def backend(self) -> str:
+        """``auto`` (a stacked CSR mat-vec up to :data:`SPARSE_BACKEND_MAX_CELLS` cells, where
+        it measured faster; FFT correlation on tiles beyond), ``fft`` or ``sparse``."""
+        return self._backend
+
+    @backend.setter
+    def backend(self, value: str) -> None:
+        if value not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {value!r}")
+        self._backend = value
+
+    @property
+    def tile_size(self) -> int:
+        """Largest tile side of the FFT path, in cells; changing it rebuilds the FFT plan."""
+        return self._tile_size
+
+    @tile_size.setter
+    def tile_size(self, value: int) -> None:
+        self._tile_size = _positive_int("tile_size", value)
+        self._plan = None
+
+    @property
+    def tiles_per_batch(self) -> int:
+        """Tiles transformed together by one batched FFT."""
+        return self._tiles_per_batch
+
+    @tiles_per_batch.setter
+    def tiles_per_batch(self, value: int) -> None:
+        self._tiles_per_batch = _positive_int("tiles_per_batch", value)
+
+    def window(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest stencil offset per state axis, both including offset 0."""
+        return self._lo.copy(), self._hi.copy()
+
+    def fft_plan(self) -> _FFTPlan:
+        """The FFT plan for the current ``tile_size`` (built on first use, then cached)."""
+        if self._plan is None or self._plan.tile_size != self.tile_size:
+            self._plan = _FFTPlan.build(self, self.tile_size)
+        return self._plan
+
+    def validate(self) -> None:
+        """Raise :class:`KernelError` unless every action's stencil is sub-stochastic.
+
+        A cell's row holds a subset of its action's stencil weights, so finite, non-negative
+        weights that sum to at most one make every row a sub-probability vector.
+        """
+        for a, w in enumerate(self.weights):
+            _check_entries(w, f"the stencil of action {a}")
+            total = float(w.sum())
+            if total > 1.0 + KERNEL_TOL:
+                raise KernelError(f"malformed kernel: the stencil of action {a} sums to "
+                                  f"{total:.6g} > 1 (a stochastic kernel's rows sum to at most "
+                                  "one)")
 
     def expectation(self, values: np.ndarray) -> np.ndarray:
         """All actions' expectations by overlap-save FFT correlation on tiles with halos.
@@ -182,13 +280,12 @@ class StencilKernel(Kernel):
         if use_sparse:
             v = np.asarray(values, float).reshape(self.grid.n_cells)
             return (self.stacked() @ v).reshape((self.n_actions, *self.grid.shape))
-        if not self._fft_ready:
-            self._prepare_fft()
+        plan = self.fft_plan()
         nd = self.grid.ndim
         v = np.asarray(values, float).reshape(self.grid.shape)
-        vp = np.pad(v, list(zip(self._pad_lo.tolist(), self._pad_hi.tolist())))
-        tile, patch = self._tile, self._patch
-        starts = [np.asarray(t) * tile for t in np.ndindex(*self._n_tiles)]
+        vp = np.pad(v, list(zip(plan.pad_lo.tolist(), plan.pad_hi.tolist())))
+        tile, patch = plan.tile, plan.patch
+        starts = [np.asarray(t) * tile for t in np.ndindex(*plan.n_tiles)]
         active = []
         for st in starts:
             sl = tuple(slice(int(a), int(a + p)) for a, p in zip(st, patch))
@@ -200,11 +297,11 @@ class StencilKernel(Kernel):
         for first in range(0, len(active), self.tiles_per_batch):
             batch = active[first : first + self.tiles_per_batch]
             patches = np.stack([vp[sl] for _, sl in batch])
-            fp = scipy.fft.rfftn(patches, s=self._fft_shape, axes=tuple(range(1, 1 + nd)))
+            fp = scipy.fft.rfftn(patches, s=plan.fft_shape, axes=tuple(range(1, 1 + nd)))
             full = scipy.fft.irfftn(
-                fp[:, None] * self._kernel_fft[None], s=self._fft_shape, axes=axes, workers=-1
+                fp[:, None] * plan.kernel_fft[None], s=plan.fft_shape, axes=axes, workers=-1
             )
-            full = full[(slice(None), slice(None), *self._out_slices)]
+            full = full[(slice(None), slice(None), *plan.out_slices)]
             # FFT round-off (~1e-16) must not make exactly-zero regions nonzero, or every
             # tile would become active after a few steps; such values are probabilities of 0.
             full[np.abs(full) < ROUNDOFF_FLOOR] = 0.0
@@ -251,6 +348,49 @@ class StencilKernel(Kernel):
     def to_dict(self) -> dict:
         nnz = int(sum(len(w) for w in self.weights))
         return {**super().to_dict(), "stencil_nonzeros": nnz}
+
+
+@dataclass(frozen=True)
+class _FFTPlan:
+    """Tiling and transformed stencils of one :class:`StencilKernel` for one tile size.
+
+    Array axes are the state axes reversed (rows = y in 2-D). The correlation window spans
+    the stencil's offsets and offset 0 (:meth:`StencilKernel.window`), so the halos
+    ``pad_lo``/``pad_hi`` are never negative.
+    """
+
+    tile_size: int
+    tile: np.ndarray
+    patch: np.ndarray
+    fft_shape: tuple[int, ...]
+    pad_lo: np.ndarray
+    pad_hi: np.ndarray
+    n_tiles: np.ndarray
+    kernel_fft: np.ndarray
+    out_slices: tuple[slice, ...]
+
+    @classmethod
+    def build(cls, kernel: StencilKernel, tile_size: int) -> _FFTPlan:
+        grid = kernel.grid
+        lo, hi = (w[::-1] for w in kernel.window())
+        win = hi - lo + 1
+        shape = np.asarray(grid.shape)
+        tile = np.minimum(shape, tile_size)
+        patch = tile + win - 1
+        fft_shape = tuple(scipy.fft.next_fast_len(int(p), real=True) for p in patch)
+        n_tiles = -(-shape // tile)
+        stencils = np.zeros((kernel.n_actions, *win))
+        for a, (off, w) in enumerate(zip(kernel.offsets, kernel.weights)):
+            if len(w) == 0:
+                continue
+            # flipped kernel G[t'] = K[hi - t']: Q[c] = (patch (*) G)[c + hi], circularly exact
+            idx = tuple((hi - off[:, ::-1]).T)
+            np.add.at(stencils[a], idx, w)
+        axes = tuple(range(1, 1 + grid.ndim))
+        kernel_fft = scipy.fft.rfftn(stencils, s=fft_shape, axes=axes)
+        out = tuple(slice(int(h - low), int(h - low + t)) for h, low, t in zip(hi, lo, tile))
+        return cls(tile_size, tile, patch, fft_shape, -lo, n_tiles * tile - shape + hi,
+                   n_tiles, kernel_fft, out)
 
 
 @dataclass(frozen=True)
@@ -428,6 +568,11 @@ class SweptStencilKernel(Kernel):
             return sp.csr_matrix((m * n, n))
         return sp.csr_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(m * n, n))
+
+    def validate(self) -> None:
+        """The landing stencil's check; the correction only removes landing mass."""
+        self.landing.validate()
+        _check_entries(self._correction.data, "the swept correction")
 
     def expectation(self, values: np.ndarray) -> np.ndarray:
         v = np.asarray(values, float).reshape(-1) * self._trav_flat
@@ -631,12 +776,14 @@ def quadrature_kernel(
     uniq, inverse = np.unique(arc_off, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     sigma = robot.heading_noise_std
-    n_wrap = int(np.ceil((8 * sigma + np.abs(robot.actions).max()) / (2 * np.pi))) + 1
+    # the wrapped normal depends on u only modulo 2 pi: with u reduced to [0, 2 pi) and the
+    # arcs in [0, 2 pi), the wraps within 8 sigma of the arcs hold all the mass, for any u
+    n_wrap = int(np.ceil(8 * sigma / (2 * np.pi))) + 1
     wraps = np.arange(-n_wrap, n_wrap + 1)
     share = 1.0 / len(starts)
     offsets, weights = [], []
     arc_weights: list[tuple[np.ndarray, np.ndarray]] = []
-    for u in robot.actions[:, 0]:
+    for u in np.mod(robot.actions[:, 0], 2 * np.pi):
         shift = 2 * np.pi * wraps[:, None]
         if sigma > 0:
             p = (ndtr((a_hi - u + shift) / sigma) - ndtr((a_lo - u + shift) / sigma)).sum(axis=0)

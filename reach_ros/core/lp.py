@@ -39,10 +39,12 @@ to far better than 1e-7); any model status other than optimal raises :class:`LPE
 
 The policy is read from the tight constraints: the Q-function of stage k is the constraint's
 kernel term (row activity), and an action is tight where its Q attains V_k within ``tie_tol``.
-Among the tight actions :func:`reach_ros.core.dp.select_policy` applies the DP's tie-breaking
-rule, so LP and DP policies agree wherever the DP's choice is not a numerical tie. ``tie_tol``
-defaults to 1e-9, above the LP's solution accuracy, so that actions the DP finds exactly tied
-are also tied here.
+The policy is then extracted by :func:`reach_ros.core.policy.extract_policies`, the same rule
+(with the same "sooner" and "further" tie-breaks) as the DP's, so LP and DP policies agree
+wherever their values agree to ``tie_tol``. ``tie_tol`` defaults to 1e-9, above the LP's
+solution accuracy, so that actions the DP finds exactly tied are also tied here.
+
+HiGHS itself lives in :mod:`reach_ros.core.highs`; ``LPError`` is re-exported here.
 
 Values are clipped to [0, 1] after each solve only to remove solver round-off (the amount is
 recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-off.
@@ -58,23 +60,24 @@ import highspy
 import numpy as np
 import scipy.sparse as sp
 
-try:  # the pybind11 class without highspy's Python callbacks: with output_flag switched off
-    # before any other call it logs nothing, not even the licence banner on stdout
-    from highspy._core import _Highs as _HighsCore
-except ImportError:  # pragma: no cover - another highspy layout
-    _HighsCore = highspy.Highs
-
-from .dp import select_policy
-from .kernel import Kernel
-from .problems import Problem
+from .highs import FEASIBILITY_TOL, HighsResult, LPError, highs_solve, highs_version
+from .kernel import Kernel, validate_kernel
+from .policy import extract_policies
+from .problems import Problem, as_problem, check_horizon, problem_sets
+from .settings import resolve_settings
 from .tables import ValueTable, base_metadata
+
+__all__ = [
+    "LPError",
+    "LPSettings",
+    "ProgressFn",
+    "available_memory",
+    "estimate_joint_size",
+    "solve_lp",
+]
 
 ProgressFn = Callable[[int, int], None]
 
-#: HiGHS feasibility tolerances; the default 1e-7 leaves joint-LP values ~3e-7 off the DP.
-FEASIBILITY_TOL = 1e-10
-#: Matrix entries below this are dropped by HiGHS (its default, 1e-9, is too coarse here).
-SMALL_MATRIX_VALUE = 1e-12
 #: Peak memory of the joint LP is planned as BYTES_PER_NONZERO per constraint nonzero plus
 #: BYTES_PER_ROW per row and column (scipy assembly, HiGHS's row- and column-wise copies,
 #: presolve, basis). Fitted to the peak RSS of paper-room joint LPs (0.2 to 12 million
@@ -83,180 +86,40 @@ BYTES_PER_NONZERO = 150
 BYTES_PER_ROW = 1500
 #: Fraction of the currently available memory a joint LP may plan to use.
 MEMORY_FRACTION = 0.7
-#: Tolerance of the kernel checks (row sums at most one, entries non-negative).
-KERNEL_TOL = 1e-9
-
-
-class LPError(RuntimeError):
-    """An LP could not be solved to optimality, is too big, or its input is malformed."""
+WEIGHTS = ("uniform", "cell_area")
 
 
 @dataclass(frozen=True)
-class HighsResult:
-    """Solution and statistics of one HiGHS run."""
+class LPSettings:
+    """How :func:`solve_lp` solves (built once from the parameters in ``reach_ros.model``).
 
-    x: np.ndarray
-    row_activity: np.ndarray
-    status: str
-    objective: float
-    iterations: int
-    seconds: float
-    max_primal_infeasibility: float
-
-
-def highs_version() -> str:
-    """The HiGHS version string (without printing HiGHS's banner)."""
-    h = _HighsCore()
-    h.setOptionValue("output_flag", False)
-    return str(h.version())
-
-
-def _finite_array(name: str, a: np.ndarray, length: int, allow_inf: bool) -> np.ndarray:
-    out = np.ascontiguousarray(a, dtype=np.float64).reshape(-1)
-    if out.shape != (length,):
-        raise LPError(f"malformed LP: {name} has {out.size} entries, expected {length}")
-    bad = np.isnan(out) if allow_inf else ~np.isfinite(out)
-    if bad.any():
-        raise LPError(f"malformed LP: {name} has {int(bad.sum())} non-finite entries")
-    return out
-
-
-class HighsModel:
-    """An LP held by one HiGHS instance: ``min/max cost.x  s.t.  row_lower <= A x <= row_upper``.
-
-    The sparse matrix is handed over row-wise in one ``passModel`` call. :meth:`solve` runs
-    HiGHS and may be called again with new row bounds (the matrix and cost unchanged): HiGHS
-    then starts from the previous optimal basis, which stays dual feasible, so a sequence of
-    LPs that differ only in their right-hand sides (the RBF stages) costs a few dual simplex
-    iterations each. Malformed input (shapes, NaN, inverted bounds) and every model status
-    other than optimal (infeasible, unbounded, time or iteration limit, solver error) raise
-    :class:`LPError` naming the status.
+    Parameters
+    ----------
+    joint : bool
+        All stages in one LP (method ``"lp-joint"``) instead of one LP per stage (``"lp"``).
+    weights : str or numpy.ndarray
+        The measure c: ``"uniform"`` (1 per cell), ``"cell_area"`` (the cell volume, the
+        Lebesgue integral of the piecewise-constant V) or an array over the grid that is
+        positive on every free cell.
+    max_nonzeros : int
+        A joint LP with more constraint nonzeros is refused before it is built.
+    time_limit : float
+        Seconds per HiGHS run.
+    tie_tol : float
+        Slack under which a constraint counts as tight when the policy is read (above the
+        LP's solution accuracy, so that actions the DP finds exactly tied are tied here too).
     """
 
-    def __init__(
-        self,
-        cost: np.ndarray,
-        matrix: sp.csr_matrix,
-        row_lower: np.ndarray,
-        row_upper: np.ndarray,
-        col_lower: np.ndarray | None = None,
-        col_upper: np.ndarray | None = None,
-        maximise: bool = False,
-        time_limit: float = 600.0,
-        solver: str = "simplex",
-        label: str = "LP",
-        tolerance: float = FEASIBILITY_TOL,
-    ) -> None:
-        a = sp.csr_matrix(matrix)
-        if a.nnz >= 2**31 or max(a.shape) >= 2**31:
-            raise LPError(f"{label} is too big for HiGHS's 32-bit indices ({a.nnz:,} nonzeros)")
-        self.n_row, self.n_col = a.shape
-        self.nnz = int(a.nnz)
-        self.label = label
-        cost = _finite_array("cost", cost, self.n_col, allow_inf=False)
-        inf = highspy.kHighsInf
-        cl = np.full(self.n_col, -inf) if col_lower is None else _finite_array(
-            "col_lower", col_lower, self.n_col, allow_inf=True)
-        cu = np.full(self.n_col, inf) if col_upper is None else _finite_array(
-            "col_upper", col_upper, self.n_col, allow_inf=True)
-        lo, hi = self._row_bounds(row_lower, row_upper)
-        if not np.all(np.isfinite(a.data)):
-            raise LPError(f"malformed LP: the constraint matrix of {label} has non-finite entries")
-        if np.any(cl > cu):
-            raise LPError(f"malformed LP: {label} has a column lower bound above its upper bound")
-        if not time_limit >= 0:
-            raise LPError(f"time_limit must be non-negative, got {time_limit}")
-        self.time_limit = float(time_limit)
+    joint: bool = False
+    weights: str | np.ndarray = "uniform"
+    max_nonzeros: int = 60_000_000
+    time_limit: float = 600.0
+    tie_tol: float = 1e-9
 
-        lp = highspy.HighsLp()
-        lp.num_col_ = self.n_col
-        lp.num_row_ = self.n_row
-        lp.col_cost_ = cost
-        lp.col_lower_ = cl
-        lp.col_upper_ = cu
-        lp.row_lower_ = lo
-        lp.row_upper_ = hi
-        lp.sense_ = highspy.ObjSense.kMaximize if maximise else highspy.ObjSense.kMinimize
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
-        lp.a_matrix_.num_col_ = self.n_col
-        lp.a_matrix_.num_row_ = self.n_row
-        lp.a_matrix_.start_ = a.indptr.astype(np.int32, copy=False)
-        lp.a_matrix_.index_ = a.indices.astype(np.int32, copy=False)
-        lp.a_matrix_.value_ = a.data.astype(np.float64, copy=False)
-
-        h = _HighsCore()
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("solver", solver)
-        h.setOptionValue("presolve", "on")
-        h.setOptionValue("primal_feasibility_tolerance", float(tolerance))
-        h.setOptionValue("dual_feasibility_tolerance", float(tolerance))
-        # a warning (not an error) is how HiGHS reports that it dropped entries below
-        # small_matrix_value; those change no value by more than 1e-12 per unit coefficient
-        h.setOptionValue("small_matrix_value", SMALL_MATRIX_VALUE)
-        if h.passModel(lp) == highspy.HighsStatus.kError:
-            raise LPError(f"malformed LP: HiGHS rejected the model of {label}")
-        self._highs = h
-
-    def _row_bounds(self, row_lower, row_upper) -> tuple[np.ndarray, np.ndarray]:
-        lo = _finite_array("row_lower", row_lower, self.n_row, allow_inf=True)
-        hi = _finite_array("row_upper", row_upper, self.n_row, allow_inf=True)
-        if np.any(lo > hi):
-            raise LPError(f"malformed LP: {self.label} has a row lower bound above its upper bound")
-        return lo, hi
-
-    def solve(
-        self, row_lower: np.ndarray | None = None, row_upper: np.ndarray | None = None,
-        label: str | None = None,
-    ) -> HighsResult:
-        """Run HiGHS (after replacing the row bounds, if given) and return the optimum."""
-        h = self._highs
-        label = label or self.label
-        if row_lower is not None or row_upper is not None:
-            lo, hi = self._row_bounds(row_lower, row_upper)
-            h.changeRowsBounds(self.n_row, np.arange(self.n_row, dtype=np.int32), lo, hi)
-        # HiGHS's time limit counts the instance's total run time; allow this run its own
-        h.setOptionValue("time_limit", float(h.getRunTime()) + self.time_limit)
-        t0 = time.perf_counter()
-        h.run()
-        seconds = time.perf_counter() - t0
-        status = h.getModelStatus()
-        name = h.modelStatusToString(status)
-        if status != highspy.HighsModelStatus.kOptimal:
-            raise LPError(
-                f"HiGHS did not solve {label} to optimality: model status {name!r} after "
-                f"{seconds:.2f} s ({self.n_row} rows, {self.n_col} columns, {self.nnz} "
-                f"nonzeros, time limit {self.time_limit:g} s)"
-            )
-        info = h.getInfo()
-        sol = h.getSolution()
-        iterations = int(info.simplex_iteration_count) + max(0, int(info.ipm_iteration_count))
-        return HighsResult(
-            x=np.asarray(sol.col_value, float),
-            row_activity=np.asarray(sol.row_value, float),
-            status=name,
-            objective=float(info.objective_function_value),
-            iterations=iterations,
-            seconds=seconds,
-            max_primal_infeasibility=float(max(0.0, info.max_primal_infeasibility)),
-        )
-
-
-def highs_solve(
-    cost: np.ndarray,
-    matrix: sp.csr_matrix,
-    row_lower: np.ndarray,
-    row_upper: np.ndarray,
-    col_lower: np.ndarray | None = None,
-    col_upper: np.ndarray | None = None,
-    maximise: bool = False,
-    time_limit: float = 600.0,
-    solver: str = "simplex",
-    label: str = "LP",
-    tolerance: float = FEASIBILITY_TOL,
-) -> HighsResult:
-    """Solve one LP by HiGHS (see :class:`HighsModel`); :class:`LPError` unless optimal."""
-    return HighsModel(cost, matrix, row_lower, row_upper, col_lower, col_upper, maximise,
-                      time_limit, solver, label, tolerance).solve()
+    @property
+    def method(self) -> str:
+        """``"lp-joint"`` or ``"lp"``."""
+        return "lp-joint" if self.joint else "lp"
 
 
 # -- assembling the gridded LPs --------------------------------------------------------------
@@ -298,32 +161,6 @@ class _GriddedLP:
         return q.reshape((self.n_actions, *self.shape))
 
 
-def _check_kernel(kernel: Kernel) -> sp.csr_matrix:
-    n = kernel.grid.n_cells
-    mats = kernel.matrices()
-    if len(mats) != kernel.n_actions or kernel.n_actions < 1:
-        raise LPError(
-            f"malformed kernel: {len(mats)} matrices for {kernel.n_actions} actions"
-        )
-    for a, m in enumerate(mats):
-        if m.shape != (n, n):
-            raise LPError(f"malformed kernel: matrix {a} has shape {m.shape}, expected {(n, n)}")
-    stacked = sp.csr_matrix(kernel.stacked())
-    data = stacked.data
-    if not np.all(np.isfinite(data)):
-        raise LPError("malformed kernel: transition probabilities contain NaN or infinity")
-    if data.size and data.min() < -KERNEL_TOL:
-        raise LPError(f"malformed kernel: negative transition probability {data.min():g}")
-    sums = np.asarray(stacked.sum(axis=1)).reshape(-1)
-    if sums.size and sums.max() > 1.0 + KERNEL_TOL:
-        worst = int(sums.argmax())
-        raise LPError(
-            f"malformed kernel: row {worst % n} of action {worst // n} sums to {sums.max():.6g} "
-            "> 1 (a stochastic kernel's rows sum to at most one)"
-        )
-    return stacked
-
-
 def _weights(weights, kernel: Kernel, cont: np.ndarray) -> np.ndarray:
     grid = kernel.grid
     if isinstance(weights, str):
@@ -332,35 +169,30 @@ def _weights(weights, kernel: Kernel, cont: np.ndarray) -> np.ndarray:
         elif weights == "cell_area":
             c = np.full(grid.n_cells, grid.cell_volume)
         else:
-            raise LPError(
+            raise ValueError(
                 f"unknown LP weights {weights!r}; expected 'uniform', 'cell_area' or an array"
             )
     else:
         c = np.asarray(weights, float)
         if c.size != grid.n_cells:
-            raise LPError(
+            raise ValueError(
                 f"LP weights have {c.size} entries ({c.shape}); the grid has {grid.shape}"
             )
         c = c.reshape(-1)
     c_free = c[cont]
     if not np.all(np.isfinite(c_free)) or (c_free.size and c_free.min() <= 0):
-        raise LPError(
+        raise ValueError(
             "LP weights c must be finite and positive on every cell whose value is free (the "
             "paper's theorem needs c > 0 there)"
         )
     return c_free
 
 
-def _assemble(problem, kernel, safe_mask, target_mask, weights) -> _GriddedLP:
-    prob = problem if isinstance(problem, Problem) else Problem(problem)
+def _assemble(prob: Problem, kernel: Kernel, safe_mask, target_mask, weights) -> _GriddedLP:
     shape = kernel.grid.shape
-    try:
-        safe = np.asarray(safe_mask, bool).reshape(shape)
-        target = np.asarray(target_mask, bool).reshape(shape)
-    except ValueError as exc:
-        raise LPError(f"masks do not match the kernel's grid {shape}: {exc}") from None
-    final, ones, cont = (s.reshape(-1) for s in prob.sets(safe, target))
-    stacked = _check_kernel(kernel)
+    _, _, sets = problem_sets(prob, shape, safe_mask, target_mask)
+    final, ones, cont = (s.reshape(-1) for s in sets)
+    stacked = validate_kernel(kernel).stacked()
     n = kernel.grid.n_cells
     m = kernel.n_actions
     idx = np.flatnonzero(cont)
@@ -373,15 +205,29 @@ def _assemble(problem, kernel, safe_mask, target_mask, weights) -> _GriddedLP:
 def estimate_joint_size(
     problem, kernel: Kernel, safe_mask: np.ndarray, target_mask: np.ndarray, horizon: int
 ) -> dict:
-    """Rows, columns, nonzeros and planned peak memory (bytes) of the joint LP, unbuilt.
+    """Rows, columns, nonzeros and planned peak memory of the joint LP, before building it.
 
     The nonzeros are counted from the CSR kernel: one identity entry per row plus, for every
     stage but the last, the kernel entries that lead into free (cont) cells.
+
+    Parameters
+    ----------
+    problem : str or Problem
+        The problem.
+    kernel : Kernel
+        The transition kernel.
+    safe_mask, target_mask : numpy.ndarray
+        Boolean A and T over the kernel's grid.
+    horizon : int
+        N.
+
+    Returns
+    -------
+    dict
+        ``rows``, ``cols``, ``nonzeros`` and ``bytes`` (the planned peak memory).
     """
-    prob = problem if isinstance(problem, Problem) else Problem(problem)
-    shape = kernel.grid.shape
-    _, _, cont = prob.sets(np.asarray(safe_mask, bool).reshape(shape),
-                           np.asarray(target_mask, bool).reshape(shape))
+    prob = as_problem(problem)
+    _, _, (_, _, cont) = problem_sets(prob, kernel.grid.shape, safe_mask, target_mask)
     cont = cont.reshape(-1)
     n = kernel.grid.n_cells
     m = kernel.n_actions
@@ -403,7 +249,13 @@ def estimate_joint_size(
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), or None."""
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``).
+
+    Returns
+    -------
+    int or None
+        The bytes, or None where ``/proc/meminfo`` cannot be read.
+    """
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -451,11 +303,10 @@ def _bounds(rhs: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
 
 def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
                      progress: ProgressFn | None):
-    n_stage = horizon
     values = np.empty((horizon + 1, g.final.size))
     values[horizon] = g.final
-    qs: list[np.ndarray | None] = [None] * horizon
-    stats = []
+    qs: list[np.ndarray] = [np.empty(0)] * horizon
+    stats: list[tuple[int, HighsResult]] = []
     max_clip = 0.0
     a_stage = _stage_matrix(g.n_actions, g.nc)
     for k in range(horizon - 1, -1, -1):
@@ -468,7 +319,7 @@ def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
         qs[k] = qc
         stats.append((k, res))
         if progress is not None:
-            progress(horizon - k, n_stage)
+            progress(horizon - k, horizon)
     return values, qs, stats, max_clip
 
 
@@ -487,9 +338,12 @@ def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: i
     rhs_last = g.q_full(g.final).reshape(-1)
     rhs = np.concatenate([np.tile(rhs_ones, n_stage - 1), rhs_last])
     lo, hi = _bounds(rhs, g.prob.maximise)
+    # no stage is done until HiGHS returns; polling progress(0, N) during the run lets a
+    # caller cancel it (what progress raises interrupts HiGHS and propagates)
+    poll = None if progress is None else (lambda: progress(0, n_stage))
     res = highs_solve(np.tile(g.weights, n_stage), matrix, lo, hi,
                       maximise=not g.prob.maximise, time_limit=time_limit,
-                      label=f"the joint LP over {horizon} stages")
+                      label=f"the joint LP over {horizon} stages", poll=poll)
     del matrix, diag, upper
     values = np.empty((horizon + 1, g.final.size))
     values[horizon] = g.final
@@ -501,7 +355,7 @@ def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: i
     # Q from the tight constraints: row activity = V_k(x) - (coupling term), so the kernel
     # term is Q_k(a, x) = rhs - activity + V_k(x)
     act = res.row_activity.reshape(n_stage, m, nc)
-    qs: list[np.ndarray | None] = []
+    qs = []
     for k in range(horizon):
         qs.append(rhs.reshape(n_stage, m, nc)[k] - act[k] + xs[k][None, :])
         if progress is not None:
@@ -515,28 +369,54 @@ def solve_lp(
     safe_mask: np.ndarray,
     target_mask: np.ndarray,
     horizon: int,
+    settings: LPSettings | None = None,
+    *,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
-    joint: bool = False,
-    weights: str | np.ndarray = "uniform",
-    max_nonzeros: int = 60_000_000,
-    time_limit: float = 600.0,
     progress: ProgressFn | None = None,
-    tie_tol: float = 1e-9,
+    **overrides,
 ) -> ValueTable:
     """V_0..V_N and mu_0..mu_{N-1} as the optimum of the paper's LP (stage-wise or joint).
 
-    ``weights`` is the measure c: ``"uniform"`` (1 per cell), ``"cell_area"`` (the cell
-    volume, i.e. the Lebesgue integral of the piecewise-constant V) or an array over the grid
-    that is positive on every free cell. ``time_limit`` bounds each HiGHS run (seconds);
-    ``tie_tol`` is the slack under which a constraint counts as tight when the policy is read
-    (see the module docstring). Raises :class:`LPError` for malformed input, a joint LP too
-    big for ``max_nonzeros`` or the machine, and any non-optimal solver status.
+    Parameters
+    ----------
+    problem : str or Problem
+        One of :data:`reach_ros.core.problems.PROBLEMS`.
+    kernel : Kernel
+        The transition kernel (validated first, as for every solver).
+    safe_mask, target_mask : numpy.ndarray
+        Boolean A and T over the kernel's grid.
+    horizon : int
+        N >= 0.
+    settings : LPSettings or None
+        How to solve (default :class:`LPSettings`).
+    actions : numpy.ndarray or None
+        The action list stored in the table (default: the action indices).
+    metadata : dict or None
+        Extra metadata merged into the table's.
+    progress : callable or None
+        ``progress(done, total)`` after each stage, and with ``done = 0`` while the joint LP
+        runs; what it raises stops the solve (HiGHS is interrupted) and propagates.
+    **overrides
+        Fields of :class:`LPSettings` to replace, e.g. ``joint=True``.
+
+    Returns
+    -------
+    ValueTable
+        Values, policies (the rule of :mod:`reach_ros.core.policy`) and HiGHS statistics
+        under ``metadata["solver"]``; method ``"lp"`` or ``"lp-joint"``.
+
+    Raises
+    ------
+    ValueError
+        Malformed input (problem, horizon, masks, weights; ``KernelError`` for the kernel).
+    LPError
+        A joint LP too big for ``max_nonzeros`` or the machine, or a non-optimal status.
     """
-    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 0:
-        raise LPError(f"horizon must be a non-negative integer, got {horizon!r}")
-    horizon = int(horizon)
-    g = _assemble(problem, kernel, safe_mask, target_mask, weights)
+    cfg = resolve_settings(LPSettings, settings, overrides)
+    prob = as_problem(problem)
+    horizon = check_horizon(horizon)
+    g = _assemble(prob, kernel, safe_mask, target_mask, cfg.weights)
     t0 = time.perf_counter()
     size = None
     if horizon == 0 or g.nc == 0:
@@ -546,51 +426,60 @@ def solve_lp(
         stats, max_clip = [], 0.0
         if progress is not None and horizon:
             progress(horizon, horizon)
-    elif joint:
+    elif cfg.joint:
         values, qs, stats, max_clip, size = _solve_joint(
-            g, horizon, time_limit, max_nonzeros, kernel, safe_mask, target_mask, progress)
+            g, horizon, cfg.time_limit, cfg.max_nonzeros, kernel, safe_mask, target_mask,
+            progress)
     else:
-        values, qs, stats, max_clip = _solve_stagewise(g, horizon, time_limit, progress)
+        values, qs, stats, max_clip = _solve_stagewise(g, horizon, cfg.time_limit, progress)
 
     cont = g.cont.reshape(g.shape)
-    maximise = g.prob.maximise
-    policy = np.full((horizon, *g.shape), -1, np.int16)
-    for k in range(horizon):
-        q_further = qs[k - 1] if k > 0 else g.q_full(values[0])
-        policy[k] = select_policy(g.expand_q(qs[k]), g.expand_q(q_further), cont, maximise,
-                                  tie_tol)
+    q_before = g.expand_q(g.q_full(values[0])) if horizon else None
+    policy = extract_policies([g.expand_q(q) for q in qs], q_before, cont, prob.maximise,
+                              cfg.tie_tol)
 
     grid = kernel.grid
     if actions is None:
         actions = np.arange(kernel.n_actions, dtype=float)[:, None]
-    method = "lp-joint" if joint else "lp"
-    meta = base_metadata(grid, g.prob.name, horizon, method=method)
+    meta = base_metadata(grid, prob.name, horizon, method=cfg.method)
     meta["kernel"] = kernel.to_dict()
     meta.update(metadata or {})
-    meta["method"] = method
+    meta["method"] = cfg.method
+    meta["solver"] = _solver_metadata(cfg, g, stats, max_clip, size, time.perf_counter() - t0)
+    shape = g.shape
+    return ValueTable(values.reshape((horizon + 1, *shape)), policy, np.asarray(actions, float),
+                      np.asarray(safe_mask, bool).reshape(shape),
+                      np.asarray(target_mask, bool).reshape(shape), meta)
+
+
+def _solver_metadata(cfg: LPSettings, g: _GriddedLP, stats: list[tuple[int, HighsResult]],
+                     max_clip: float, size: dict | None, wall: float) -> dict:
+    """HiGHS's statistics of a gridded LP solve, as stored in ``metadata["solver"]``."""
+    statuses = sorted({r.status for _, r in stats})
     solver = {
         "name": "highs",
         "version": highs_version(),
         "algorithm": "dual simplex after presolve",
         "feasibility_tolerance": FEASIBILITY_TOL,
-        "weights": weights if isinstance(weights, str) else "array",
+        "weights": cfg.weights if isinstance(cfg.weights, str) else "array",
         "lps": len(stats),
-        "status": "Optimal" if stats else "nothing to solve (no free cells or N = 0)",
+        "status": ", ".join(statuses) if statuses else
+        "nothing to solve (no free cells or N = 0)",
         "objective": float(sum(r.objective for _, r in stats)),
         "iterations": int(sum(r.iterations for _, r in stats)),
         "seconds": float(sum(r.seconds for _, r in stats)),
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
         "max_primal_infeasibility": float(max((r.max_primal_infeasibility for _, r in stats),
                                               default=0.0)),
         "max_clip": max_clip,
         "variables_per_stage": int(g.nc),
         "rows_per_stage": int(g.nc * g.n_actions),
-        "tie_tol": tie_tol,
+        "tie_tol": cfg.tie_tol,
     }
-    if joint and size is not None:
+    if cfg.joint and size is not None:
         solver.update(rows=size["rows"], cols=size["cols"], nonzeros=size["nonzeros"],
                       built_nonzeros=size["built_nonzeros"])
-    if not joint and stats:
+    if not cfg.joint and stats:
         order = sorted(stats, key=lambda s: s[0])
         solver["stages"] = {
             "k": [k for k, _ in order],
@@ -598,8 +487,4 @@ def solve_lp(
             "iterations": [r.iterations for _, r in order],
             "seconds": [round(r.seconds, 6) for _, r in order],
         }
-    meta["solver"] = solver
-    shape = g.shape
-    return ValueTable(values.reshape((horizon + 1, *shape)), policy, np.asarray(actions, float),
-                      np.asarray(safe_mask, bool).reshape(shape),
-                      np.asarray(target_mask, bool).reshape(shape), meta)
+    return solver

@@ -1,0 +1,215 @@
+"""Policy extraction from the Q-functions of every stage: one rule for every solver.
+
+The DP, both LPs and the RBF approximation all end with per-stage Q-functions
+``Q_k(u, x) = E[V_{k+1}(x') | x, u]`` (the kernel's expectation, the LP's tight constraints, or
+the fitted Q / look-ahead); :class:`PolicyPass` turns them into the time-varying policy
+mu_0..mu_{N-1} by one deterministic rule (docs/design.md, "Policy tie-breaking"):
+
+1. the candidates at stage k are the actions within ``tie_tol`` of the optimum of Q_k;
+2. among them, keep those best at the shorter horizons, by sum_{i>k} Q_i (the expected
+   V_{k+2} + ... + V_N of the successor, a running sum): the action that attains the value
+   sooner, e.g. stepping into the target instead of waiting next to it;
+3. then take the one best one step further from the horizon (Q_{k-1}, against V_k: far from
+   the target, where every action has value 0, this is the action that heads towards it);
+4. only if that still ties, the lowest index.
+
+The policy is -1 where no action matters: outside the continue set (the value is fixed there)
+and where all actions tie at all three stages. The pass streams: it holds two stages' Q and the
+running sum, never all N.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["PolicyPass", "extract_policies", "q_spread", "select_policy"]
+
+
+def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell maximum and minimum of a Q-function over actions.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        Q-function, shape ``(m, *grid.shape)``.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(max over actions, min over actions)``, each shaped like the grid.
+    """
+    return q.max(axis=0), q.min(axis=0)
+
+
+def select_policy(
+    q: np.ndarray,
+    q_further: np.ndarray,
+    cont: np.ndarray,
+    maximise: bool,
+    tie_tol: float,
+    q_sooner: np.ndarray | None = None,
+    stats: tuple[np.ndarray, np.ndarray] | None = None,
+    stats_further: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """The policy of one stage from its Q-function and its neighbours in time.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        Q_k (against V_{k+1}), shape ``(m, *grid.shape)``.
+    q_further : numpy.ndarray
+        Q_{k-1} (against V_k, one step more to go), same shape.
+    cont : numpy.ndarray
+        Boolean continue set (where the value is not fixed), grid-shaped.
+    maximise : bool
+        True for the max-problems, False for the min-problems.
+    tie_tol : float
+        Actions within this of the best count as tied.
+    q_sooner : numpy.ndarray or None
+        sum_{i>k} Q_i (the shorter horizons); None at k = N-1.
+    stats, stats_further : tuple of numpy.ndarray or None
+        Precomputed :func:`q_spread` of ``q`` and ``q_further``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Action indices (int16, grid-shaped), -1 where no action matters (module docstring).
+    """
+    qmax, qmin = stats if stats is not None else q_spread(q)
+    fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
+    m = q.shape[0]
+    flat_cont = np.asarray(cont).reshape(-1)
+    indifferent = ((qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)).reshape(-1) & flat_cont
+    if q_sooner is not None and indifferent.any():
+        # only cells tied at both neighbours need the (full-width) sooner spread
+        cells = np.flatnonzero(indifferent)
+        block = q_sooner.reshape(m, -1)[:, cells]
+        indifferent[cells] = block.max(axis=0) - block.min(axis=0) <= tie_tol
+    policy = np.full(q.shape[1:], -1, np.int16)
+    live = np.flatnonzero(flat_cont & ~indifferent)
+    if live.size == 0:
+        return policy
+    sign = 1.0 if maximise else -1.0
+
+    def rows(arr: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        # (n, m), contiguous along actions: argmax over the last axis is fast
+        return np.ascontiguousarray(sign * arr.reshape(m, -1)[:, cells].T)
+
+    score = rows(q, live)
+    best = score.argmax(axis=1)
+    tied = score >= score.max(axis=1, keepdims=True) - tie_tol
+    multi = np.flatnonzero(tied.sum(axis=1) > 1)
+    if multi.size:
+        cells = live[multi]
+        tied_m = tied[multi]
+        if q_sooner is not None:
+            sooner = np.where(tied_m, rows(q_sooner, cells), -np.inf)
+            tied_m &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
+        further = np.where(tied_m, rows(q_further, cells), -np.inf)
+        best[multi] = further.argmax(axis=1)
+    policy.reshape(-1)[live] = best
+    return policy
+
+
+class PolicyPass:
+    """Streaming policy extraction: feed Q_{N-1}, Q_{N-2}, ..., Q_0, then Q_{-1}.
+
+    Each :meth:`push` of Q_{k-1} settles mu_k (it needs Q_k, Q_{k-1} and the running sum of
+    the later stages); :meth:`finish` with Q_{-1} (against V_0) settles mu_0 and returns all.
+
+    Parameters
+    ----------
+    horizon : int
+        N, the number of stages.
+    cont : numpy.ndarray
+        Boolean continue set, grid-shaped.
+    maximise : bool
+        True for the max-problems.
+    tie_tol : float
+        Tie tolerance of :func:`select_policy`.
+    """
+
+    def __init__(self, horizon: int, cont: np.ndarray, maximise: bool, tie_tol: float):
+        self.cont = np.asarray(cont, bool)
+        self.maximise = maximise
+        self.tie_tol = tie_tol
+        self.policy = np.full((horizon, *self.cont.shape), -1, np.int16)
+        self._next_k = horizon - 1  # the stage whose Q the next push brings
+        self._pending: tuple[int, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+        self._sooner: np.ndarray | None = None
+
+    def push(self, q: np.ndarray) -> None:
+        """Add the next Q (stage N-1 first, down to 0); settles the previous stage's policy.
+
+        Parameters
+        ----------
+        q : numpy.ndarray
+            Q_k of the next stage, shape ``(m, *grid.shape)``.
+        """
+        if self._next_k < 0:
+            raise ValueError("every stage's Q has been pushed; call finish(Q_-1)")
+        stats = q_spread(q)
+        self._settle(q, stats)
+        self._pending = (self._next_k, q, stats)
+        self._next_k -= 1
+
+    def finish(self, q_further: np.ndarray | None) -> np.ndarray:
+        """Settle mu_0 with Q_{-1} (the expectation of V_0) and return every stage's policy.
+
+        Parameters
+        ----------
+        q_further : numpy.ndarray or None
+            Q_{-1}, shape ``(m, *grid.shape)``; None only for a horizon of 0.
+
+        Returns
+        -------
+        numpy.ndarray
+            mu_0..mu_{N-1}, int16, shape ``(N, *grid.shape)``.
+        """
+        if self._next_k >= 0:
+            raise ValueError(f"stage {self._next_k}'s Q is still missing")
+        if self._pending is not None:
+            self._settle(q_further, q_spread(q_further))
+        return self.policy
+
+    def _settle(self, q_further: np.ndarray, stats_further: tuple[np.ndarray, np.ndarray]
+                ) -> None:
+        if self._pending is None:
+            return
+        j, q_j, stats_j = self._pending
+        self.policy[j] = select_policy(q_j, q_further, self.cont, self.maximise, self.tie_tol,
+                                       self._sooner, stats_j, stats_further)
+        self._sooner = q_j.copy() if self._sooner is None else np.add(self._sooner, q_j,
+                                                                       out=self._sooner)
+
+
+def extract_policies(
+    qs: Sequence[np.ndarray], q_before: np.ndarray | None, cont: np.ndarray, maximise: bool,
+    tie_tol: float,
+) -> np.ndarray:
+    """mu_0..mu_{N-1} from every stage's Q-function (:class:`PolicyPass` over a list).
+
+    Parameters
+    ----------
+    qs : sequence of numpy.ndarray
+        ``qs[k]`` is Q_k, k = 0..N-1, each ``(m, *grid.shape)``.
+    q_before : numpy.ndarray or None
+        Q_{-1} (against V_0), the tie-break of mu_0; None only when ``qs`` is empty.
+    cont : numpy.ndarray
+        Boolean continue set, grid-shaped.
+    maximise : bool
+        True for the max-problems.
+    tie_tol : float
+        Tie tolerance of :func:`select_policy`.
+
+    Returns
+    -------
+    numpy.ndarray
+        int16 policy, shape ``(N, *grid.shape)``.
+    """
+    passes = PolicyPass(len(qs), cont, maximise, tie_tol)
+    for q in reversed(qs):
+        passes.push(q)
+    return passes.finish(q_before)
