@@ -1,22 +1,30 @@
 """From validated parameters to core objects and solved tables (no ROS imports).
 
-``build_model`` makes the grid, system, regions, masks and kernel once; ``solve`` computes one
-problem's :class:`ValueTable` by the configured method, reusing the model's kernel.
+``build_model`` makes the grid, system, regions, masks, kernel and solver settings once;
+``solve`` computes one problem's :class:`ValueTable` by the configured method, reusing the
+model's kernel. Where the problem's continue set (grown by the kernel's reach) covers only
+part of the grid, ``solve`` works on that box alone and embeds the table back
+(:mod:`reach_ros.core.crop`): the same values and policies, for every solver and both path
+semantics.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .config import ConfigError, ReachConfig, parse_polygon
+from .core.crop import Crop, crop_to_continue_set
 from .core.dp import solve_dp
 from .core.grid import Grid
-from .core.kernel import Kernel, SweptStencilKernel, build_kernel
+from .core.kernel import Kernel, StencilKernel, SweptStencilKernel, build_kernel
+from .core.lp import LPSettings
+from .core.problems import Problem
+from .core.rbf import RBFSettings
 from .core.regions import (
     Box,
     Nothing,
@@ -29,6 +37,7 @@ from .core.regions import (
 )
 from .core.systems import HeadingRobot, System, double_integrator
 from .core.tables import ValueTable
+from .frames import interface_actions
 from .limits import check_grid
 from .mapio import OccupancyMap, load_map_yaml
 
@@ -49,6 +58,25 @@ class Model:
     kernel: Kernel
     kernel_seconds: float
     environment_key: str = ""
+    lp_settings: LPSettings = field(default_factory=LPSettings)
+    rbf_settings: RBFSettings = field(default_factory=RBFSettings)
+    #: kernels on the boxes of :func:`solve`'s crops, by box
+    cropped_kernels: dict = field(default_factory=dict, repr=False)
+
+
+def lp_settings(cfg: ReachConfig) -> LPSettings:
+    """The LP solver's settings from the ``lp.*`` parameters (stage-wise; ``solve`` picks joint)."""
+    return LPSettings(weights=cfg["lp.weights"], max_nonzeros=cfg["lp.max_nonzeros"],
+                      time_limit=cfg["lp.time_limit"])
+
+
+def rbf_settings(cfg: ReachConfig) -> RBFSettings:
+    """The RBF approximation's settings from the ``rbf.*``, path and substeps parameters."""
+    return RBFSettings(centres=tuple(cfg["rbf.centres"]), epsilon=cfg["rbf.epsilon"],
+                       states=cfg["rbf.states"], inputs=cfg["rbf.inputs"],
+                       noise_samples=cfg["rbf.noise_samples"], seed=cfg["rbf.seed"],
+                       form=cfg["rbf.form"], path=cfg["safety.path"],
+                       substeps=cfg["system.substeps"])
 
 
 def build_grid(cfg: ReachConfig) -> Grid:
@@ -155,7 +183,7 @@ def build_model(
     safe_mask = safe.mask(grid)
     target_mask = target.mask(grid)
     path = cfg["safety.path"]
-    needs_safe = path == "swept" or any(not p.startswith("reach_m") for p in cfg["problems"])
+    needs_safe = path == "swept" or any(Problem(p).uses_safe_set for p in cfg["problems"])
     if not safe_mask.any() and cfg["problems"] and needs_safe:
         if cfg["robot.radius"] > 0:
             bare = build_regions(cfg.replace(**{"robot.radius": 0.0}), occupancy, grid)[0]
@@ -179,7 +207,7 @@ def build_model(
             occupancy.data.tobytes() + repr(occupancy.grid.to_dict()).encode()
         ).hexdigest()
     return Model(cfg, grid, system, safe, target, safe_mask, target_mask, kernel,
-                 time.perf_counter() - t0, env_key)
+                 time.perf_counter() - t0, env_key, lp_settings(cfg), rbf_settings(cfg))
 
 
 def table_metadata(model: Model, problem: str) -> dict:
@@ -190,7 +218,7 @@ def table_metadata(model: Model, problem: str) -> dict:
         "frame_id": cfg["frame_id"],
         "config_hash": table_key(model, problem),
         "config_source": cfg.source,
-        "action_units": "yaw_rad" if isinstance(model.system, HeadingRobot) else "input",
+        "action_units": interface_actions(model.system)[1].value,
         "safety": {"path": cfg["safety.path"], "robot_radius": cfg["robot.radius"],
                    "substeps": cfg["system.substeps"]},
     }
@@ -201,42 +229,97 @@ def table_key(model: Model, problem: str) -> str:
     return model.config.table_key(problem, {"environment": model.environment_key})
 
 
+def kernel_reach(kernel: Kernel) -> int | None:
+    """Cells a transition (or a swept motion) can move along any axis; None where unknown.
+
+    A stencil kernel knows it (its offsets, and the crossed cells of its motions); a per-pair
+    Monte Carlo kernel does not (and its draws depend on the order of the cells), so it is
+    never cropped.
+    """
+    landing = kernel.landing if isinstance(kernel, SweptStencilKernel) else kernel
+    if not isinstance(landing, StencilKernel):
+        return None
+    lo, hi = landing.window()
+    reach = int(max(np.abs(lo).max(initial=0), np.abs(hi).max(initial=0)))
+    if isinstance(kernel, SweptStencilKernel):
+        reach = max(reach, kernel.motion.reach)
+    return reach
+
+
+def problem_crop(model: Model, problem: str) -> Crop | None:
+    """The box :func:`solve` works on for ``problem``: the continue set grown by the reach.
+
+    None where that box is the whole grid or the kernel's reach is unknown. One more cell
+    than the reach is kept, so that a sampled RBF state (anywhere in a continue cell's
+    neighbour) also starts inside the box.
+    """
+    reach = kernel_reach(model.kernel)
+    if reach is None:
+        return None
+    _, _, cont = Problem(problem).sets(model.safe_mask, model.target_mask)
+    return crop_to_continue_set(model.grid, cont, reach + 1)
+
+
+def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
+    """The model's stencil on the box (the swept correction rebuilt on the box's map)."""
+    key = (crop.start, crop.grid.counts)
+    kernel = model.cropped_kernels.get(key)
+    if kernel is None:
+        full = model.kernel
+        landing = full.landing if isinstance(full, SweptStencilKernel) else full
+        kernel = StencilKernel(crop.grid, landing.offsets, landing.weights, landing.method,
+                               landing.info, landing.tile_size, landing.tiles_per_batch,
+                               landing.backend)
+        if isinstance(full, SweptStencilKernel):
+            kernel = SweptStencilKernel(kernel, full.motion, crop.cut(model.safe_mask))
+        model.cropped_kernels = {key: kernel}  # one box at a time: problems alternate rarely
+    return kernel
+
+
 def solve(
     model: Model,
     problem: str,
     horizon: int | None = None,
     method: str | None = None,
     progress: Progress | None = None,
+    crop: bool = True,
 ) -> ValueTable:
-    """Solve ``problem`` by the configured (or given) method on the model."""
+    """Solve ``problem`` by the configured (or given) method on the model.
+
+    With ``crop`` the work is restricted to :func:`problem_crop`'s box and the table embedded
+    back into the whole grid (the same values and policies as without).
+    """
     cfg = model.config
     n = cfg["horizon"] if horizon is None else int(horizon)
     method = method or cfg["method"]
-    actions = model.system.interface_actions()
+    if method not in ("dp", "lp", "lp-joint", "rbf"):
+        raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
+    actions, _ = interface_actions(model.system)
     meta = table_metadata(model, problem)
+    box = problem_crop(model, problem) if crop else None
+    grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \
+        model.target_mask
+    if box is not None:
+        grid, kernel = box.grid, _cropped_kernel(model, box)
+        safe_mask, target_mask = box.cut(model.safe_mask), box.cut(model.target_mask)
     t0 = time.perf_counter()
     if method == "dp":
-        table = solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, n,
-                         actions=actions, metadata=meta, progress=progress)
+        table = solve_dp(problem, kernel, safe_mask, target_mask, n, actions=actions,
+                         metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
         from .core.lp import solve_lp
 
-        table = solve_lp(problem, model.kernel, model.safe_mask, model.target_mask, n,
-                         actions=actions, metadata=meta, joint=(method == "lp-joint"),
-                         weights=cfg["lp.weights"], max_nonzeros=cfg["lp.max_nonzeros"],
-                         time_limit=cfg["lp.time_limit"], progress=progress)
-    elif method == "rbf":
+        settings = replace(model.lp_settings, joint=(method == "lp-joint"))
+        table = solve_lp(problem, kernel, safe_mask, target_mask, n, settings,
+                         actions=actions, metadata=meta, progress=progress)
+    else:
         from .core.rbf import solve_rbf
 
         table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
-                          model.grid, n, actions=actions, metadata=meta,
-                          centres=tuple(cfg["rbf.centres"]), epsilon=cfg["rbf.epsilon"],
-                          states=cfg["rbf.states"], inputs=cfg["rbf.inputs"],
-                          noise_samples=cfg["rbf.noise_samples"], seed=cfg["rbf.seed"],
-                          form=cfg["rbf.form"], progress=progress, path=cfg["safety.path"],
-                          substeps=cfg["system.substeps"])
-    else:
-        raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
+                          grid, n, model.rbf_settings, actions=actions, metadata=meta,
+                          progress=progress, box=(model.grid.origin, model.grid.upper))
+    if box is not None:
+        table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0
     table.metadata["kernel_seconds"] = model.kernel_seconds
     return table

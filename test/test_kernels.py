@@ -11,12 +11,8 @@ from reach_ros.core.kernel import (
     quadrature_kernel,
     stencil_kernel,
 )
-from reach_ros.core.systems import (
-    HeadingRobot,
-    double_integrator,
-    heading_to_yaw,
-    yaw_to_heading,
-)
+from reach_ros.core.systems import HeadingRobot, double_integrator
+from reach_ros.frames import heading_to_yaw, yaw_to_heading
 
 GRID = Grid((0.0, 0.0), (1.0, 1.0), (14, 12))
 ROBOT = HeadingRobot()

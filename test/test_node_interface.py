@@ -18,7 +18,7 @@ from visualization_msgs.msg import MarkerArray
 
 from reach_ros.cache import TableCache
 from reach_ros.config import flatten, validate
-from reach_ros.core.systems import heading_to_yaw
+from reach_ros.frames import heading_to_yaw
 from reach_ros.model import build_model, solve, table_key
 from reach_ros.ros.convert import quaternion_yaw, values_from_msg
 from reach_ros.ros.layers import risk_percent, safe_set_mask

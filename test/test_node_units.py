@@ -17,7 +17,7 @@ from ros_helpers import occupancy_grid_msg
 from reach_ros.cache import TableCache
 from reach_ros.config import PARAMETERS, ConfigError, validate
 from reach_ros.core.grid import Grid
-from reach_ros.core.systems import heading_to_yaw
+from reach_ros.frames import heading_to_yaw
 from reach_ros.model import build_model, solve
 from reach_ros.ros import convert, layers, params
 from reach_ros.ros.plan import PlanError, Planner

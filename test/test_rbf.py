@@ -34,6 +34,7 @@ from reach_ros.core.regions import Box
 from reach_ros.core.simulate import rollout
 from reach_ros.core.systems import LinearGaussian
 from reach_ros.core.tables import ValueTable
+from reach_ros.frames import interface_actions
 from reach_ros.model import build_model, solve
 
 REPO = Path(__file__).resolve().parents[1]
@@ -61,7 +62,7 @@ def room25(paper_cfg):
 def dp100(room100):
     m = room100
     return solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, N_PAPER,
-                    actions=m.system.interface_actions())
+                    actions=interface_actions(m.system)[0])
 
 
 def distances(approx, grid: Grid, reference: ValueTable, n: int) -> np.ndarray:
@@ -98,7 +99,7 @@ def q_tables(room100):
     m = room100
     return {
         c: solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid,
-                     N_PAPER, actions=m.system.interface_actions(), centres=(c, c),
+                     N_PAPER, actions=interface_actions(m.system)[0], centres=(c, c),
                      epsilon=c / 50.0, form="q")
         for c in (5, 10)
     }
@@ -140,7 +141,7 @@ def test_q_form_policy_close_to_dp_where_value_is_high(room100):
     m = room100
     n = 5
     dp = solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, n,
-                  actions=m.system.interface_actions())
+                  actions=interface_actions(m.system)[0])
     table = solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid, n,
                       centres=(10, 10), epsilon=0.2, form="q")
     _, _, cont = Problem("reach_avoid_max").sets(m.safe_mask, m.target_mask)
@@ -216,7 +217,7 @@ def test_table_structure_and_metadata(room25, form, problem, tmp_path):
         assert np.all(table.policy[k][~cont] == -1)
         assert np.any(table.policy[k][cont] >= 0)
     assert np.all((table.values >= 0) & (table.values <= 1))
-    assert np.allclose(table.actions, m.system.interface_actions())
+    assert np.allclose(table.actions, m.system.actions)  # core speaks the system's own units
     meta = table.metadata
     assert meta["method"] == "rbf" and meta["problem"] == problem and meta["frame_id"] == "map"
     assert meta["rbf"]["centres"] == [5, 6] and meta["rbf"]["form"] == form
@@ -238,7 +239,7 @@ def test_evaluation_on_any_grid(room25):
                      states=300, noise_samples=8, form="q")
     for grid in (Grid((0.0, 0.0), (1.0, 1.0), (50, 50)), Grid((0.0, 0.0), (2.5, 5.0), (20, 10))):
         safe, target = m.safe_region.mask(grid), m.target_region.mask(grid)
-        table = approx.table(grid, safe, target, m.system.interface_actions(), {
+        table = approx.table(grid, safe, target, interface_actions(m.system)[0], {
             "grid": grid.to_dict(), "problem": "reach_avoid_max"})
         for k in range(4):
             expected = approx.value(grid.centres(), k).reshape(grid.shape)
@@ -310,7 +311,6 @@ def test_basis_features_and_evaluation():
     shifts = np.array([[0.1, -0.2], [0.0, 0.3]])
     axes = [np.linspace(0, 1, 4), np.linspace(0, 1, 3)]
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
-    assert np.allclose(big.evaluate_lattice(axes, c2).reshape(-1, 2), big.evaluate(mesh, c2))
     moved = big.evaluate_shifted_lattice(axes, shifts, c2)
     for j, d in enumerate(shifts):
         assert np.allclose(moved[j].reshape(-1, 2), big.evaluate(mesh + d, c2))

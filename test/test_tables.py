@@ -11,6 +11,7 @@ from reach_ros.core.grid import Grid
 from reach_ros.core.kernel import quadrature_kernel
 from reach_ros.core.systems import HeadingRobot
 from reach_ros.core.tables import TABLE_KEYS, TableFormatError, ValueTable
+from reach_ros.frames import interface_actions
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def table():
     target = np.zeros(grid.shape, bool)
     target[-3:, :3] = True
     return solve_dp("reach_avoid_max", kernel, safe, target, 8,
-                    actions=robot.interface_actions(), metadata={"note": "test"})
+                    actions=interface_actions(robot)[0], metadata={"note": "test"})
 
 
 def test_save_and_load_round_trip_with_exactly_the_documented_keys(table, tmp_path):

@@ -1,4 +1,4 @@
-"""Regular n-dimensional grids with the nav_msgs/OccupancyGrid layout (DESIGN.md section 3).
+"""Regular n-dimensional grids with the nav_msgs/OccupancyGrid layout (docs/design.md, 3).
 
 State coordinates are ordered (x, y, ...). Arrays over the grid are shaped with the axes
 reversed, ``(..., n_y, n_x)`` in 2-D, so that the flat C-order index of cell (row i, column j)
@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+__all__ = ["Grid"]
 
 
 @dataclass(frozen=True)
@@ -43,16 +45,6 @@ class Grid:
         object.__setattr__(self, "resolution", resolution)
         object.__setattr__(self, "counts", counts)
 
-    @classmethod
-    def from_bounds(
-        cls, lower: tuple[float, ...], upper: tuple[float, ...], resolution: float
-    ) -> Grid:
-        """Grid covering the box ``[lower, upper]`` with square cells of side ``resolution``."""
-        lower_a = np.asarray(lower, float)
-        upper_a = np.asarray(upper, float)
-        counts = np.maximum(1, np.round((upper_a - lower_a) / resolution).astype(int))
-        return cls(tuple(lower_a), (float(resolution),) * len(lower_a), tuple(counts))
-
     @property
     def ndim(self) -> int:
         return len(self.counts)
@@ -83,21 +75,6 @@ class Grid:
         axes = [self.axis_centres(a) for a in reversed(range(self.ndim))]
         mesh = np.meshgrid(*axes, indexing="ij")
         return np.stack([m.ravel() for m in reversed(mesh)], axis=1)
-
-    def multi_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-axis integer cell indices ``(n, ndim)`` and an ``inside`` flag for ``points``.
-
-        Non-finite coordinates count as off the grid.
-        """
-        pts = np.asarray(points, float).reshape(-1, self.ndim)
-        idx = np.empty(pts.shape, np.int64)
-        inside = np.ones(len(pts), bool)
-        for axis in range(self.ndim):
-            scaled = (pts[:, axis] - self.origin[axis]) / self.resolution[axis]
-            ok = np.isfinite(scaled) & (scaled >= 0) & (scaled < self.counts[axis])
-            inside &= ok
-            idx[:, axis] = np.where(ok, scaled, -1).astype(np.int64)
-        return idx, inside
 
     def strides(self) -> np.ndarray:
         """Flat-index stride of each state axis (x is the fastest-varying axis)."""

@@ -2,8 +2,9 @@
 
 A system provides ``actions`` (m, du), ``sample_noise(rng, n)`` and a vectorised
 ``next_state(x, u, w)`` over rows. ``translation_invariant`` says that ``f(x, u, w) - x`` does
-not depend on ``x``, which lets the kernel be one stencil shared by every cell (DESIGN.md
-section 5).
+not depend on ``x``, which lets the kernel be one stencil shared by every cell
+(docs/design.md, "Performance shape"). Models keep their own conventions (the heading robot
+the paper's heading theta); :mod:`reach_ros.frames` converts at the interface.
 
 ``path(x, u, w, substeps)`` gives the states the continuous motion passes through between two
 steps, for swept-path semantics (:mod:`reach_ros.core.motion`): the default joins x and x' by
@@ -55,25 +56,8 @@ class System:
     def n_actions(self) -> int:
         return len(self.actions)
 
-    def interface_actions(self) -> np.ndarray:
-        """The action list as published on ROS interfaces (REP 103 units)."""
-        return np.asarray(self.actions, float).reshape(self.n_actions, -1)
-
     def to_dict(self) -> dict:  # pragma: no cover - abstract
         raise NotImplementedError
-
-
-def heading_to_yaw(theta: np.ndarray) -> np.ndarray:
-    """Paper heading (from +y, clockwise) to REP 103 yaw (from +x, counter-clockwise).
-
-    yaw = pi/2 - theta, wrapped to [-pi, pi) (DESIGN.md section 3).
-    """
-    return np.mod(np.pi / 2 - np.asarray(theta, float) + np.pi, 2 * np.pi) - np.pi
-
-
-def yaw_to_heading(yaw: np.ndarray) -> np.ndarray:
-    """REP 103 yaw to the paper's heading, wrapped to [0, 2 pi)."""
-    return np.mod(np.pi / 2 - np.asarray(yaw, float), 2 * np.pi)
 
 
 @dataclass
@@ -112,10 +96,6 @@ class HeadingRobot(System):
         out[:, 0] += self.step_length * np.sin(theta)
         out[:, 1] += self.step_length * np.cos(theta)
         return out
-
-    def interface_actions(self) -> np.ndarray:
-        """Commanded headings as ROS yaw in radians, shape (m, 1)."""
-        return heading_to_yaw(self.actions)
 
     def to_dict(self) -> dict:
         return {

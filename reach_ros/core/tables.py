@@ -17,13 +17,34 @@ import os
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 
 from .grid import Grid
 
+__all__ = [
+    "ActionUnits",
+    "TABLE_KEYS",
+    "TableFormatError",
+    "ValueTable",
+    "base_metadata",
+    "package_version",
+]
+
 TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
+
+
+class ActionUnits(StrEnum):
+    """What a table's ``actions`` rows are (stored as ``metadata["action_units"]``)."""
+
+    #: commanded headings as yaw in radians (from +x, counter-clockwise)
+    YAW_RAD = "yaw_rad"
+    #: the system's own inputs (e.g. accelerations)
+    INPUT = "input"
+    #: bare action indices
+    INDEX = "index"
 
 
 class TableFormatError(ValueError):
@@ -31,12 +52,37 @@ class TableFormatError(ValueError):
 
 
 def package_version() -> str:
+    """The installed ``reach_ros`` version.
+
+    Returns
+    -------
+    str
+        The version string.
+    """
     from .. import __version__
 
     return __version__
 
 
 def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
+    """The metadata every solver writes: grid, problem, horizon, method, version, time.
+
+    Parameters
+    ----------
+    grid : Grid
+        The table's grid.
+    problem : str
+        The problem name.
+    horizon : int
+        N.
+    method : str
+        The solver (``dp``, ``lp``, ``lp-joint``, ``rbf``).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable metadata.
+    """
     return {
         "grid": grid.to_dict(),
         "problem": problem,
@@ -49,14 +95,29 @@ def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
 
 @dataclass
 class ValueTable:
+    """One solved problem: V_0..V_N, mu_0..mu_{N-1}, the actions and the sets it was solved on.
+
+    ``action_units`` says what the rows of ``actions`` are; it is kept in
+    ``metadata["action_units"]`` so that it survives :meth:`save`/:meth:`load` (None: read
+    it from the metadata, default :attr:`ActionUnits.INDEX`).
+    """
+
     values: np.ndarray
     policy: np.ndarray
     actions: np.ndarray
     safe_mask: np.ndarray
     target_mask: np.ndarray
     metadata: dict = field(default_factory=dict)
+    action_units: ActionUnits | None = None
 
     def __post_init__(self) -> None:
+        units = self.action_units or self.metadata.get("action_units", ActionUnits.INDEX)
+        try:
+            self.action_units = ActionUnits(units)
+        except ValueError:
+            raise TableFormatError(f"unknown action_units {units!r}; expected one of "
+                                   f"{[u.value for u in ActionUnits]}") from None
+        self.metadata["action_units"] = self.action_units.value
         self.values = np.asarray(self.values, float)
         self.policy = np.asarray(self.policy, np.int16)
         self.actions = np.asarray(self.actions, float)

@@ -42,6 +42,8 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
+from ..core.problems import Problem
+from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
 from ..model import build_grid, build_regions, resolve_path
@@ -83,7 +85,7 @@ def _settings(cfg: ReachConfig) -> Settings:
 
 def needs_safe_set(problems: Sequence[str]) -> bool:
     """Whether any problem uses the safe set A (all but the pure reach problems)."""
-    return any(not p.startswith("reach_m") for p in problems)
+    return any(Problem(p).uses_safe_set for p in problems)
 
 
 def load_map_file(cfg: ReachConfig) -> OccupancyMap | None:
@@ -333,7 +335,7 @@ class ReachServing:
                 if values:
                     pubs["values"].publish(values_msg(table.values_at(h), h))
                 if markers:
-                    yaw = table.metadata.get("action_units") == "yaw_rad"
+                    yaw = table.action_units is ActionUnits.YAW_RAD
                     policy = table.policy_at(h) if yaw and h >= 1 else None
                     pubs["policy_markers"].publish(policy_markers(
                         policy, table.actions[:, 0], table.values_at(h), table.grid,

@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.tables import ActionUnits
 from .convert import empty_grid, occupancy_grid, path_msg
 from .guard import Faults, WarningLimiter, clip, guarded
 from .layers import LAYERS, layer_data
@@ -87,7 +88,7 @@ class ServingState:
 
     def install(self, snapshot: Snapshot, stamp: Time) -> Served:
         """Make ``snapshot`` the served one (planners built here, outside any request)."""
-        yaw = all(t.metadata.get("action_units") == "yaw_rad" for t in snapshot.tables.values())
+        yaw = all(t.action_units is ActionUnits.YAW_RAD for t in snapshot.tables.values())
         planners = {p: Planner(t, snapshot.model.system, yaw) for p, t in snapshot.tables.items()}
         served = Served(snapshot, planners, stamp)
         self.served = served
