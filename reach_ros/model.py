@@ -21,7 +21,13 @@ from .config import ConfigError, ReachConfig, parse_polygon
 from .core.crop import Crop, crop_to_continue_set
 from .core.dp import solve_dp
 from .core.grid import Grid
-from .core.kernel import Kernel, StencilKernel, SweptStencilKernel, build_kernel
+from .core.kernel import (
+    SPARSE_BACKEND_MAX_CELLS,
+    Kernel,
+    StencilKernel,
+    SweptStencilKernel,
+    build_kernel,
+)
 from .core.lp import LPSettings
 from .core.problems import Problem
 from .core.rbf import RBFSettings
@@ -267,9 +273,14 @@ def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
     if kernel is None:
         full = model.kernel
         landing = full.landing if isinstance(full, SweptStencilKernel) else full
+        # the backend the whole grid uses (an FFT and a CSR mat-vec differ in round-off, which
+        # can decide between actions whose values tie exactly)
+        backend = landing.backend
+        if backend == "auto":
+            backend = "sparse" if model.grid.n_cells <= SPARSE_BACKEND_MAX_CELLS else "fft"
         kernel = StencilKernel(crop.grid, landing.offsets, landing.weights, landing.method,
                                landing.info, landing.tile_size, landing.tiles_per_batch,
-                               landing.backend)
+                               backend)
         if isinstance(full, SweptStencilKernel):
             kernel = SweptStencilKernel(kernel, full.motion, crop.cut(model.safe_mask))
         model.cropped_kernels = {key: kernel}  # one box at a time: problems alternate rarely

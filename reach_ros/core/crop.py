@@ -42,7 +42,7 @@ class Crop:
     @property
     def slices(self) -> tuple[slice, ...]:
         """Index of the box in grid-shaped arrays (array axes are the state axes reversed)."""
-        return tuple(slice(s, s + c) for s, c in zip(self.start[::-1], self.grid.shape[::-1]))
+        return tuple(slice(s, s + c) for s, c in zip(self.start[::-1], self.grid.shape))
 
     def cut(self, array: np.ndarray) -> np.ndarray:
         """The box of a grid-shaped array (trailing axes are the grid's).
