@@ -181,3 +181,39 @@ def test_quadrature_kernel_depends_on_the_heading_only_modulo_two_pi():
     b = quadrature_kernel(shifted, grid)
     for ma, mb in zip(a.matrices(), b.matrices()):
         assert abs(ma - mb).max() < 1e-12
+
+
+class _Stop(Exception):
+    pass
+
+
+def _room(resolution: float = 5.0):
+    from pathlib import Path
+
+    from reach_ros.config import load_params_file
+    from reach_ros.model import build_model
+
+    cfg = load_params_file(Path(__file__).resolve().parents[1] / "config" / "paper_room.yaml")
+    return build_model(cfg.replace(**{"grid.resolution": resolution}))
+
+
+def test_a_joint_lp_can_be_cancelled_while_highs_runs():
+    m = _room(2.0)  # large enough for HiGHS's simplex to iterate after presolve
+    calls = []
+
+    def progress(done: int, total: int) -> None:
+        calls.append((done, total))
+        raise _Stop
+
+    with pytest.raises(_Stop):
+        solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 10, joint=True,
+                 progress=progress)
+    assert calls == [(0, 10)]  # called from inside HiGHS's run, before any stage is done
+
+
+def test_lp_metadata_reports_the_status_highs_returned():
+    m = _room()
+    table = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 3)
+    assert table.metadata["solver"]["status"] == "Optimal"
+    empty = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 0)
+    assert empty.metadata["solver"]["status"].startswith("nothing to solve")
