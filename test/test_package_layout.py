@@ -231,9 +231,10 @@ def test_versions_agree() -> None:
     assert root.findtext("version") == reach_ros.__version__
     assert root.findtext("export/build_type") == "ament_python"
     try:
-        assert importlib.metadata.version(PKG) == reach_ros.__version__
+        installed = importlib.metadata.version(PKG)
     except importlib.metadata.PackageNotFoundError:
-        pass
+        pytest.skip(f"{PKG} is not installed in this environment (no metadata to compare)")
+    assert installed == reach_ros.__version__
 
 
 def test_pyproject_is_tool_config_only() -> None:

@@ -72,10 +72,16 @@ def test_quick_run_writes_every_output(quick):
                  "summary.json", "report.md"):
         assert (out / name).is_file(), name
     assert summary["settings"]["quick"] is True
-    if summary["figures"]:
-        for name in ("value_maps.png", "errors.png"):
-            data = (out / name).read_bytes()
-            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) < 300_000
+
+
+@pytest.mark.slow
+def test_quick_run_draws_the_figures(quick):
+    out, summary, _ = quick
+    if not summary["figures"]:
+        pytest.skip("matplotlib is not installed (pip install 'reach_ros[plot]')")
+    for name in ("value_maps.png", "errors.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) < 300_000
 
 
 @pytest.mark.slow
@@ -173,7 +179,7 @@ def test_storm_section_agrees_or_says_why_it_was_skipped(quick):
     out, summary, _ = quick
     if summary["storm_skipped"]:
         assert "reach_ros[bench]" in summary["storm_skipped"]
-        return
+        pytest.skip(f"Storm was not run: {summary['storm_skipped']}")
     rows = _csv(out / "storm.csv")
     assert {r["grid"] for r in rows} == {"Grid25", "Grid50"}
     assert len(rows) == 2 * 6

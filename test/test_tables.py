@@ -81,7 +81,7 @@ def test_lookup_at_continuous_points_uses_the_containing_cell(table):
     for h in (0, 3, 8):
         flat = table.values_at(h).reshape(-1)
         np.testing.assert_array_equal(table.value_at(centres + 0.49, h), flat)
-        assert table.values_at(h) is not None
+        np.testing.assert_array_equal(table.value_at(centres - 0.49, h), flat)
     assert table.value_at(np.array([[0.0, 0.0]]), 4)[0] == 0.0  # off the grid
     assert table.action_index_at(np.array([[np.nan, 0.0]]), 4)[0] == -1
     np.testing.assert_array_equal(table.values_at(8), table.values[0])

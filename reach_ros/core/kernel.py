@@ -38,6 +38,27 @@ from .grid import Grid
 from .motion import path_clear, path_offsets, segment_cells
 from .systems import HeadingRobot, System
 
+__all__ = [
+    "BACKENDS",
+    "KERNEL_METHODS",
+    "KERNEL_TOL",
+    "PATH_SEMANTICS",
+    "ROUNDOFF_FLOOR",
+    "SPARSE_BACKEND_MAX_CELLS",
+    "START_RULES",
+    "Kernel",
+    "KernelError",
+    "MotionStencil",
+    "SparseKernel",
+    "StencilKernel",
+    "SweptStencilKernel",
+    "build_kernel",
+    "monte_carlo_kernel",
+    "quadrature_kernel",
+    "stencil_kernel",
+    "validate_kernel",
+]
+
 #: expectations below this (absolute) are FFT round-off and are flushed to exactly 0
 ROUNDOFF_FLOOR = 1e-14
 #: grids up to this many cells apply a stencil kernel as a stacked CSR mat-vec
@@ -626,6 +647,30 @@ def stencil_kernel(
     (``'cell'``: the kernel is the cell average of the transition probability). With ``path =
     'swept'`` the same draws' motions (``system.path`` with ``substeps``) are grouped by the
     cells they cross, and ``traversable`` (the gridded safe set) decides which are blocked.
+
+    Parameters
+    ----------
+    system : System
+        The dynamics (translation invariant here).
+    grid : Grid
+        The grid.
+    samples : int
+        Draws per action.
+    seed : int
+        Seed of the draws.
+    path : str
+        Path semantics, ``"landing"`` or ``"swept"``.
+    traversable : numpy.ndarray or None
+        Grid-shaped gridded safe set; required for ``"swept"``.
+    substeps : int
+        States of ``system.path`` per step under ``"swept"``.
+    start : str
+        ``"centre"`` or ``"cell"`` (:data:`START_RULES`).
+
+    Returns
+    -------
+    StencilKernel or SweptStencilKernel
+        The landing stencil, or the swept kernel on ``traversable``.
     """
     if not system.translation_invariant:
         raise ValueError(
@@ -751,6 +796,26 @@ def quadrature_kernel(
     heading. The start is the cell's centre (``start = 'centre'``, exact) or, for ``'cell'``,
     the midpoint rule over ``start_points`` x ``start_points`` points of the cell (the cell
     average of the transition probability, exact in the heading at each point).
+
+    Parameters
+    ----------
+    robot : HeadingRobot
+        The heading robot.
+    grid : Grid
+        A 2-D grid.
+    path : str
+        Path semantics, ``"landing"`` or ``"swept"``.
+    traversable : numpy.ndarray or None
+        Grid-shaped gridded safe set; required for ``"swept"``.
+    start : str
+        ``"centre"`` or ``"cell"`` (:data:`START_RULES`).
+    start_points : int
+        Midpoint-rule start points per axis for ``"cell"``.
+
+    Returns
+    -------
+    StencilKernel or SweptStencilKernel
+        The landing stencil, or the swept kernel on ``traversable``.
     """
     if grid.ndim != 2:
         raise ValueError("the heading robot lives on a 2-D grid")
@@ -868,6 +933,30 @@ def monte_carlo_kernel(
     (``system.path`` with ``substeps``) crosses an untraversable cell or leaves the grid is
     dropped: its mass fails. The draws are the same as the landing kernel's. ``start``: from
     each cell's centre, or uniform in the cell (:func:`stencil_kernel`).
+
+    Parameters
+    ----------
+    system : System
+        The dynamics.
+    grid : Grid
+        The grid.
+    samples : int
+        Draws per state-action pair.
+    seed : int
+        Seed of the draws.
+    path : str
+        Path semantics, ``"landing"`` or ``"swept"``.
+    traversable : numpy.ndarray or None
+        Grid-shaped gridded safe set; required for ``"swept"``.
+    substeps : int
+        States of ``system.path`` per step under ``"swept"``.
+    start : str
+        ``"centre"`` or ``"cell"`` (:data:`START_RULES`).
+
+    Returns
+    -------
+    SparseKernel
+        One CSR matrix per action.
     """
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
@@ -920,6 +1009,34 @@ def build_kernel(
     ``traversable``, the gridded safe set its motions must stay in. ``start`` says where in
     its cell a transition starts (``centre`` or uniform over the ``cell``); ``start_points``
     is the quadrature's midpoint rule per axis for ``cell``.
+
+    Parameters
+    ----------
+    system : System
+        The dynamics.
+    grid : Grid
+        The grid.
+    method : str
+        One of :data:`KERNEL_METHODS`.
+    samples : int
+        Monte Carlo draws (per action for the stencil, per pair for ``monte_carlo``).
+    seed : int
+        Seed of the draws.
+    path : str
+        Path semantics, ``"landing"`` or ``"swept"``.
+    traversable : numpy.ndarray or None
+        Grid-shaped gridded safe set; required for ``"swept"``.
+    substeps : int
+        States of ``system.path`` per step under ``"swept"``.
+    start : str
+        ``"centre"`` or ``"cell"``.
+    start_points : int
+        The quadrature's midpoint rule per axis for ``"cell"``.
+
+    Returns
+    -------
+    Kernel
+        The kernel.
     """
     if method == "auto":
         method = "stencil" if system.translation_invariant else "monte_carlo"

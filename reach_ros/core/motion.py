@@ -25,6 +25,15 @@ import numpy as np
 from .grid import Grid
 
 #: pieces of a segment shorter than this (in the segment parameter t) are dropped
+__all__ = [
+    "path_cells",
+    "path_clear",
+    "path_offsets",
+    "segment_cells",
+    "segment_cells_2d",
+    "to_index_coords",
+]
+
 _MIN_PIECE = 1e-12
 
 
@@ -70,7 +79,20 @@ def segment_cells(g0: np.ndarray, g1: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def to_index_coords(grid: Grid, points: np.ndarray) -> np.ndarray:
-    """Points ``(..., d)`` in metres to cell-index coordinates of ``grid``."""
+    """Points ``(..., d)`` in metres to cell-index coordinates of ``grid``.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid.
+    points : numpy.ndarray
+        Points ``(..., d)`` in state units.
+
+    Returns
+    -------
+    numpy.ndarray
+        The same points in cell-index coordinates (cell ``i`` covers ``[i, i + 1)``).
+    """
     return (np.asarray(points, float) - np.asarray(grid.origin)) / np.asarray(grid.resolution)
 
 
@@ -78,6 +100,18 @@ def path_cells(grid: Grid, path: np.ndarray) -> np.ndarray:
     """Flat cells crossed by each polyline, ``-1`` off the grid, ``-2`` on padding.
 
     ``path`` is ``(S + 1, n, d)``: n polylines of S chords each (``System.path``).
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid.
+    path : numpy.ndarray
+        ``(S + 1, n, d)`` polyline vertices.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, K)`` flat cells in order along each polyline.
     """
     g = to_index_coords(grid, path)
     parts = []
@@ -113,6 +147,20 @@ def path_clear(grid: Grid, traversable: np.ndarray, path: np.ndarray) -> np.ndar
     A polyline lies inside the bounding box of its vertices, so one whose box holds no
     untraversable cell (a summed-area-table look-up) is clear without tracing it; only the
     others are traced cell by cell (:func:`path_cells`). A vertex off the grid fails.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid.
+    traversable : numpy.ndarray
+        Grid-shaped boolean mask of the cells a motion may cross.
+    path : numpy.ndarray
+        ``(S + 1, n, d)`` polyline vertices (``System.path``).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` booleans.
     """
     trav = np.asarray(traversable, bool).reshape(grid.shape)
     g = to_index_coords(grid, path)
@@ -145,6 +193,20 @@ def path_offsets(grid: Grid, start_cell: np.ndarray, path: np.ndarray
 
     Returns ``(offsets (n, K, d), valid (n, K))``; no bounds are applied (the caller decides
     what lies off the grid). ``start_cell`` is ``(n, d)`` integer cells in state-axis order.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid.
+    start_cell : numpy.ndarray
+        ``(n, d)`` integer start cells, state-axis order.
+    path : numpy.ndarray
+        ``(S + 1, n, d)`` polyline vertices.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``offsets (n, K, d)`` and ``valid (n, K)``.
     """
     g = to_index_coords(grid, path)
     parts, masks = [], []
@@ -160,6 +222,18 @@ def segment_cells_2d(grid: Grid, x0: float, y0: float, x1: float, y1: float) -> 
 
     The same pieces as :func:`segment_cells` (grid-line crossings, midpoint cells, zero-length
     pieces dropped), for the planner's one-step checks where numpy's overhead dominates.
+
+    Parameters
+    ----------
+    grid : Grid
+        A 2-D grid.
+    x0, y0, x1, y1 : float
+        The segment's end points in metres.
+
+    Returns
+    -------
+    list of int
+        Flat cells in order along the segment.
     """
     ox, oy = grid.origin
     rx, ry = grid.resolution

@@ -20,6 +20,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+__all__ = [
+    "CallableSystem",
+    "DoubleIntegrator",
+    "HeadingRobot",
+    "LinearGaussian",
+    "System",
+    "double_integrator",
+]
+
 
 class System:
     """Interface of a sampled stochastic system."""
@@ -177,8 +186,24 @@ class DoubleIntegrator(LinearGaussian):
         return {**super().to_dict(), "type": "double_integrator", "dt": self.dt}
 
 
-def double_integrator(dt: float = 0.5, accelerations=(-1.0, 0.0, 1.0), noise_std: float = 0.1):
-    """A 1-D double integrator (position, velocity) as a :class:`DoubleIntegrator`."""
+def double_integrator(dt: float = 0.5, accelerations=(-1.0, 0.0, 1.0),
+                      noise_std: float = 0.1) -> DoubleIntegrator:
+    """A 1-D double integrator (position, velocity) as a :class:`DoubleIntegrator`.
+
+    Parameters
+    ----------
+    dt : float
+        Time step, seconds.
+    accelerations : sequence of float
+        The finite set of accelerations.
+    noise_std : float
+        Standard deviation of the acceleration noise, held over the step.
+
+    Returns
+    -------
+    DoubleIntegrator
+        x' = A x + B u + w with the exact discretisation of the held noise.
+    """
     A = np.array([[1.0, dt], [0.0, 1.0]])
     B = np.array([[0.5 * dt * dt], [dt]])
     cov = noise_std**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) + 1e-12 * np.eye(2)
