@@ -1,4 +1,4 @@
-"""Parameters: one schema for the ROS node and the ``reach-ros`` CLI (DESIGN.md section 4).
+"""Parameters: one schema for the ROS node and the ``reach-ros`` CLI (docs/design.md, section 4).
 
 A parameters file is a ROS 2 parameters file::
 

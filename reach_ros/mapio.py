@@ -4,7 +4,7 @@ Follows nav2_map_server's conventions: pixel p in 0..255 gives occupancy probabi
 occ = (255 - p) / 255 (or p / 255 with ``negate: 1``); in ``trinary`` mode (the default)
 occ > occupied_thresh is 100, occ < free_thresh is 0, anything else -1 (unknown); ``scale``
 mode maps linearly in between. Image row 0 is the top of the map, so rows are flipped to the
-OccupancyGrid layout (row 0 at the bottom, DESIGN.md section 3).
+OccupancyGrid layout (row 0 at the bottom, docs/design.md, section 3).
 """
 
 from __future__ import annotations

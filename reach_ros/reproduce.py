@@ -21,7 +21,8 @@ Naming: ``GridN`` is N x N cells on the room (Grid25 = 2 m cells ... Grid100 = 0
 eps = 15/50 for 15 x 15 centres scaled so that the basis overlap stays the same (our reading:
 the paper gives eps only for 15 x 15). "Evaluated at 100 x 100 points" means the cell centres
 of Grid100: a gridded table is looked up there (value of the containing cell), an RBF table is
-evaluated there directly. Time: V at horizon h = N - k is ``values[N - h]`` (DESIGN.md 3).
+evaluated there directly. Time: V at horizon h = N - k is ``values[N - h]``
+(docs/design.md, section 3).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ The gridded system of Schmid & Lygeros (section 4.1: cells represented by their 
 kernel as one matrix per action) is a finite MDP. This module exports exactly that MDP, built
 from *our* kernel matrices, to Storm (Hensel, Junges, Katoen, Quatmann, Volk: "The
 probabilistic model checker Storm", STTT 2022) through stormpy, and checks the bounded
-properties that correspond to the problems of DESIGN.md section 1:
+properties that correspond to the problems of docs/design.md, section 1:
 
 ================== ==========================================  ===========================
 problem            Storm property (b = N - k steps remaining)  our value
@@ -25,8 +25,9 @@ optimisation direction (the paper's duality theorem on the same MDP).
 
 The MDP: one state per cell (flat C-order over ``grid.shape``, the OccupancyGrid layout) plus
 one absorbing **sink** state that receives the mass our kernels drop at the grid edge (a row of
-``kernel.matrices()`` sums to less than one when samples leave the grid; DESIGN.md: leaving the
-grid is leaving the safe set). Every cell offers every action (one row per action in its row
+``kernel.matrices()`` sums to less than one when samples leave the grid; leaving the grid is
+leaving the safe set, docs/design.md, section 7). Every cell offers every action (one row per
+action in its row
 group, Storm's nondeterministic-choice layout); the sink has a single self-loop. Labels:
 ``safe`` = cells of A, ``target`` = cells of T, ``unsafe`` = cells outside A and the sink,
 ``init`` = every state (so that Storm reports a value for each).

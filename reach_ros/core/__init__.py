@@ -1,4 +1,4 @@
 """Pure numpy/scipy/highspy engine: grids, regions, systems, kernels, DP, LP, RBF, tables.
 
-Nothing under this package imports rclpy (DESIGN.md section 2).
+Nothing under this package imports rclpy (docs/design.md, section 2).
 """

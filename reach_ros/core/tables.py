@@ -1,6 +1,6 @@
 """``ValueTable``: value functions, policies, masks and metadata of one solved problem.
 
-Layout (DESIGN.md section 3): ``values[k]`` is V_k, k = 0..N, shaped like the grid
+Layout (docs/design.md, section 3): ``values[k]`` is V_k, k = 0..N, shaped like the grid
 (rows = y); interfaces speak of the horizon h = N - k, so V at horizon h is ``values[N - h]``.
 ``policy[k]`` is mu_k as an index into ``actions`` (-1 where no action matters).
 

@@ -1,6 +1,6 @@
 """numpy <-> ROS messages: OccupancyGrid, Float32MultiArray, Path, MarkerArray, quaternions.
 
-Layouts follow DESIGN.md section 3: an array over the grid is shaped (rows = y, cols = x) and
+Layouts follow docs/design.md, section 3: an array over the grid is shaped (rows = y, cols = x) and
 ``OccupancyGrid.data[i * width + j]`` is its cell (i, j); ``info.origin`` is the lower-left
 corner of cell (0, 0). Orientations are yaw (from +x, counter-clockwise) as quaternions about z.
 """

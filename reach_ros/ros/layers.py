@@ -1,4 +1,6 @@
-"""Map layers published and queried by the node, as int8 occupancy arrays (DESIGN.md section 3).
+"""Map layers published and queried by the node, as int8 occupancy arrays.
+
+Conventions: docs/design.md, section 3.
 
 * ``risk``: ``ceil(100 (1 - V))`` clipped to 0..100, with a tolerance of :data:`RISK_TOL`
   percent so that floating-point noise in V = 1 (``1 - V`` a few ulps above 0) does not turn a

@@ -1,4 +1,6 @@
-"""``reach_node``: serves the tables of the configured problems over ROS 2 (DESIGN.md section 4).
+"""``reach_node``: serves the tables of the configured problems over ROS 2.
+
+Interface: docs/design.md, section 4.
 
 Run ``ros2 run reach_ros reach_node --ros-args --params-file config/paper_room.yaml`` (or
 ``reach_node --ros-args ...`` from the project's virtual environment). The node validates its
