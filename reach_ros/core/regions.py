@@ -269,3 +269,136 @@ class OccupancyRegion(Region):
         blocked = binary_dilation(np.pad(~free, pad, constant_values=True), structure=disc)
         keep = ~blocked[tuple(slice(int(k), -int(k)) for k in reach)]
         return OccupancyRegion(np.where(keep, 0, 100).astype(np.int8), self.grid, 50.0)
+
+
+# -- conservative cell classification (issue 9, "Sound bounds") ------------------------------
+# ``cell_classes(region, grid)`` returns two boolean grid arrays: ``inner`` (the open cell lies
+# wholly in the region, certainly) and ``outer`` (the open cell may meet the region: a
+# superset of the cells that do). Open cells, because a sound bound needs V_low(D) <= W(x')
+# only for almost every landing point x' (cell boundaries carry no probability). Boxes are
+# classified exactly; other regions by 1-Lipschitz distance/depth at the centre against the
+# half-diagonal (sufficient tests); set algebra composes them (complement swaps the two).
+
+
+def _cell_boxes(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper corners ``(n_cells, d)`` of every cell, flat order."""
+    res = np.asarray(grid.resolution)
+    lo = grid.centres() - 0.5 * res
+    return lo, lo + res
+
+
+def _box_box_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
+    gap = np.maximum(np.maximum(np.asarray(box.lower) - hi, lo - np.asarray(box.upper)), 0.0)
+    return np.sqrt((gap * gap).sum(axis=1))
+
+
+def _box_far_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
+    """Largest distance from a point of the cell to ``box`` (convex: at a corner)."""
+    blo, bhi = np.asarray(box.lower), np.asarray(box.upper)
+    gap_lo = np.maximum(np.maximum(blo - lo, lo - bhi), 0.0)
+    gap_hi = np.maximum(np.maximum(blo - hi, hi - bhi), 0.0)
+    gap = np.maximum(gap_lo, gap_hi)
+    return np.sqrt((gap * gap).sum(axis=1))
+
+
+def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    n = len(lo)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * float(np.sqrt(((hi - lo) ** 2).sum(axis=1)).max(initial=0.0))
+    if isinstance(region, Everything):
+        return np.ones(n, bool), np.ones(n, bool)
+    if isinstance(region, Nothing):
+        return np.zeros(n, bool), np.zeros(n, bool)
+    if isinstance(region, Box):
+        blo, bhi = np.asarray(region.lower), np.asarray(region.upper)
+        return (np.all((lo >= blo) & (hi <= bhi), axis=1),
+                np.all((lo < bhi) & (hi > blo), axis=1))
+    if isinstance(region, Complement):
+        inner, outer = _classes(region.inner, grid, lo, hi)
+        return ~outer, ~inner
+    if isinstance(region, (Union, Intersection)):
+        parts = [_classes(p, grid, lo, hi) for p in region.parts]
+        if isinstance(region, Union):
+            return (np.logical_or.reduce([p[0] for p in parts]),
+                    np.logical_or.reduce([p[1] for p in parts]))
+        return (np.logical_and.reduce([p[0] for p in parts]),
+                np.logical_and.reduce([p[1] for p in parts]))
+    if isinstance(region, Inflated):
+        inner_region, r = region.inner, region.radius
+        if isinstance(inner_region, Union):  # distance to a union: the parts' minimum
+            parts = [_classes(Inflated(p, r), grid, lo, hi) for p in inner_region.parts]
+            return (np.logical_or.reduce([p[0] for p in parts]),
+                    np.logical_or.reduce([p[1] for p in parts]))
+        if isinstance(inner_region, Box):
+            # interior points of a cell are strictly farther than its nearest point (r > 0)
+            return (_box_far_distance(lo, hi, inner_region) <= r,
+                    _box_box_distance(lo, hi, inner_region) < r)
+        d = inner_region.distance(centre)
+        return d + half <= r, d - half < r
+    if isinstance(region, Eroded):
+        inner_region, r = region.inner, region.radius
+        if isinstance(inner_region, Union):  # Union.depth is the parts' maximum
+            parts = [_classes(Eroded(p, r), grid, lo, hi) for p in inner_region.parts]
+            return (np.logical_or.reduce([p[0] for p in parts]),
+                    np.logical_or.reduce([p[1] for p in parts]))
+        if isinstance(inner_region, Box):  # the open box shrunk by r
+            shrunk_lo = np.asarray(inner_region.lower) + r
+            shrunk_hi = np.asarray(inner_region.upper) - r
+            return (np.all((lo >= shrunk_lo) & (hi <= shrunk_hi), axis=1),
+                    np.all((lo < shrunk_hi) & (hi > shrunk_lo), axis=1))
+        depth = inner_region.depth(centre)
+        return depth - half >= r, depth + half > r
+    if isinstance(region, Polygon):
+        inside = region.contains(centre)
+        edge = region.edge_distance(centre)
+        return inside & (edge >= half), inside | (edge < half)
+    if isinstance(region, OccupancyRegion):
+        return _occupancy_classes(region, lo, hi)
+    raise TypeError(f"{type(region).__name__} has no conservative cell classification")
+
+
+def _occupancy_classes(region: OccupancyRegion, lo: np.ndarray, hi: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Map cells met by each open cell, by summed-area tables of the free raster; cell edges
+    within 1e-9 map cells of a map line are snapped to it (aligned rasters)."""
+    mgrid = region.grid
+    origin, res = np.asarray(mgrid.origin), np.asarray(mgrid.resolution)
+    counts = np.asarray(mgrid.counts)
+    t_lo, t_hi = (lo - origin) / res, (hi - origin) / res
+    t_lo = np.where(np.abs(t_lo - np.round(t_lo)) < 1e-9, np.round(t_lo), t_lo)
+    t_hi = np.where(np.abs(t_hi - np.round(t_hi)) < 1e-9, np.round(t_hi), t_hi)
+    first = np.floor(t_lo).astype(np.int64)
+    last = np.ceil(t_hi).astype(np.int64) - 1
+    on_map = np.all((first >= 0) & (last < counts), axis=1)
+    f = np.clip(first, 0, counts - 1)
+    g = np.clip(last, 0, counts - 1)
+    meets_map = np.all((last >= 0) & (first < counts), axis=1)
+    free = region.free.reshape(mgrid.shape).astype(np.int64)
+    table = np.pad(free, [(1, 0)] * free.ndim)
+    for axis in range(free.ndim):
+        table = np.cumsum(table, axis=axis)
+    from .motion import _box_counts
+
+    n_free = _box_counts(table, f, g)
+    size = np.prod(g - f + 1, axis=1)
+    return on_map & (n_free == size), meets_map & (n_free > 0)
+
+
+def cell_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Conservative classification of the grid's cells against ``region`` (issue 9).
+
+    Returns
+    -------
+    inner, outer : numpy.ndarray
+        Boolean, shaped ``grid.shape``: ``inner`` where the whole open cell certainly lies in
+        the region, ``outer`` where it may meet it (every cell that meets it is marked).
+
+    Raises
+    ------
+    TypeError
+        For a region type with no such test.
+    """
+    lo, hi = _cell_boxes(grid)
+    inner, outer = _classes(region, grid, lo, hi)
+    return inner.reshape(grid.shape), outer.reshape(grid.shape)

@@ -1,0 +1,164 @@
+"""Sound bounds (issue 9): V_low <= W <= V_up for the continuous heading robot.
+
+(a) the one-step bound against a brute-force min over a fine grid of start points, (b)
+continuous rollouts under the robust policy against V_low, (c) the gap shrinks with the cells,
+plus V_low <= V_nominal <= V_up for the six problems, the cell classification and bad input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from reach_ros.core.bounds import (
+    BoundError,
+    BoundSettings,
+    HeadingBoundOperator,
+    interval_masses,
+    solve_bounds,
+)
+from reach_ros.core.dp import solve_dp
+from reach_ros.core.grid import Grid
+from reach_ros.core.kernel import StencilKernel, _heading_arcs, quadrature_kernel
+from reach_ros.core.problems import PROBLEMS
+from reach_ros.core.regions import Box, Polygon, Union, cell_classes, erode, inflate
+from reach_ros.core.simulate import rollout
+from reach_ros.core.systems import CallableSystem, HeadingRobot, double_integrator
+from reach_ros.core.tables import ValueTable, base_metadata
+
+ROBOT = HeadingRobot(3.0, np.pi / 5, 18)
+
+
+def room(size: float = 16.0, radius: float = 0.5):
+    """A square room with one wall and a corner target, the robot's footprint applied."""
+    safe = erode(Box((0, 0), (size, size)), radius) - inflate(
+        Union((Box((0.4 * size, 0), (0.4 * size + 1, 0.55 * size)),)), radius)
+    target = Box((0, 0.75 * size), (0.25 * size, size)) & safe
+    return safe, target
+
+
+def point_stencil(grid: Grid, start: np.ndarray, u: float) -> StencilKernel:
+    """The exact landing stencil from one start point (cell-index coordinates in cell 0)."""
+    lo, hi, end = _heading_arcs(ROBOT, grid, start, False)
+    sigma = ROBOT.heading_noise_std
+    shift = 2 * np.pi * np.arange(-2, 3)[:, None]
+    p = (ndtr((hi - u + shift) / sigma) - ndtr((lo - u + shift) / sigma)).sum(axis=0)
+    off, inv = np.unique(np.floor(end).astype(np.int64), axis=0, return_inverse=True)
+    w = np.bincount(inv.reshape(-1), weights=p, minlength=len(off))
+    return StencilKernel(grid, [off], [w], "point", {})
+
+
+def test_one_step_bound_lies_below_a_fine_brute_force_min_and_within_the_stated_loss():
+    grid = Grid((0, 0), (1.0, 1.0), (12, 12))
+    rng = np.random.default_rng(3)
+    v = np.clip(rng.uniform(-0.3, 1.2, grid.shape), 0, 1)
+    op = HeadingBoundOperator.build(ROBOT, grid, BoundSettings(4, 720))
+    q_low = op.q_values(v, True)
+    q_up = op.q_values(v, False)
+    q_fine = HeadingBoundOperator.build(ROBOT, grid, BoundSettings(8, 720)).q_values(v, True)
+    ticks = (np.arange(10) + 0.5) / 10  # 100 start points per cell
+    starts = [np.array([a, b]) for a in ticks for b in ticks]
+    for a in (0, 4, 9):
+        u = float(ROBOT.actions[a, 0])
+        vals = np.stack([point_stencil(grid, p, u).expectation(v)[0] for p in starts])
+        brute_min, brute_max = vals.min(axis=0), vals.max(axis=0)
+        assert np.all(q_low[a] <= brute_min + 1e-12)
+        assert np.all(q_up[a] >= brute_max - 1e-12)
+        # stated loss of s = 4, 720 intervals at 1 m cells on a rough random field (the
+        # share of the mass whose landing box straddles cells, times the jumps of V):
+        # measured 0.27 worst, 0.05 mean; finer sub-boxes lose less
+        loss = brute_min - q_low[a]
+        assert loss.max() <= 0.35 and loss.mean() <= 0.1
+        assert np.all(q_fine[a] <= brute_min + 1e-12)
+        assert (brute_min - q_fine[a]).mean() < loss.mean()
+
+
+def test_interval_masses_bracket_the_normal_and_sum_to_about_one():
+    low, up = interval_masses(ROBOT, 720)
+    assert np.all(low <= up) and np.all(low >= 0)
+    assert np.all(low.sum(axis=0) <= 1.0) and np.all(up.sum(axis=0) >= 1.0)
+    assert np.allclose(low.sum(axis=0), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("path", ["landing", "swept"])
+@pytest.mark.parametrize("start", ["centre", "cell"])
+def test_lower_bound_below_nominal_below_upper_bound_for_all_six_problems(path, start):
+    grid = Grid((0, 0), (1.0, 1.0), (14, 14))
+    safe, target = room(14.0)
+    trav = safe.mask(grid) if path == "swept" else None
+    kernel = quadrature_kernel(ROBOT, grid, path, trav, start=start, start_points=3)
+    for problem in PROBLEMS:
+        bt = solve_bounds(problem, ROBOT, grid, safe, target, 6, path=path,
+                          settings=BoundSettings(3, 360))
+        nom = solve_dp(problem, kernel, safe.mask(grid), target.mask(grid), 6).values
+        assert np.all(bt.values_lower <= nom + 1e-9), problem
+        assert np.all(nom <= bt.values_upper + 1e-9), problem
+        assert bt.policy.shape == (6, *grid.shape)
+
+
+def test_rollouts_under_the_robust_policy_never_fall_below_the_lower_bound():
+    grid = Grid((0, 0), (1.0, 1.0), (16, 16))
+    safe, target = room(16.0)
+    n = 8
+    bt = solve_bounds("reach_avoid_max", ROBOT, grid, safe, target, n, path="swept",
+                      settings=BoundSettings(4, 360), mode="lower")
+    meta = base_metadata(grid, "reach_avoid_max", n, "bounds")
+    meta["safety"] = {"path": "swept", "substeps": 1}
+    table = ValueTable(bt.values_lower, bt.policy, ROBOT.actions, safe.mask(grid),
+                       target.mask(grid), meta)
+    rng = np.random.default_rng(7)
+    v0 = bt.values_lower[0].reshape(-1)
+    cells = np.flatnonzero(v0 > 0.05)
+    cells = rng.choice(cells, size=min(24, cells.size), replace=False)
+    centres = grid.centres()[cells]
+    starts = centres + rng.uniform(-0.5, 0.5, centres.shape) * np.asarray(grid.resolution)
+    runs = 400
+    res = rollout(table, ROBOT, starts, n_rollouts=runs, seed=11, safe_region=safe,
+                  target_region=target, path="swept", path_spacing=0.02)
+    v = v0[cells]
+    sigma = np.sqrt(np.maximum(v * (1 - v), 1e-4) / runs)
+    assert np.all(res.success_rate >= v - 3 * sigma), (res.success_rate - v).min()
+
+
+def test_gap_between_the_bounds_shrinks_as_cells_shrink():
+    safe, target = room(8.0, radius=0.0)
+    robot = HeadingRobot(1.5, np.pi / 5, 12)
+    gaps = []
+    for res in (1.0, 0.5, 0.25):
+        n_cells = int(round(8.0 / res))
+        grid = Grid((0, 0), (res, res), (n_cells, n_cells))
+        bt = solve_bounds("invariance_max", robot, grid, safe, target, 4,
+                          settings=BoundSettings(3, 360))
+        inside = cell_classes(safe, grid)[0]
+        gaps.append(float((bt.values_upper[0] - bt.values_lower[0])[inside].mean()))
+    assert gaps[0] > gaps[1] > gaps[2], gaps
+
+
+def test_cell_classes_are_exact_for_boxes_and_conservative_for_polygons():
+    grid = Grid((0, 0), (1.0, 1.0), (6, 6))
+    inner, outer = cell_classes(Box((1, 1), (3.5, 3)), grid)
+    assert inner.sum() == 4 and outer.sum() == 6
+    # an inflated box: the cells whose interior comes closer than r are possibly inside
+    inner, outer = cell_classes(inflate(Box((2, 2), (3, 3)), 0.5), grid)
+    assert inner.sum() == 1 and outer.sum() == 9
+    tri = Polygon(((0, 0), (6, 0), (0, 6)))
+    inner, outer = cell_classes(tri, grid)
+    centres_in = tri.mask(grid)
+    assert np.all(inner <= centres_in) and np.all(centres_in <= outer)
+    inner_c, outer_c = cell_classes(~Box((1, 1), (3.5, 3)), grid)
+    assert inner_c.sum() == 36 - 6 and outer_c.sum() == 36 - 4
+
+
+def test_bounds_refuse_systems_without_a_certificate_and_grids_that_would_not_fit():
+    grid = Grid((0, 0), (1.0, 1.0), (8, 8))
+    safe, target = room(8.0)
+    user = CallableSystem(lambda x, u, w: x, lambda rng, n: np.zeros((n, 1)), [[0.0]])
+    with pytest.raises(BoundError, match="callable"):
+        solve_bounds("reach_max", user, grid, safe, target, 3)
+    with pytest.raises(BoundError, match="heading robot only"):
+        solve_bounds("reach_max", double_integrator(), grid, safe, target, 3)
+    with pytest.raises(BoundError, match="MiB"):
+        solve_bounds("reach_max", ROBOT, grid, safe, target, 3, memory=1000)
+    with pytest.raises(ValueError, match="subboxes"):
+        BoundSettings(0, 10)
