@@ -26,14 +26,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetPlan, LoadMap, SetMap
 from rcl_interfaces.srv import GetParameters
-from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
@@ -49,6 +45,7 @@ from .ros.convert import (
     time_seconds,
     values_from_msg,
 )
+from .ros.spinner import SpinningNode
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -103,13 +100,8 @@ class ReachClient:
                  timeout: float = 10.0):
         self.node_name = "/" + node_name.strip("/")
         self.timeout = timeout
-        self._context = Context()
-        rclpy.init(context=self._context)
-        self._node = Node("reach_client", context=self._context)
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self._node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self._ros = SpinningNode("reach_client")
+        self._node = self._ros.node
         self._latest: dict[str, Any] = {}
         self._services: dict[tuple, Any] = {}
         self._got = threading.Condition()
@@ -132,12 +124,6 @@ class ReachClient:
                                            lambda msg, n=name: self._on_msg(n, msg), _LATCHED)
 
     # -- plumbing -------------------------------------------------------------------------
-    def _spin(self) -> None:
-        try:
-            self._executor.spin()
-        except ExternalShutdownException:
-            pass
-
     def _on_msg(self, name: str, msg: Any) -> None:
         with self._got:
             self._latest[name] = msg
@@ -146,13 +132,10 @@ class ReachClient:
     def _call(self, client, request: Any) -> Any:
         if not client.wait_for_service(timeout_sec=self.timeout):
             raise ReachClientError(f"service {client.srv_name} is not available")
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(self.timeout):
-            client.remove_pending_request(future)
-            raise ReachClientError(f"{client.srv_name} did not answer within {self.timeout} s")
-        return future.result()
+        try:
+            return self._ros.call_client(client, request, self.timeout)
+        except TimeoutError as exc:
+            raise ReachClientError(str(exc)) from None
 
     def _message(self, name: str) -> Any:
         with self._got:
@@ -307,10 +290,7 @@ class ReachClient:
     # -- lifetime -------------------------------------------------------------------------
     def close(self) -> None:
         """Stop the executor thread and release the context."""
-        self._executor.shutdown(timeout_sec=5.0)
-        self._node.destroy_node()
-        rclpy.try_shutdown(context=self._context)
-        self._thread.join(5.0)
+        self._ros.close()
 
     def __enter__(self) -> ReachClient:
         return self

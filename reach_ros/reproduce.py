@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import os
 import platform
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -43,33 +42,13 @@ from .core.grid import Grid
 from .core.kernel import monte_carlo_kernel
 from .core.problems import PROBLEMS
 from .core.tables import ValueTable
+from .experiments.common import PAPER_SECONDS, cold_and_warm, paper_params_file, two_norm_errors
 from .model import Model, build_model, solve
 
 Log = Callable[[str], None]
 
-#: the paper's reported 20-step computation times (seconds, laptop i7), section 5
-PAPER_SECONDS: dict[str, float] = {"Grid100": 90.0, "Grid25": 4.0, "RBF5": 27.0, "RBF20": 5355.0}
 #: the steps-to-go N - k of the paper's value-map figure
 PAPER_MAP_STEPS: tuple[int, ...] = (3, 20, 30, 40, 100)
-
-
-def default_params_file() -> Path:
-    """``config/paper_room.yaml``: from the source tree, else the installed share directory."""
-    name = Path("config") / "paper_room.yaml"
-    candidates = [Path(__file__).resolve().parents[1] / name,
-                  Path(sys.prefix) / "share" / "reach_ros" / name]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory("reach_ros")) / name)
-    except Exception:  # noqa: BLE001 - ament_index is optional here; any failure = not found
-        pass
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise FileNotFoundError(
-        "config/paper_room.yaml not found (looked in " + ", ".join(map(str, candidates)) + ")"
-    )
 
 
 @dataclass(frozen=True)
@@ -99,6 +78,7 @@ class ReproSettings:
     rbf_centres: tuple[int, ...] = (5, 10, 15, 20)
     rbf_sampling: RbfSampling = RbfSampling()
     paper_kernel_timing: bool = True
+    cold_timing: bool = True
     storm_cells: tuple[int, ...] = (50, 100)
     storm_horizon: int = 100
     storm_problems: tuple[str, ...] = PROBLEMS
@@ -108,7 +88,7 @@ class ReproSettings:
     @classmethod
     def full(cls, params_file: str | os.PathLike | None = None) -> ReproSettings:
         """The paper's sizes (about 5-10 minutes on a 2-core machine)."""
-        return cls(str(params_file or default_params_file()))
+        return cls(str(params_file or paper_params_file()))
 
     @classmethod
     def quick_settings(cls, params_file: str | os.PathLike | None = None) -> ReproSettings:
@@ -122,7 +102,7 @@ class ReproSettings:
         """
         small = RbfSampling(states=300, inputs=18, noise_samples=5)
         return cls(
-            str(params_file or default_params_file()),
+            str(params_file or paper_params_file()),
             map_horizon=20,
             map_steps=(3, 20),
             map_rbf_centres=10,
@@ -171,6 +151,8 @@ class ErrorCurves:
 class MethodTiming:
     """Seconds of the 20-step computation of one method on this machine.
 
+    ``cold_seconds`` and ``warm_seconds`` come from a fresh process (build + first solve, then a
+    second solve); the in-run numbers below may profit from earlier runs of the same sizes.
     For a grid, ``kernel_seconds`` + ``solve_seconds`` is our configured path (stencil kernel,
     FFT DP) and ``paper_path_*`` the paper's construction (1000 Monte Carlo samples for every
     state-action pair, CSR mat-vec DP), when measured. For an RBF, the kernel is 0 (the LP
@@ -186,6 +168,10 @@ class MethodTiming:
     paper_path_kernel_seconds: float | None = None
     paper_path_solve_seconds: float | None = None
     paper_seconds: float | None = None
+    #: model build + first solve in a fresh process (every lazy kernel preparation included)
+    cold_seconds: float | None = None
+    #: a second solve on the same model in that process
+    warm_seconds: float | None = None
 
     @property
     def total_seconds(self) -> float:
@@ -211,6 +197,13 @@ class MethodTiming:
         return self.paper_seconds / self.like_for_like_seconds
 
     @property
+    def ratio_cold(self) -> float | None:
+        """Paper's reported seconds / our cold seconds (fresh process, build + first solve)."""
+        if self.paper_seconds is None or not self.cold_seconds:
+            return None
+        return self.paper_seconds / self.cold_seconds
+
+    @property
     def ratio_configured(self) -> float | None:
         """Paper's reported seconds / our configured path (stencil kernel for the grids)."""
         if self.paper_seconds is None or self.total_seconds <= 0:
@@ -221,6 +214,7 @@ class MethodTiming:
         return {**asdict(self), "total_seconds": self.total_seconds,
                 "paper_path_seconds": self.paper_path_seconds,
                 "like_for_like_seconds": self.like_for_like_seconds, "ratio": self.ratio,
+                "ratio_cold": self.ratio_cold,
                 "ratio_configured": self.ratio_configured}
 
 
@@ -306,17 +300,6 @@ def rbf_config(
 
 def _boxes(flat: list[float]) -> list[tuple[float, float, float, float]]:
     return [tuple(float(v) for v in flat[i:i + 4]) for i in range(0, len(flat), 4)]
-
-
-def two_norm_errors(table: ValueTable, reference: ValueTable, horizon: int) -> np.ndarray:
-    """``||V_h(points) - V^ref_h(points)||_2`` for h = 0..horizon, points = reference centres."""
-    points = reference.grid.centres()
-    out = np.empty(horizon + 1)
-    for h in range(horizon + 1):
-        ours = table.value_at(points, h)
-        ref = reference.values_at(h).reshape(-1)
-        out[h] = float(np.linalg.norm(ours - ref))
-    return out
 
 
 def solve_grid(
@@ -455,6 +438,7 @@ def error_curves(settings: ReproSettings, cfg: ReachConfig,
         t = MethodTiming(name, "grid", cells, h, model.kernel_seconds,
                          float(table.metadata["compute_seconds"]),
                          paper_seconds=PAPER_SECONDS.get(name))
+        _cold_warm(t, settings, {"grid.resolution": room_size(cfg) / cells}, "dp", h, log)
         if settings.paper_kernel_timing and name in PAPER_SECONDS:
             log(f"timing: {name} with the paper's per-cell Monte Carlo kernel")
             t.paper_path_kernel_seconds, t.paper_path_solve_seconds = paper_path_seconds(
@@ -466,14 +450,30 @@ def error_curves(settings: ReproSettings, cfg: ReachConfig,
         table = solve_rbf_table(cfg, centres, settings.reference_cells, settings.rbf_sampling,
                                 settings.problem, h)
         tables[name] = table
-        timings.append(MethodTiming(name, "rbf", centres, h, 0.0,
-                                    float(table.metadata["compute_seconds"]),
-                                    paper_seconds=PAPER_SECONDS.get(name)))
+        t = MethodTiming(name, "rbf", centres, h, 0.0, float(table.metadata["compute_seconds"]),
+                         paper_seconds=PAPER_SECONDS.get(name))
+        changes = {k: v for k, v in rbf_config(cfg, centres, settings.reference_cells,
+                                               settings.rbf_sampling).params.items()
+                   if k.startswith(("rbf.", "grid.resolution"))}
+        _cold_warm(t, settings, changes, "rbf", h, log)
+        timings.append(t)
     reference = tables[ref_name]
     errors = {name: two_norm_errors(t, reference, h) for name, t in tables.items()
               if name != ref_name}
     curves = ErrorCurves(ref_name, np.arange(h + 1), errors, reference.grid.n_cells)
     return curves, timings
+
+
+def _cold_warm(timing: MethodTiming, settings: ReproSettings, changes: dict, method: str,
+               horizon: int, log: Log) -> None:
+    """Fill in ``timing``'s cold and warm seconds from a fresh process."""
+    if not settings.cold_timing:
+        return
+    log(f"timing: {timing.name} cold and warm in a fresh process")
+    out = cold_and_warm(settings.params_file, changes, settings.problem, horizon, method)
+    # the RBF LP samples the dynamics itself: the model's kernel is not part of its time
+    timing.cold_seconds = out["first_solve_s"] if method == "rbf" else out["cold_s"]
+    timing.warm_seconds = out["warm_s"]
 
 
 def snapped_walls(cfg: ReachConfig, lattice: float) -> list[float]:

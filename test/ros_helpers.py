@@ -22,12 +22,10 @@ import yaml
 os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-import rclpy  # noqa: E402
 from nav_msgs.msg import OccupancyGrid  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from reach_ros.ros.spinner import SpinningNode  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 NAMESPACE = f"/t{os.getpid()}"
@@ -110,47 +108,26 @@ class NodeProcess:
         return self.proc.returncode
 
 
-class RosClient:
-    """A client node in its own context, its executor spinning in a background thread."""
+class RosClient(SpinningNode):
+    """The package's :class:`SpinningNode` with test-style failures (AssertionError) and
+    message and condition waits."""
 
     def __init__(self, name: str = "reach_test_client"):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-        self._clients: dict[tuple[type, str], Any] = {}
-        self._lock = threading.Lock()
+        super().__init__(name)
 
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
-
-    def client(self, srv_type: type, name: str, timeout: float = TIMEOUT):
+    def client(self, srv_type: type, name: str, timeout: float = TIMEOUT, **kwargs: Any):
         """A (cached) service client, after waiting for the service."""
-        with self._lock:
-            client = self._clients.get((srv_type, name))
-            if client is None:
-                client = self.node.create_client(srv_type, name)
-                self._clients[(srv_type, name)] = client
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise AssertionError(f"service {name} not available within {timeout} s")
-        return client
+        try:
+            return super().client(srv_type, name, timeout, **kwargs)
+        except TimeoutError as exc:
+            raise AssertionError(str(exc)) from None
 
     def call(self, srv_type: type, name: str, request: Any, timeout: float = TIMEOUT) -> Any:
         """One service call (waits for the service first)."""
-        client = self.client(srv_type, name, timeout)
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(future)
-            raise AssertionError(f"call to {name} timed out")
-        return future.result()
+        try:
+            return self.call_client(self.client(srv_type, name, timeout), request, timeout)
+        except TimeoutError:
+            raise AssertionError(f"call to {name} timed out") from None
 
     def wait_for_message(self, msg_type: type, topic: str, predicate=None,
                          timeout: float = TIMEOUT, qos: QoSProfile = LATCHED) -> Any:
@@ -180,12 +157,6 @@ class RosClient:
                 return value
             time.sleep(0.02)
         raise AssertionError(f"timed out waiting for {what}")
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(5.0)
 
 
 def start_node(tmp: Path, params: dict[str, Any] | None = None, *extra: str,

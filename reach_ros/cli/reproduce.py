@@ -107,6 +107,9 @@ def timing_rows(result: ReproResult) -> list[dict]:
             "paper_reported_s": _fmt(t.paper_seconds, "g"),
             "paper_over_ours": _fmt(t.ratio, ".3g"),
             "paper_over_ours_configured": _fmt(t.ratio_configured, ".3g"),
+            "cold_s": _fmt(t.cold_seconds, ".4f"),
+            "warm_s": _fmt(t.warm_seconds, ".4f"),
+            "paper_over_cold": _fmt(t.ratio_cold, ".3g"),
         })
     return rows
 
