@@ -3,8 +3,9 @@
 The state evolves by the system's own ``next_state`` (not the grid kernel); at each step the
 action is the table's policy at the cell containing the current state, so the rollout measures
 what the served policy achieves on the real, continuous dynamics. Success is judged with the
-continuous regions when given (else with the grid masks at the containing cell). The success
-rate comes with a Wilson score interval.
+continuous regions when given (else with the grid masks at the containing cell), and only on
+the grid: a target region beyond it counts as not reached, as for the DP. The success rate
+comes with a Wilson score interval.
 
 Under swept semantics (the table's ``metadata['safety']['path']``, or ``path``) every step's
 motion (``system.path``) is checked along its length, at points at most ``path_spacing`` apart
@@ -25,6 +26,8 @@ from .regions import Region
 from .systems import System
 from .tables import ValueTable
 
+__all__ = ["RolloutResult", "rollout", "wilson_interval"]
+
 
 @dataclass(frozen=True)
 class RolloutResult:
@@ -38,7 +41,22 @@ class RolloutResult:
 def wilson_interval(
     successes: np.ndarray, n: int, z: float = 1.96
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Wilson score interval for a binomial proportion."""
+    """Wilson score interval for a binomial proportion.
+
+    Parameters
+    ----------
+    successes : numpy.ndarray
+        Successes per start.
+    n : int
+        Trials per start.
+    z : float
+        Normal quantile of the confidence level (1.96: 95 %).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        Lower and upper bounds, clipped to [0, 1].
+    """
     p = np.asarray(successes, float) / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
@@ -80,6 +98,36 @@ def rollout(
     table's semantics) ``swept`` checks each motion at points ``path_spacing`` apart (default
     a twentieth of the smallest cell side) through ``substeps`` states of ``system.path``
     (default: the table's).
+
+    Parameters
+    ----------
+    table : ValueTable
+        The served table (its policy, grid, masks and metadata).
+    system : System
+        The continuous dynamics to roll out.
+    starts : numpy.ndarray
+        ``(n_starts, d)`` start states.
+    n_rollouts : int
+        Rollouts per start.
+    seed : int
+        Seed of the noise draws.
+    safe_region, target_region : Region or None
+        Continuous A and T (default: the table's masks at the containing cell).
+    horizon : int or None
+        Steps (default N).
+    z : float
+        Normal quantile of the Wilson interval.
+    path : str or None
+        ``"landing"`` or ``"swept"`` (default: the table's semantics).
+    path_spacing : float or None
+        Spacing of the swept check's points.
+    substeps : int or None
+        States of ``system.path`` per step (default: the table's).
+
+    Returns
+    -------
+    RolloutResult
+        Success rate per start with its Wilson interval.
     """
     prob = Problem(table.problem)
     grid = table.grid
@@ -101,10 +149,13 @@ def rollout(
         return on & table.safe_mask.reshape(-1)[np.maximum(idx, 0)]
 
     def in_target(pts: np.ndarray) -> np.ndarray:
-        if target_region is not None:
-            return target_region.contains(pts)
+        # only the grid exists for the table: a target beyond it is never reached (the DP
+        # cannot see it, and a rollout must not count what the table did not plan for)
         idx = grid.cell_index(pts)
-        return (idx >= 0) & table.target_mask.reshape(-1)[np.maximum(idx, 0)]
+        on = idx >= 0
+        if target_region is not None:
+            return on & target_region.contains(pts)
+        return on & table.target_mask.reshape(-1)[np.maximum(idx, 0)]
 
     alive = np.ones(n, bool)
     success = np.zeros(n, bool)
