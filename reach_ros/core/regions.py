@@ -19,6 +19,24 @@ import numpy as np
 
 from .grid import Grid
 
+__all__ = [
+    "Box",
+    "Complement",
+    "Eroded",
+    "Everything",
+    "Inflated",
+    "Intersection",
+    "Nothing",
+    "OccupancyRegion",
+    "Polygon",
+    "Region",
+    "Union",
+    "cell_classes",
+    "erode",
+    "inflate",
+]
+
+
 
 class Region:
     """Base class: a measurable subset of the state space."""
@@ -198,7 +216,20 @@ class Eroded(Region):
 
 
 def inflate(region: Region, radius: float) -> Region:
-    """``region`` grown by ``radius`` (itself for radius 0)."""
+    """``region`` grown by ``radius`` (itself for radius 0).
+
+    Parameters
+    ----------
+    region : Region
+        A geometric region (not an occupancy map: use ``OccupancyRegion.inflated``).
+    radius : float
+        The robot's radius, state units.
+
+    Returns
+    -------
+    Region
+        The points within ``radius`` of the region.
+    """
     if radius == 0:
         return region
     if isinstance(region, OccupancyRegion):
@@ -207,7 +238,20 @@ def inflate(region: Region, radius: float) -> Region:
 
 
 def erode(region: Region, radius: float) -> Region:
-    """``region`` shrunk by ``radius`` (itself for radius 0)."""
+    """``region`` shrunk by ``radius`` (itself for radius 0).
+
+    Parameters
+    ----------
+    region : Region
+        The region.
+    radius : float
+        The robot's radius, state units.
+
+    Returns
+    -------
+    Region
+        The points whose ``radius``-disc lies in the region.
+    """
     return region if radius == 0 else Eroded(region, float(radius))
 
 
@@ -387,6 +431,13 @@ def _occupancy_classes(region: OccupancyRegion, lo: np.ndarray, hi: np.ndarray
 
 def cell_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Conservative classification of the grid's cells against ``region`` (issue 9).
+
+    Parameters
+    ----------
+    region : Region
+        The region.
+    grid : Grid
+        The grid.
 
     Returns
     -------
