@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.tables import TABLE_KEYS, TableFormatError, ValueTable
+from .core.tables import OPTIONAL_KEYS, TABLE_KEYS, TableFormatError, ValueTable
 
 Log = Callable[[str], None]
 _LOGGER = logging.getLogger(__name__)
@@ -76,11 +76,14 @@ def check_members(
     """Raise :class:`TableFormatError` unless ``path`` is a plausible table file (module
     docstring); reads only the zip directory and the ``.npy`` headers."""
     expected_kind = {"values": "f", "policy": "i", "actions": "f", "safe_mask": "b",
-                     "target_mask": "b", "metadata": "U"}
+                     "target_mask": "b", "metadata": "U", "values_lower": "f",
+                     "values_upper": "f", "policy_robust": "i"}
     with zipfile.ZipFile(path) as zf:
         infos = zf.infolist()
         names = sorted(i.filename for i in infos)
-        if names != sorted(f"{k}.npy" for k in TABLE_KEYS):
+        required = {f"{k}.npy" for k in TABLE_KEYS}
+        if not required <= set(names) <= required | {f"{k}.npy" for k in OPTIONAL_KEYS} \
+                or len(names) != len(set(names)):
             raise TableFormatError(f"members {names[:8]} are not a table's")
         for info in infos:
             key = info.filename[: -len(".npy")]
@@ -107,9 +110,10 @@ def _check_shape(key, shape, dtype, grid_shape, horizon, n_actions) -> None:
     want: tuple | None = None
     if key in ("safe_mask", "target_mask") and grid_shape is not None:
         want = grid_shape
-    elif key == "values" and grid_shape is not None and horizon is not None:
+    elif key in ("values", "values_lower", "values_upper") and grid_shape is not None \
+            and horizon is not None:
         want = (horizon + 1, *grid_shape)
-    elif key == "policy" and grid_shape is not None and horizon is not None:
+    elif key in ("policy", "policy_robust") and grid_shape is not None and horizon is not None:
         want = (horizon, *grid_shape)
     elif key == "actions":
         if len(shape) != 2 or shape[1] > 16 or (n_actions is not None and shape[0] != n_actions):

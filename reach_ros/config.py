@@ -159,6 +159,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Path semantics: swept (a transition fails when the motion between two steps meets an "
        "(inflated) obstacle, leaves the safe set or the grid) or landing (the paper's: only "
        "the landing point counts).", choices=PATH_SEMANTICS),
+    _p("bounds.mode", "string", "none",
+       "Sound bounds on the continuous robot's probability (docs/bounds.md): none, lower "
+       "(certified V_low and the robust policy) or both (also V_up). Heading robot only.",
+       choices=("none", "lower", "both")),
+    _p("bounds.subboxes", "int", 4,
+       "Sound bounds: each cell is split into subboxes x subboxes start boxes.",
+       minimum=1, maximum=16),
+    _p("bounds.intervals", "int", 720,
+       "Sound bounds: equal heading-noise intervals of [0, 2 pi).", minimum=8, maximum=8192),
     _p("robot.radius", "double", 0.0,
        "Robot footprint radius, metres: obstacles (boxes, polygons, maps) grow and the safe "
        "set shrinks by it before gridding, as Nav2 inflates lethal cells.", minimum=0.0),
@@ -357,6 +366,10 @@ def validate(
         raise ConfigError(source, "kernel.method",
                           "stencil only for translation-invariant dynamics (heading_robot)",
                           params["kernel.method"])
+    if params["system.type"] != "heading_robot" and params["bounds.mode"] != "none":
+        raise ConfigError(source, "bounds.mode", "none unless system.type is heading_robot "
+                          "(sound bounds are certified for the heading robot only)",
+                          params["bounds.mode"])
     return ReachConfig(params, source, base_dir or Path.cwd())
 
 

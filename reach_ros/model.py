@@ -306,6 +306,7 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
+    bounds = _bounds_request(model, n)  # refused before any work (issue 9, "Bad input")
     meta = table_metadata(model, problem)
     box = problem_crop(model, problem) if crop else None
     grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \
@@ -333,4 +334,40 @@ def solve(
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0
     table.metadata["kernel_seconds"] = model.kernel_seconds
+    if bounds is not None:
+        _attach_bounds(model, problem, n, table, bounds)
     return table
+
+
+def _bounds_request(model: Model, horizon: int):
+    """The bound settings where ``bounds.mode`` asks for bounds (checked: system, memory)."""
+    cfg = model.config
+    if cfg["bounds.mode"] == "none":
+        return None
+    from .core.bounds import BoundError, BoundSettings, check_bounds
+
+    settings = BoundSettings(cfg["bounds.subboxes"], cfg["bounds.intervals"])
+    try:
+        check_bounds(model.system, model.grid, horizon, settings, cfg["safety.path"],
+                     cfg["bounds.mode"])
+    except BoundError as exc:
+        raise ConfigError(cfg.source, "bounds.mode", f"bounds that can be certified ({exc})",
+                          cfg["bounds.mode"]) from None
+    return settings
+
+
+def _attach_bounds(model: Model, problem: str, horizon: int, table: ValueTable,
+                   settings) -> None:
+    """Solve the sound bounds (:func:`reach_ros.core.bounds.solve_bounds`, on the whole grid
+    with the continuous regions) and keep them on ``table`` with the robust policy."""
+    from .core.bounds import solve_bounds
+
+    cfg = model.config
+    t0 = time.perf_counter()
+    bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
+                      model.target_region, horizon, path=cfg["safety.path"], settings=settings,
+                      mode=cfg["bounds.mode"])
+    table.values_lower, table.values_upper = bt.values_lower, bt.values_upper
+    table.policy_robust = bt.policy.astype(np.int16)
+    table.__post_init__()
+    table.metadata["bounds"] = {**bt.info, "seconds": time.perf_counter() - t0}

@@ -162,3 +162,34 @@ def test_bounds_refuse_systems_without_a_certificate_and_grids_that_would_not_fi
         solve_bounds("reach_max", ROBOT, grid, safe, target, 3, memory=1000)
     with pytest.raises(ValueError, match="subboxes"):
         BoundSettings(0, 10)
+
+
+def test_solve_keeps_the_bounds_and_the_robust_policy_through_save_load_and_the_cache(tmp_path):
+    from pathlib import Path
+
+    from reach_ros.cache import check_members
+    from reach_ros.config import ConfigError, load_params_file
+    from reach_ros.model import build_model, solve
+
+    repo = Path(__file__).resolve().parents[1]
+    cfg = load_params_file(repo / "config" / "paper_room.yaml").replace(**{
+        "grid.resolution": 2.0, "horizon": 4, "default_horizon": 4, "bounds.mode": "both",
+        "bounds.subboxes": 2, "bounds.intervals": 180})
+    model = build_model(cfg)
+    table = solve(model, "reach_avoid_max")
+    assert table.values_lower.shape == table.values.shape == table.values_upper.shape
+    assert np.all(table.values_lower <= table.values_upper + 1e-12)
+    assert table.policy_robust.shape == table.policy.shape
+    assert table.metadata["bounds"]["subboxes"] == 2
+    path = table.save(tmp_path / "t.npz")
+    check_members(path, table.values.shape[1:], 4, len(table.actions))
+    back = ValueTable.load(path)
+    assert np.array_equal(back.values_lower, table.values_lower)
+    assert np.array_equal(back.policy_robust, table.policy_robust)
+    plain = ValueTable(table.values, table.policy, table.actions, table.safe_mask,
+                       table.target_mask, dict(table.metadata))
+    old = ValueTable.load(plain.save(tmp_path / "old.npz"))
+    assert old.values_lower is None and old.policy_robust is None
+    check_members(tmp_path / "old.npz", table.values.shape[1:], 4, len(table.actions))
+    with pytest.raises(ConfigError, match="bounds.mode"):
+        cfg.replace(**{"system.type": "double_integrator"})

@@ -64,7 +64,9 @@ __all__ = [
     "HeadingBoundOperator",
     "bound_memory_bytes",
     "bound_sets",
+    "check_bounds",
     "check_bounds_system",
+    "available_memory",
     "interval_masses",
     "solve_bounds",
 ]
@@ -124,9 +126,9 @@ def check_bounds_system(system: System) -> HeadingRobot:
     name = type(system).__name__
     if name == "CallableSystem":
         raise BoundError("bounds cannot be certified for a user-defined (callable) system: "
-                         "its dynamics are opaque; set bounds: none")
+                         "its dynamics are opaque; set bounds.mode: none")
     raise BoundError(f"sound bounds are implemented for the heading robot only, not for {name}; "
-                     "set bounds: none")
+                     "set bounds.mode: none")
 
 
 def interval_masses(robot: HeadingRobot, n_intervals: int) -> tuple[np.ndarray, np.ndarray]:
@@ -410,6 +412,29 @@ def bound_sets(problem: Problem, safe_region: Region, target_region: Region, gri
     return (problem.sets(safe_in, target_in), problem.sets(safe_out, target_out), safe_in)
 
 
+def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
+                 path: str, mode: str, memory: int | None = None) -> tuple[HeadingRobot, int]:
+    """Every refusal of :func:`solve_bounds`, before any work (issue 9, "Bad input").
+
+    Returns the robot and the estimated peak bytes; raises :class:`BoundError` for a system
+    that cannot be certified, a bad mode or path, or a need above 70 % of ``memory`` (default:
+    the available memory).
+    """
+    robot = check_bounds_system(system)
+    if mode not in ("lower", "both"):
+        raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
+    if path not in ("landing", "swept"):
+        raise BoundError(f"path must be 'landing' or 'swept', got {path!r}")
+    need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
+                              mode == "both")
+    avail = available_memory() if memory is None else memory
+    if avail is not None and need > 0.7 * avail:
+        raise BoundError(f"the bound computation needs about {need / 2**20:,.0f} MiB, more than "
+                         f"70 % of the {avail / 2**20:,.0f} MiB available; use larger cells, "
+                         "fewer bounds.subboxes or bounds.mode: none")
+    return robot, need
+
+
 @dataclass
 class BoundTables:
     """``values_lower``/``values_upper`` (N + 1, *grid.shape) (upper None for ``lower`` only),
@@ -453,19 +478,9 @@ def solve_bounds(
     """
     prob = as_problem(problem)
     horizon = check_horizon(horizon)
-    robot = check_bounds_system(system)
-    if mode not in ("lower", "both"):
-        raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
-    if path not in ("landing", "swept"):
-        raise BoundError(f"path must be 'landing' or 'swept', got {path!r}")
     settings = settings or BoundSettings()
+    robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory)
     both = mode == "both"
-    need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept", both)
-    avail = available_memory() if memory is None else memory
-    if avail is not None and need > 0.7 * avail:
-        raise BoundError(f"the bound computation needs about {need / 2**20:,.0f} MiB, more than "
-                         f"70 % of the {avail / 2**20:,.0f} MiB available; use larger cells, "
-                         "fewer bounds.subboxes or bounds: none")
     op = operator or HeadingBoundOperator.build(robot, grid, settings)
     (final_l, ones_l, cont_l), (final_u, ones_u, cont_u), safe_low = bound_sets(
         prob, safe_region, target_region, grid)

@@ -5,7 +5,9 @@ Layout (docs/design.md, section 3): ``values[k]`` is V_k, k = 0..N, shaped like 
 ``policy[k]`` is mu_k as an index into ``actions`` (-1 where no action matters).
 
 Files are ``.npz`` with exactly the keys ``values``, ``policy``, ``actions``, ``safe_mask``,
-``target_mask`` and ``metadata`` (a JSON string). Writes are atomic (temporary file in the same
+``target_mask`` and ``metadata`` (a JSON string). Tables with sound bounds
+(issue 9) also hold the optional ``values_lower``, ``values_upper`` and ``policy_robust``;
+files without them load as before. Writes are atomic (temporary file in the same
 directory, fsync, rename), so a crash mid-write never leaves a half file under the final name.
 """
 
@@ -26,6 +28,7 @@ from .grid import Grid
 
 __all__ = [
     "ActionUnits",
+    "OPTIONAL_KEYS",
     "TABLE_KEYS",
     "TableFormatError",
     "ValueTable",
@@ -34,6 +37,8 @@ __all__ = [
 ]
 
 TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
+#: optional members (issue 9): sound bounds V_low / V_up and the robust policy that attains them
+OPTIONAL_KEYS = ("values_lower", "values_upper", "policy_robust")
 
 
 class ActionUnits(StrEnum):
@@ -109,6 +114,11 @@ class ValueTable:
     target_mask: np.ndarray
     metadata: dict = field(default_factory=dict)
     action_units: ActionUnits | None = None
+    #: certified bounds (issue 9, :mod:`reach_ros.core.bounds`), shaped like ``values``
+    values_lower: np.ndarray | None = None
+    values_upper: np.ndarray | None = None
+    #: the robust policy (shaped like ``policy``) that the lower bound's guarantee is for
+    policy_robust: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         units = self.action_units or self.metadata.get("action_units", ActionUnits.INDEX)
@@ -125,6 +135,11 @@ class ValueTable:
             self.actions = self.actions[:, None]
         self.safe_mask = np.asarray(self.safe_mask, bool)
         self.target_mask = np.asarray(self.target_mask, bool)
+        for name in ("values_lower", "values_upper"):
+            if getattr(self, name) is not None:
+                setattr(self, name, np.asarray(getattr(self, name), float))
+        if self.policy_robust is not None:
+            self.policy_robust = np.asarray(self.policy_robust, np.int16)
         self.validate()
 
     # -- structure ------------------------------------------------------------------------
@@ -148,6 +163,19 @@ class ValueTable:
         m = len(self.actions)
         if self.policy.size and (self.policy.min() < -1 or self.policy.max() >= m):
             raise TableFormatError(f"policy indices outside [-1, {m - 1}]")
+        for name in ("values_lower", "values_upper"):
+            arr = getattr(self, name)
+            if arr is None:
+                continue
+            if arr.shape != self.values.shape:
+                raise TableFormatError(f"{name} shape {arr.shape} != values {self.values.shape}")
+            if not np.all(np.isfinite(arr)) or (arr.size and (arr.min() < 0 or arr.max() > 1)):
+                raise TableFormatError(f"{name} must be finite and within [0, 1]")
+        if self.policy_robust is not None and (
+                self.policy_robust.shape != self.policy.shape or (self.policy_robust.size and (
+                    self.policy_robust.min() < -1 or self.policy_robust.max() >= m))):
+            raise TableFormatError("policy_robust must be shaped like policy with indices in "
+                                   f"[-1, {m - 1}]")
         if "grid" in self.metadata:
             grid = Grid.from_dict(self.metadata["grid"])
             if grid.shape != shape:
@@ -218,6 +246,8 @@ class ValueTable:
                     safe_mask=self.safe_mask,
                     target_mask=self.target_mask,
                     metadata=np.array(json.dumps(self.metadata, sort_keys=True)),
+                    **{k: getattr(self, k) for k in OPTIONAL_KEYS
+                       if getattr(self, k) is not None},
                 )
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -235,11 +265,12 @@ class ValueTable:
         try:
             with np.load(path, allow_pickle=False) as data:
                 keys = set(data.files)
-                if keys != set(TABLE_KEYS):
+                if not set(TABLE_KEYS) <= keys <= set(TABLE_KEYS) | set(OPTIONAL_KEYS):
                     raise TableFormatError(
                         f"{path}: keys {sorted(keys)} differ from the expected {list(TABLE_KEYS)}"
+                        f" (and optionally {list(OPTIONAL_KEYS)})"
                     )
-                arrays = {k: data[k] for k in TABLE_KEYS}
+                arrays = {k: data[k] for k in sorted(keys)}
         except TableFormatError:
             raise
         except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
