@@ -109,7 +109,7 @@ def test_a_burst_of_32_simultaneous_clients_is_answered(node, ros):
     """32 requests sent back to back by 32 separate clients (the default request history of
     10 lost about a third of them); all are answered. The clients keep a deep response
     history too (with rclpy's default of 10 the loss moves to the client side: docs/node.md,
-    measured by bench/node_burst.py, as are the numbers at 128)."""
+    measured by reach_ros/experiments/node_burst.py, as are the numbers at 128)."""
     import threading
 
     from reach_ros.ros.server import service_qos

@@ -21,14 +21,14 @@ from reach_ros.cli import reproduce as cli
 from reach_ros.config import load_params_file
 from reach_ros.core.grid import Grid
 from reach_ros.core.tables import ValueTable
-from reach_ros.reproduce import (
+from reach_ros.experiments.reproduce import (
     PAPER_SECONDS,
     ErrorCurves,
     MethodTiming,
     RbfSampling,
     ReproSettings,
     compute_findings,
-    default_params_file,
+    paper_params_file,
     rbf_config,
     run_reproduction,
     snapped_walls,
@@ -98,7 +98,7 @@ def test_value_maps_have_the_paper_layout(quick):
     for row in (grid_row, rbf_row):
         assert row.min() >= 0.0 and row.max() <= 1.0
     # the reach-avoid value grows with the steps to go, and the target is worth 1 throughout
-    cfg = load_params_file(default_params_file()).with_paper_semantics()
+    cfg = load_params_file(paper_params_file()).with_paper_semantics()
     from reach_ros.model import build_model
 
     target = build_model(cfg).target_mask
@@ -246,7 +246,7 @@ def test_findings_follow_the_curves():
 
 
 def test_walls_snap_outwards_and_rbf_eps_scales_with_the_centres():
-    cfg = load_params_file(default_params_file())
+    cfg = load_params_file(paper_params_file())
     snapped = snapped_walls(cfg, 2.0)
     assert len(snapped) == len(cfg["obstacles.boxes"])
     for orig, new in zip(np.reshape(cfg["obstacles.boxes"], (-1, 4)), np.reshape(snapped, (-1, 4))):

@@ -19,9 +19,8 @@ from reach_ros.core.kernel import monte_carlo_kernel
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.core.regions import Box
 from reach_ros.core.systems import double_integrator
-from reach_ros.model import build_model
-from reach_ros.reproduce import default_params_file
-from reach_ros.storm import (
+from reach_ros.experiments.common import paper_params_file
+from reach_ros.experiments.storm import (
     STORM_INSTALL_HINT,
     StormUnavailable,
     import_stormpy,
@@ -29,6 +28,7 @@ from reach_ros.storm import (
     property_for,
     state_labels,
 )
+from reach_ros.model import build_model
 
 
 def _have_stormpy() -> bool:
@@ -51,7 +51,7 @@ def needs_storm(test):
 @pytest.fixture(scope="module")
 def room25():
     """The paper's room on 2 m cells (Grid25): 625 cells, 18 headings."""
-    cfg = load_params_file(default_params_file()).replace(**{"grid.resolution": 2.0})
+    cfg = load_params_file(paper_params_file()).replace(**{"grid.resolution": 2.0})
     return build_model(cfg)
 
 
@@ -125,7 +125,7 @@ def test_missing_stormpy_names_the_install_command(monkeypatch):
 
 @needs_storm
 def test_storm_agrees_with_dp_on_the_paper_room(room25):
-    from reach_ros.storm import compare_with_storm
+    from reach_ros.experiments.storm import compare_with_storm
 
     comp = compare_with_storm(room25.kernel, room25.safe_mask, room25.target_mask, 30,
                               PROBLEMS, check_horizons=(0, 1, 7, 30))
@@ -139,7 +139,7 @@ def test_storm_agrees_with_dp_on_the_paper_room(room25):
 
 @needs_storm
 def test_storm_agrees_on_a_monte_carlo_kernel_of_another_system(integrator):
-    from reach_ros.storm import compare_with_storm
+    from reach_ros.experiments.storm import compare_with_storm
 
     kernel, safe, target = integrator
     comp = compare_with_storm(kernel, safe, target, 15, PROBLEMS, check_horizons=(1, 15))
@@ -150,7 +150,7 @@ def test_storm_agrees_on_a_monte_carlo_kernel_of_another_system(integrator):
 def test_the_check_distinguishes_the_problems(room25):
     """Storm's max and min values differ from each other (so agreement is informative)."""
     from reach_ros.core.dp import solve_dp
-    from reach_ros.storm import build_storm_mdp, storm_values
+    from reach_ros.experiments.storm import build_storm_mdp, storm_values
 
     model = build_storm_mdp(room25.kernel, room25.safe_mask, room25.target_mask)
     assert model.n_cells == room25.grid.n_cells and model.n_actions == 18

@@ -55,7 +55,8 @@ def test_package_lookups_work_after_activation(tmp_path):
 def test_entry_points_find_their_prefix_without_activation(tmp_path):
     """Not even activated: the entry point falls back to its own prefix."""
     code = ("import os; from reach_ros.cli import ament_prefix_default; ament_prefix_default(); "
-            "from reach_ros.bench import paper_config; print(paper_config()['horizon'], "
+            "from reach_ros.experiments.common import paper_config; "
+            "print(paper_config()['horizon'], "
             "os.environ['AMENT_PREFIX_PATH'])")
     out = subprocess.run(["env", "-i", f"HOME={tmp_path}", str(VENV / "bin" / "python"), "-c",
                           code], capture_output=True, text=True, timeout=120, cwd=tmp_path)

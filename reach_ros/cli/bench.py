@@ -1,16 +1,22 @@
-"""``reach-ros bench [--suite grid,site,lp,node] [--quick]``: measured numbers and ratios."""
+"""``reach-ros bench [--suite grid,site,lp,map,physics,node] [--quick]``: measured numbers.
+
+Every suite lives in :mod:`reach_ros.experiments` and returns
+:class:`reach_ros.experiments.common.Row` objects; the node suite runs
+:mod:`reach_ros.experiments.node_latency` in its own process (it starts nodes and DDS).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "node", "physics")
+SUITES = ("grid", "site", "lp", "map", "node", "physics")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmark kernels, DP, LP/RBF and the node")
+    p = sub.add_parser("bench", help="benchmark kernels, DP, LP/RBF, real maps and the node")
     p.add_argument("--suite", default="grid,site,lp",
                    help=f"comma-separated suites from {','.join(SUITES)} (default grid,site,lp)")
     p.add_argument("--quick", action="store_true", help="smaller cases, for a smoke run")
@@ -19,21 +25,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_node_bench(quick: bool) -> int:
-    """The node's latency/start-up benchmark lives in the repository's bench/ folder."""
-    import subprocess
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "bench" / "node_latency.py"
-    if not script.exists():
-        print(f"reach-ros: error: {script} not found; run the node suite from a source checkout",
-              file=sys.stderr)
-        return 2
-    cmd = [sys.executable, str(script)] + (["--calls", "300"] if quick else [])
-    return subprocess.call(cmd)
+    """The node's latency/start-up benchmark, shipped in the package."""
+    cmd = [sys.executable, "-m", "reach_ros.experiments.node_latency"]
+    return subprocess.call(cmd + (["--calls", "300"] if quick else []))
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import bench
+    from ..experiments import bench
+    from ..experiments.common import Row
 
     suites = [s.strip() for s in args.suite.split(",") if s.strip()]
     unknown = sorted(set(suites) - set(SUITES))
@@ -41,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"reach-ros: error: unknown suite {unknown[0]!r}; expected {SUITES}",
               file=sys.stderr)
         return 2
-    rows: list[bench.Row] = []
+    rows: list[Row] = []
     for suite in suites:
         print(f"== {suite} ==", file=sys.stderr, flush=True)
         if suite == "grid":
@@ -49,16 +48,17 @@ def run(args: argparse.Namespace) -> int:
         elif suite == "site":
             new = bench.bench_large_site(args.quick)
         elif suite == "physics":
-            from ..bench_physics import bench_physics
+            from ..experiments.bench_physics import bench_physics
 
             new = bench_physics(args.quick)
         elif suite == "lp":
-            from ..bench_lp import bench_lp_rbf
+            from ..experiments.bench_lp import bench_lp_rbf
 
-            new = [bench.Row(r["name"], r["seconds"], r.get("peak_mb", 0.0),
-                             {k: v for k, v in r.items()
-                              if k not in ("name", "seconds", "peak_mb")})
-                   for r in bench_lp_rbf(quick=args.quick)]
+            new = bench_lp_rbf(quick=args.quick)
+        elif suite == "map":
+            from ..experiments.bench_maps import bench_map
+
+            new = bench_map(args.quick)
         else:
             rc = run_node_bench(args.quick)
             if rc:

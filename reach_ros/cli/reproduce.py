@@ -1,8 +1,8 @@
 """``reach-ros reproduce [--out DIR] [--quick]``: the paper's room example, figures and tables.
 
 Recomputes Schmid & Lygeros's section 5 (value maps, the error figure, the timing table) and
-cross-checks the gridded MDP with Storm (see :mod:`reach_ros.reproduce`), then writes into the
-output folder:
+cross-checks the gridded MDP with Storm (see :mod:`reach_ros.experiments.reproduce`), then
+writes into the output folder:
 
 * ``value_maps.png`` (+ ``value_maps.npz``) - rows: discretisation, RBFs; columns: k = N-3 ..
 * ``errors.csv``, ``errors.png`` - two-norm distance to Grid100 at its 100 x 100 centres
@@ -25,7 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from ..reproduce import ErrorCurves, ReproResult, ReproSettings, run_reproduction, with_overrides
+from ..experiments.reproduce import (
+    ErrorCurves,
+    ReproResult,
+    ReproSettings,
+    run_reproduction,
+    with_overrides,
+)
 
 PLOT_INSTALL_HINT = (
     "matplotlib is not installed, so no PNG figures are written; install the optional 'plot' "

@@ -12,58 +12,17 @@ import gc
 import statistics
 import time
 import tracemalloc
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 
-from .config import ReachConfig, load_params_file
-from .core.dp import solve_dp
-from .core.kernel import SparseKernel, build_kernel
-from .model import build_model
+from ..config import ReachConfig
+from ..core.dp import solve_dp
+from ..core.kernel import SparseKernel, build_kernel
+from ..model import build_model
+from .common import PAPER_SECONDS, Row, measure, paper_config
 
-#: the paper's reported 20-step times on a laptop i7 (section 5), seconds
-PAPER_SECONDS_20 = {"Grid100": 90.0, "Grid25": 4.0, "RBF5": 27.0, "RBF20": 5355.0}
 GRIDS = {"Grid25": 2.0, "Grid50": 1.0, "Grid100": 0.5}
 #: timed repetitions of the fast cases (the median is reported)
 REPEAT = 3
-
-
-@dataclass
-class Row:
-    name: str
-    seconds: float
-    peak_mb: float = 0.0
-    notes: dict = field(default_factory=dict)
-
-
-def measure(fn: Callable[[], object], repeat: int = 1) -> tuple[object, float, float]:
-    """Run ``fn``: median wall time of ``repeat`` untraced runs, then the peak traced memory
-    (MB) of one more run under tracemalloc (tracing slows allocations, so it is not timed)."""
-    times = []
-    out = None
-    for _ in range(repeat):
-        gc.collect()
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    gc.collect()
-    tracemalloc.start()
-    try:
-        out = fn()
-        peak = tracemalloc.get_traced_memory()[1] / 2**20
-    finally:
-        tracemalloc.stop()
-    return out, statistics.median(times), peak
-
-
-def paper_config(repo_config: Path | None = None) -> ReachConfig:
-    path = repo_config or Path(__file__).resolve().parents[1] / "config" / "paper_room.yaml"
-    if not path.exists():  # installed: share/reach_ros/config
-        from ament_index_python.packages import get_package_share_directory
-
-        path = Path(get_package_share_directory("reach_ros")) / "config" / "paper_room.yaml"
-    return load_params_file(path)
 
 
 def cold_and_warm(cfg: ReachConfig, problem: str, horizon: int, repeat: int = REPEAT
@@ -114,9 +73,9 @@ def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[R
         for horizon in (20, 100):
             t_k, t_cold, t_warm, peak = cold_and_warm(paper, problem, horizon)
             notes = {"kernel_s": t_k, "cold_dp_s": t_cold, "warm_dp_s": t_warm}
-            if horizon == 20 and name in PAPER_SECONDS_20:
-                notes["paper_20_step_s"] = PAPER_SECONDS_20[name]
-                notes["speedup_vs_paper"] = PAPER_SECONDS_20[name] / (t_k + t_cold)
+            if horizon == 20 and name in PAPER_SECONDS:
+                notes["paper_20_step_s"] = PAPER_SECONDS[name]
+                notes["speedup_vs_paper"] = PAPER_SECONDS[name] / (t_k + t_cold)
             rows.append(Row(f"{name} N={horizon} kernel+DP {problem} (paper: landing)",
                             t_k + t_cold, peak, notes))
         t_k, t_cold, t_warm, peak = cold_and_warm(served, problem, 100)

@@ -32,12 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ReachConfig, load_params_file
-from .core.dp import solve_dp
-from .core.lp import solve_lp
-from .core.rbf import solve_rbf
-from .core.tables import ValueTable
-from .experiments.common import (
+from ..config import ReachConfig, load_params_file
+from ..core.dp import solve_dp
+from ..core.lp import solve_lp
+from ..core.rbf import solve_rbf
+from ..core.tables import ValueTable
+from ..frames import interface_actions
+from ..model import Model, build_model
+from .common import (
     PAPER_SECONDS,
     Row,
     cold_and_warm,
@@ -45,8 +47,6 @@ from .experiments.common import (
     paper_params_file,
     two_norm_errors,
 )
-from .frames import interface_actions
-from .model import Model, build_model
 
 Log = Callable[[str], None]
 
@@ -172,6 +172,6 @@ def format_rows(rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":  # pragma: no cover - manual use: python -m reach_ros.bench_lp
+if __name__ == "__main__":  # pragma: no cover - python -m reach_ros.experiments.bench_lp
     print(format_rows(bench_lp_rbf(quick="--quick" in sys.argv,
                                    log=lambda m: print(m, file=sys.stderr))))

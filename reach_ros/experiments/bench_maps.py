@@ -14,10 +14,11 @@ import time
 
 import numpy as np
 
-from .config import ReachConfig, validate
-from .core.grid import Grid
-from .mapio import OccupancyMap
-from .model import build_model, problem_crop, solve
+from ..config import ReachConfig, validate
+from ..core.grid import Grid
+from ..mapio import OccupancyMap
+from ..model import build_model, problem_crop, solve
+from .common import Row
 
 __all__ = ["bench_map", "bordered_map", "map_config"]
 
@@ -60,18 +61,19 @@ def map_config(occupancy: OccupancyMap, path: str = "swept", **changes) -> Reach
     return validate(params, "<bench map>")
 
 
-def bench_map(quick: bool = False) -> list[dict]:
+def bench_map(quick: bool = False) -> list[Row]:
     """Cold and warm DP on :func:`bordered_map`, cropped and on the whole grid.
 
     Returns
     -------
-    list of dict
-        One row per (semantics, crop): ``name``, ``seconds`` (warm), ``cold_seconds``,
-        ``cells`` solved, and ``max_abs_diff`` / ``policy_equal`` against the uncropped table.
+    list of Row
+        One row per (semantics, crop): ``seconds`` is the warm solve; notes hold ``cold_s``
+        (model build + first solve), the ``cells`` solved, and on the cropped row
+        ``max_abs_diff`` / ``policy_equal`` against the whole-grid table.
     """
     occupancy = bordered_map(192 if quick else 384, 45 if quick else 90)
     horizon = 20 if quick else 100
-    rows: list[dict] = []
+    rows: list[Row] = []
     for path in ("landing", "swept"):
         cfg = map_config(occupancy, path, horizon=horizon)
         tables = {}
@@ -85,14 +87,12 @@ def bench_map(quick: bool = False) -> list[dict]:
             warm = time.perf_counter() - t0
             box = problem_crop(model, "reach_avoid_max") if crop else None
             tables[crop] = table
-            rows.append({
-                "name": f"map {occupancy.grid.counts[0]}^2 {path} N={horizon} DP "
-                        f"{'cropped' if crop else 'whole grid'}",
-                "seconds": warm,
-                "cold_seconds": cold,
-                "cells": box.grid.n_cells if box else model.grid.n_cells,
-                "free_cells": int(model.safe_mask.sum()),
-            })
-        rows[-1]["max_abs_diff"] = float(np.abs(tables[True].values - tables[False].values).max())
-        rows[-1]["policy_equal"] = bool(np.array_equal(tables[True].policy, tables[False].policy))
+            rows.append(Row(
+                f"map {occupancy.grid.counts[0]}^2 {path} N={horizon} DP "
+                f"{'cropped' if crop else 'whole grid'}", warm, 0.0,
+                {"cold_s": cold, "cells": box.grid.n_cells if box else model.grid.n_cells,
+                 "free_cells": int(model.safe_mask.sum())}))
+        notes = rows[-1].notes
+        notes["max_abs_diff"] = float(np.abs(tables[True].values - tables[False].values).max())
+        notes["policy_equal"] = bool(np.array_equal(tables[True].policy, tables[False].policy))
     return rows

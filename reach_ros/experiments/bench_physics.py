@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from .bench import Row, paper_config
-from .config import ReachConfig
-from .core.simulate import rollout
-from .model import Model, build_model, solve
+from ..config import ReachConfig
+from ..core.simulate import rollout
+from ..model import Model, build_model, solve
+from .common import Row, paper_config
 
 #: a cell counts as optimistic when V exceeds the empirical success by more than this
 OPTIMISM_MARGIN = 0.02

@@ -1,6 +1,6 @@
 """Burst losses of reach_node's services: n clients calling at the same instant; numbers only.
 
-    python bench/node_burst.py [--clients 32 128] [--rounds 5] [--depth 1000 10]
+    python -m reach_ros.experiments.node_burst [--clients 32 128] [--rounds 5] [--depth 1000 10]
 
 For each request-queue depth (the node's ``service_queue_depth``) and each client response
 history depth, a node is started on a small configuration; a client process makes ``n`` rclpy
@@ -25,14 +25,17 @@ from pathlib import Path
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "test"))
-sys.path.insert(0, str(REPO))
 
 from nav_msgs.srv import GetPlan  # noqa: E402
-from ros_helpers import NODE, RosClient, small_params, start_node, wait_ready  # noqa: E402
 
+from reach_ros.experiments.node_process import (  # noqa: E402
+    NAMESPACE,
+    small_params,
+    start_node,
+    wait_ready,
+)
 from reach_ros.ros.server import service_qos  # noqa: E402
+from reach_ros.ros.spinner import SpinningNode as RosClient  # noqa: E402
 
 
 def burst(ros: RosClient, clients: list, timeout: float) -> int:
@@ -59,7 +62,7 @@ def make_clients(ros: RosClient, n: int, depth: int | None = None,
                  timeout: float = 30.0) -> list:
     """``n`` separate clients of the node's get_plan, each matched with the service; ``depth``:
     their response history (None: rclpy's default, services_default = 10)."""
-    name = f"{NODE}/reach_avoid_max/get_plan"
+    name = f"{NAMESPACE}/reach_node/reach_avoid_max/get_plan"
     kwargs = {} if depth is None else {"qos_profile": service_qos(depth)}
     clients = [ros.node.create_client(GetPlan, name, **kwargs) for _ in range(n)]
     for client in clients:

@@ -1,6 +1,7 @@
 """Latency of reach_node's query services and its start-up time; numbers, never assertions.
 
-    python bench/node_latency.py [--params config/paper_room.yaml] [--calls 2000]
+    reach-ros bench --suite node
+    python -m reach_ros.experiments.node_latency [--params config/paper_room.yaml] [--calls 2000]
 
 Measured in one run, over DDS on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a
 domain id and namespace of its own):
@@ -31,7 +32,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -43,17 +43,15 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from nav_msgs.srv import GetPlan, LoadMap  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
 from reach_ros.config import load_params_file  # noqa: E402
+from reach_ros.experiments.common import paper_params_file  # noqa: E402
 from reach_ros.model import build_model  # noqa: E402
+from reach_ros.ros.spinner import SpinningNode  # noqa: E402
 
 # the root namespace, so that parameters files keyed 'reach_node:' apply; the domain id above
 # keeps this run apart from others
@@ -75,43 +73,15 @@ def echo_server(name: str) -> None:
         rclpy.try_shutdown()
 
 
-class Client:
-    """Service calls from a node whose executor spins in its own thread."""
+class Client(SpinningNode):
+    """Service calls from a node whose executor spins in its own thread (the package's one
+    client spinner, :class:`reach_ros.ros.spinner.SpinningNode`)."""
 
     def __init__(self) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node("bench_client", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-        self.clients: dict[str, object] = {}
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
-
-    def client(self, srv, name: str):
-        if name not in self.clients:
-            self.clients[name] = self.node.create_client(srv, name)
-        return self.clients[name]
+        super().__init__("bench_client")
 
     def call(self, srv, name: str, request, timeout: float = 10.0):
-        client = self.client(srv, name)
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            raise RuntimeError(f"{name}: no answer within {timeout} s")
-        return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        return self.call_client(self.client(srv, name), request, timeout)
 
 
 def plan_request(x: float, y: float, steps: int = 0) -> GetPlan.Request:
@@ -127,7 +97,7 @@ def start_node(params: Path, cache: Path, log: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "reach_ros.ros.node", "--ros-args", "--params-file", str(params),
          "-p", f"cache_dir:={cache}"],
-        stdout=open(log, "wb"), stderr=subprocess.STDOUT, cwd=REPO)
+        stdout=open(log, "wb"), stderr=subprocess.STDOUT, cwd=log.parent)
 
 
 def time_to_first_plan(client: Client, params: Path, cache: Path, log: Path,
@@ -146,7 +116,8 @@ def time_to_first_plan(client: Client, params: Path, cache: Path, log: Path,
                 served = time.perf_counter() - t0
                 break
             time.sleep(0.002)
-        match = re.search(r"tables ready: .* ([0-9.]+) s after (?:process start|\S+ started)", log.read_text())
+        match = re.search(r"tables ready: .* ([0-9.]+) s after (?:process start|\S+ started)",
+                          log.read_text())
         return served, float(match.group(1)) if match else None
     finally:
         proc.send_signal(signal.SIGINT)
@@ -182,7 +153,8 @@ def percentiles(samples: list[float]) -> tuple[float, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--params", type=Path, default=REPO / "config" / "paper_room.yaml")
+    parser.add_argument("--params", type=Path, default=None,
+                        help="parameters file (default: the shipped config/paper_room.yaml)")
     parser.add_argument("--problem", default=None, help="default: the file's first")
     parser.add_argument("--calls", type=int, default=2000, help="calls per measured kind")
     parser.add_argument("--starts", type=int, default=5, help="start-up repetitions")
@@ -192,6 +164,7 @@ def main() -> int:
         echo_server(args.echo_server)
         return 0
 
+    args.params = args.params or paper_params_file()
     cfg = load_params_file(args.params)
     problem = args.problem or cfg["problems"][0]
     model = build_model(cfg)
@@ -205,7 +178,8 @@ def main() -> int:
 
     tmp = Path(tempfile.mkdtemp(prefix="reach_bench_"))
     client = Client()
-    echo = subprocess.Popen([sys.executable, __file__, "--echo-server", ECHO])
+    echo = subprocess.Popen([sys.executable, "-m", "reach_ros.experiments.node_latency",
+                             "--echo-server", ECHO])
     try:
         # the client's own discovery start-up (about 2.5 s for a fresh participant) is not the
         # node's: let the client find the echo server first

@@ -13,7 +13,7 @@ corner (``config/paper_room.yaml``). The paper reports
 3. the time of 20 steps: Grid100 90 s, Grid25 4 s, RBF5 27 s, RBF20 5355 s (laptop i7).
 
 This module recomputes all three, plus (4) a check of the gridded MDP against the Storm model
-checker (:mod:`reach_ros.storm`). It only computes and returns data structures;
+checker (:mod:`reach_ros.experiments.storm`). It only computes and returns data structures;
 ``reach_ros.cli.reproduce`` writes the files and figures.
 
 Naming: ``GridN`` is N x N cells on the room (Grid25 = 2 m cells ... Grid100 = 0.5 m cells);
@@ -36,14 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, ReachConfig, load_params_file
-from .core.dp import solve_dp
-from .core.grid import Grid
-from .core.kernel import monte_carlo_kernel
-from .core.problems import PROBLEMS
-from .core.tables import ValueTable
-from .experiments.common import PAPER_SECONDS, cold_and_warm, paper_params_file, two_norm_errors
-from .model import Model, build_model, solve
+from ..config import ConfigError, ReachConfig, load_params_file
+from ..core.dp import solve_dp
+from ..core.grid import Grid
+from ..core.kernel import monte_carlo_kernel
+from ..core.problems import PROBLEMS
+from ..core.tables import ValueTable
+from ..model import Model, build_model, solve
+from .common import PAPER_SECONDS, cold_and_warm, paper_params_file, two_norm_errors
 
 Log = Callable[[str], None]
 
@@ -258,7 +258,7 @@ class ReproResult:
     aligned_errors: ErrorCurves | None = None
     aligned_findings: Findings | None = None
     aligned_walls: list[float] = field(default_factory=list)
-    storm: list = field(default_factory=list)  # list[reach_ros.storm.StormComparison]
+    storm: list = field(default_factory=list)  # list[reach_ros.experiments.storm.StormComparison]
     storm_skipped: str | None = None
     storm_kernel_seconds: dict[str, float] = field(default_factory=dict)
     machine: dict = field(default_factory=dict)
