@@ -1,0 +1,79 @@
+"""Bench of the sound bounds (issue 9, items 2 and 5): robust DP time against the nominal DP
+on Grid100 (0.5 m cells, the paper room), N = 100, in the same run, and the tightness target:
+the share of the nominal Omega(0.9) that the certified Omega_low(0.9) keeps at 20, 40 and 100
+steps to go. It measures; it never asserts. ``python -m reach_ros.bench_bounds [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .config import load_params_file
+from .core.bounds import BoundSettings, HeadingBoundOperator, solve_bounds
+from .model import build_model, solve
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_room.yaml"
+
+
+def bench_bounds(quick: bool = False, subboxes: int = 4, intervals: int = 720,
+                 config: Path = REPO_CONFIG) -> list[dict]:
+    """Rows ``{name, seconds, ...}``: nominal DP, bound operator build, robust DP (lower and
+    both), and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
+    horizon = 20 if quick else 100
+    cfg = load_params_file(config).replace(**{"grid.resolution": 0.5, "horizon": horizon,
+                                              "default_horizon": horizon})
+    problem = "reach_avoid_max"
+    model = build_model(cfg)
+    t0 = time.perf_counter()
+    table = solve(model, problem, horizon, crop=False)
+    nominal = time.perf_counter() - t0
+    settings = BoundSettings(subboxes, intervals)
+    t0 = time.perf_counter()
+    op = HeadingBoundOperator.build(model.system, model.grid, settings)
+    build = time.perf_counter() - t0
+    rows = [{"name": f"nominal DP Grid100 N={horizon}", "seconds": nominal,
+             "kernel_seconds": model.kernel_seconds},
+            {"name": f"bound operator s={subboxes} n_I={intervals}", "seconds": build,
+             "columns": int(len(op.columns))}]
+    for mode in ("lower", "both"):
+        t0 = time.perf_counter()
+        bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
+                          model.target_region, horizon, path=cfg["safety.path"],
+                          settings=settings, mode=mode, operator=op)
+        secs = time.perf_counter() - t0
+        row = {"name": f"robust DP ({mode}) Grid100 N={horizon}", "seconds": secs,
+               "ratio_to_nominal": secs / nominal}
+        for h in (20, 40, 100):
+            if h > horizon:
+                continue
+            nom = table.values_at(h) >= 0.9
+            low = bt.values_lower[horizon - h] >= 0.9
+            row[f"keep_h{h}"] = float((low & nom).sum() / max(1, nom.sum()))
+            row[f"omega_nominal_h{h}"] = int(nom.sum())
+            row[f"omega_low_h{h}"] = int(low.sum())
+        if bt.values_upper is not None:
+            gap = (bt.values_upper[0] - bt.values_lower[0])[model.safe_mask]
+            row["gap_mean"] = float(gap.mean())
+            row["gap_p90"] = float(np.quantile(gap, 0.9))
+        rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--subboxes", type=int, default=4)
+    p.add_argument("--intervals", type=int, default=720)
+    args = p.parse_args(argv)
+    for row in bench_bounds(args.quick, args.subboxes, args.intervals):
+        print(json.dumps(row, default=str))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
