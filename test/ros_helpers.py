@@ -19,6 +19,12 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 from nav_msgs.msg import OccupancyGrid  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from reach_ros.experiments.node_process import (  # noqa: E402, F401 - re-exported for the tests
+    SMALL,
+    small_params,
+    wait_ready,
+    write_params,
+)
 from reach_ros.experiments.node_process import NodeProcess as _NodeProcess  # noqa: E402
 from reach_ros.experiments.node_process import start_node as _start_node  # noqa: E402
 from reach_ros.ros.spinner import SpinningNode  # noqa: E402
