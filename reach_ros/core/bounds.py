@@ -102,7 +102,13 @@ class BoundSettings:
 
 
 def available_memory() -> int | None:
-    """Bytes of available memory (``MemAvailable``, else physical memory), None if unknown."""
+    """Bytes of available memory (``MemAvailable``, else physical memory).
+
+    Returns
+    -------
+    int or None
+        The bytes, or None where neither is known.
+    """
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -120,7 +126,18 @@ def available_memory() -> int | None:
 
 def check_bounds_system(system: System) -> HeadingRobot:
     """The system as a :class:`HeadingRobot`, or :class:`BoundError` where no certificate
-    exists here (user callables: no model to certify; linear-Gaussian: not built yet)."""
+    exists here (user callables: no model to certify; linear-Gaussian: not built yet).
+
+    Parameters
+    ----------
+    system : System
+        The system a bound is asked for.
+
+    Returns
+    -------
+    HeadingRobot
+        The same object, when it can be certified.
+    """
     if isinstance(system, HeadingRobot):
         return system
     name = type(system).__name__
@@ -139,6 +156,18 @@ def interval_masses(robot: HeadingRobot, n_intervals: int) -> tuple[np.ndarray, 
     wraps left out only lower the total, sound for a lower bound), ``up`` adds it and adds the
     mass beyond the wraps (2 Phi(-8 sigma / sigma) per side, bounded by 1e-15) to every
     interval. For sigma = 0 the interval holding u gets mass 1.
+
+    Parameters
+    ----------
+    robot : HeadingRobot
+        Its actions and heading noise.
+    n_intervals : int
+        Equal heading intervals partitioning [0, 2 pi).
+
+    Returns
+    -------
+    low, up : ndarray (n_intervals, m)
+        Masses rounded down and up.
     """
     edges = 2 * np.pi * np.arange(n_intervals + 1) / n_intervals
     a, b = edges[:-1, None], edges[1:, None]
@@ -393,7 +422,28 @@ class HeadingBoundOperator:
 def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,
                        swept: bool, both: bool = True) -> int:
     """Estimated peak bytes of :func:`solve_bounds`: both value tables and the policy, the
-    blocked mass (swept), Q arrays and the chunk buffers."""
+    blocked mass (swept), Q arrays and the chunk buffers.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid of the tables.
+    n_actions : int
+        Number of actions.
+    horizon : int
+        N.
+    settings : BoundSettings
+        Sub-boxes and heading intervals.
+    swept : bool
+        Whether the blocked mass of swept semantics is stored.
+    both : bool
+        Whether V_up is computed too.
+
+    Returns
+    -------
+    int
+        Estimated bytes.
+    """
     n = grid.n_cells
     s2 = settings.subboxes ** 2
     tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
@@ -406,7 +456,26 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
 def bound_sets(problem: Problem, safe_region: Region, target_region: Region, grid: Grid
                ) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray]:
     """The problem's (final, ones, continue) on the certain cells (lower bound) and on the
-    possible ones (upper bound), and the certainly safe mask that swept motions must keep."""
+    possible ones (upper bound), and the certainly safe mask that swept motions must keep.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem.
+    safe_region, target_region : Region
+        The continuous safe set and target.
+    grid : Grid
+        The grid they are classified on (:func:`reach_ros.core.regions.cell_classes`).
+
+    Returns
+    -------
+    lower : tuple of ndarray
+        (final, ones, continue) for the lower bound.
+    upper : tuple of ndarray
+        The same for the upper bound.
+    safe_low : ndarray of bool
+        Cells wholly inside the safe set.
+    """
     safe_in, safe_out = cell_classes(safe_region, grid)
     target_in, target_out = cell_classes(target_region, grid)
     return (problem.sets(safe_in, target_in), problem.sets(safe_out, target_out), safe_in)
@@ -416,9 +485,32 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
                  path: str, mode: str, memory: int | None = None) -> tuple[HeadingRobot, int]:
     """Every refusal of :func:`solve_bounds`, before any work (issue 9, "Bad input").
 
-    Returns the robot and the estimated peak bytes; raises :class:`BoundError` for a system
-    that cannot be certified, a bad mode or path, or a need above 70 % of ``memory`` (default:
-    the available memory).
+    Raises :class:`BoundError` for a system that cannot be certified, a bad mode or path, or
+    a need above 70 % of ``memory`` (default: the available memory).
+
+    Parameters
+    ----------
+    system : System
+        The system to certify.
+    grid : Grid
+        The grid of the tables.
+    horizon : int
+        N.
+    settings : BoundSettings
+        Sub-boxes and heading intervals.
+    path : str
+        ``landing`` or ``swept``.
+    mode : str
+        ``lower`` or ``both``.
+    memory : int, optional
+        Bytes available (default: measured).
+
+    Returns
+    -------
+    robot : HeadingRobot
+        The system, certified.
+    need : int
+        Estimated peak bytes.
     """
     robot = check_bounds_system(system)
     if mode not in ("lower", "both"):
@@ -469,6 +561,36 @@ def solve_bounds(
     tie-breaking rule) from Q_low (max problems) or Q_up (min problems), and the bound the
     policy guarantees is the value of the action it takes, not the optimum within the tie
     tolerance.
+
+    Parameters
+    ----------
+    problem : str or Problem
+        One of the six problems.
+    system : System
+        The heading robot (others raise :class:`BoundError`).
+    grid : Grid
+        The grid of the tables.
+    safe_region, target_region : Region
+        The continuous safe set and target, classified conservatively per cell.
+    horizon : int
+        N.
+    path : str
+        ``landing`` or ``swept`` path semantics.
+    settings : BoundSettings, optional
+        Sub-boxes and heading intervals.
+    mode : str
+        ``lower`` (V_low only) or ``both``.
+    operator : HeadingBoundOperator, optional
+        A prebuilt operator for this robot and grid.
+    memory : int, optional
+        Bytes available (default: measured).
+    tie_tol : float
+        Tie tolerance of the policy rule.
+
+    Returns
+    -------
+    BoundTables
+        V_low, V_up (or None) and the robust policy.
 
     Raises
     ------

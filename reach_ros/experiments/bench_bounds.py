@@ -1,7 +1,8 @@
 """Bench of the sound bounds (issue 9, items 2 and 5): robust DP time against the nominal DP
 on Grid100 (0.5 m cells, the paper room), N = 100, in the same run, and the tightness target:
 the share of the nominal Omega(0.9) that the certified Omega_low(0.9) keeps at 20, 40 and 100
-steps to go. It measures; it never asserts. ``python -m reach_ros.bench_bounds [--quick]``.
+steps to go. It measures; it never asserts. ``reach-ros bench --suite bounds [--quick]``
+(or ``python -m reach_ros.experiments.bench_bounds``).
 """
 
 from __future__ import annotations
@@ -9,24 +10,22 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
-from .config import load_params_file
-from .core.bounds import BoundSettings, HeadingBoundOperator, solve_bounds
-from .model import build_model, solve
-
-REPO_CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_room.yaml"
+from ..config import ReachConfig
+from ..core.bounds import BoundSettings, HeadingBoundOperator, solve_bounds
+from ..model import build_model, solve
+from .common import Row, paper_config
 
 
 def bench_bounds(quick: bool = False, subboxes: int = 4, intervals: int = 720,
-                 config: Path = REPO_CONFIG) -> list[dict]:
-    """Rows ``{name, seconds, ...}``: nominal DP, bound operator build, robust DP (lower and
-    both), and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
+                 config: ReachConfig | None = None) -> list[Row]:
+    """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratio to
+    the nominal DP of the same run, and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
     horizon = 20 if quick else 100
-    cfg = load_params_file(config).replace(**{"grid.resolution": 0.5, "horizon": horizon,
-                                              "default_horizon": horizon})
+    cfg = (config or paper_config()).replace(**{"grid.resolution": 0.5, "horizon": horizon,
+                                                "default_horizon": horizon})
     problem = "reach_avoid_max"
     model = build_model(cfg)
     t0 = time.perf_counter()
@@ -61,7 +60,7 @@ def bench_bounds(quick: bool = False, subboxes: int = 4, intervals: int = 720,
             row["gap_mean"] = float(gap.mean())
             row["gap_p90"] = float(np.quantile(gap, 0.9))
         rows.append(row)
-    return rows
+    return [Row(r.pop("name"), r.pop("seconds"), 0.0, r) for r in rows]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--intervals", type=int, default=720)
     args = p.parse_args(argv)
     for row in bench_bounds(args.quick, args.subboxes, args.intervals):
-        print(json.dumps(row, default=str))
+        print(json.dumps(row.__dict__, default=str))
     return 0
 
 
