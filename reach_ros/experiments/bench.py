@@ -18,19 +18,20 @@ from ..config import ReachConfig
 from ..core.dp import solve_dp
 from ..core.kernel import SparseKernel, build_kernel
 from ..model import build_model
-from .common import PAPER_SECONDS, Row, measure, paper_config
+from .common import PAPER_SECONDS, Row, cold_and_warm, measure, paper_config, paper_params_file
 
 GRIDS = {"Grid25": 2.0, "Grid50": 1.0, "Grid100": 0.5}
 #: timed repetitions of the fast cases (the median is reported)
 REPEAT = 3
 
 
-def cold_and_warm(cfg: ReachConfig, problem: str, horizon: int, repeat: int = REPEAT
-                  ) -> tuple[float, float, float, float]:
-    """Kernel build, first (cold) solve and median warm solve of ``cfg``, and the peak MB.
+def build_then_solve(cfg: ReachConfig, problem: str, horizon: int, repeat: int = REPEAT
+                     ) -> tuple[float, float, float, float]:
+    """In this process: kernel build, first solve and a warm repeat of ``cfg``, and the peak MB.
 
-    The cold solve runs on a freshly built kernel, so it pays the kernel's lazy preparation
-    (FFT plans, CSR expansion); warm solves reuse it. Each of ``repeat`` rounds builds anew.
+    The first solve runs on a freshly built kernel, so it pays the kernel's lazy preparation
+    (FFT plans, CSR expansion); the warm repeat reuses it. Medians of ``repeat`` rounds, each
+    building anew. The cold time of a fresh process is :func:`.common.cold_and_warm`.
     """
     builds, colds, warms = [], [], []
     for _ in range(repeat):
@@ -71,20 +72,26 @@ def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[R
         served = base.replace(**{"grid.resolution": res})
         paper = served.with_paper_semantics()
         for horizon in (20, 100):
-            t_k, t_cold, t_warm, peak = cold_and_warm(paper, problem, horizon)
-            notes = {"kernel_s": t_k, "cold_dp_s": t_cold, "warm_dp_s": t_warm}
+            t_k, t_cold, t_warm, peak = build_then_solve(paper, problem, horizon)
+            notes = {"kernel_s": t_k, "first_dp_s": t_cold, "warm_dp_s": t_warm}
             if horizon == 20 and name in PAPER_SECONDS:
                 notes["paper_20_step_s"] = PAPER_SECONDS[name]
                 notes["speedup_vs_paper"] = PAPER_SECONDS[name] / (t_k + t_cold)
             rows.append(Row(f"{name} N={horizon} kernel+DP {problem} (paper: landing)",
                             t_k + t_cold, peak, notes))
-        t_k, t_cold, t_warm, peak = cold_and_warm(served, problem, 100)
-        l_k, l_cold, l_warm, _ = cold_and_warm(served.replace(**{"safety.path": "landing"}),
-                                               problem, 100)
+        t_k, t_cold, t_warm, peak = build_then_solve(served, problem, 100)
+        l_k, l_cold, l_warm, _ = build_then_solve(served.replace(**{"safety.path": "landing"}),
+                                                  problem, 100)
+        changes = {"grid.resolution": res}
+        fresh = cold_and_warm(paper_params_file(), changes, problem, 100, "dp", False)
+        fresh_l = cold_and_warm(paper_params_file(), {**changes, "safety.path": "landing"},
+                                problem, 100, "dp", False)
         rows.append(Row(f"{name} N=100 kernel+DP {problem} (served: swept)", t_k + t_cold, peak,
-                        {"kernel_s": t_k, "cold_dp_s": t_cold, "warm_dp_s": t_warm,
+                        {"kernel_s": t_k, "first_dp_s": t_cold, "warm_dp_s": t_warm,
+                         "fresh_process_cold_s": fresh["cold_s"],
                          "landing_s": l_k + l_cold, "landing_kernel_s": l_k,
                          "landing_warm_dp_s": l_warm,
+                         "landing_fresh_process_cold_s": fresh_l["cold_s"],
                          "swept_over_landing": (t_k + t_cold) / (l_k + l_cold)}))
         # the same DP on the same kernel expanded to stacked CSR (the straightforward way)
         model = build_model(paper)
@@ -140,7 +147,7 @@ def bench_large_site(quick: bool = False) -> list[Row]:
         n = model.grid.counts
         rows.append(Row(f"site {n[0]}x{n[1]} (0.5 m) N={horizon} kernel+DP ({path})",
                         t_kernel + t_dp, max(peak, peak_k),
-                        {"kernel_s": t_kernel, "cold_dp_s": t_dp}))
+                        {"kernel_s": t_kernel, "first_dp_s": t_dp}))
         del model
     rows[0].notes["swept_over_landing"] = rows[0].seconds / rows[1].seconds
     return rows
