@@ -51,6 +51,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from .grid import Grid
+from .lp import available_memory
 from .policy import PolicyPass
 from .problems import Problem, as_problem, check_horizon
 from .regions import Region, cell_classes
@@ -66,7 +67,6 @@ __all__ = [
     "bound_sets",
     "check_bounds",
     "check_bounds_system",
-    "available_memory",
     "interval_masses",
     "solve_bounds",
 ]
@@ -99,29 +99,6 @@ class BoundSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"bounds.{name} must be a positive integer, got {v!r}")
-
-
-def available_memory() -> int | None:
-    """Bytes of available memory (``MemAvailable``, else physical memory).
-
-    Returns
-    -------
-    int or None
-        The bytes, or None where neither is known.
-    """
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        import os
-
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
 
 
 def check_bounds_system(system: System) -> HeadingRobot:

@@ -52,6 +52,7 @@ recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-o
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -249,12 +250,13 @@ def estimate_joint_size(
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``).
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``, else the
+    physical memory).
 
     Returns
     -------
     int or None
-        The bytes, or None where ``/proc/meminfo`` cannot be read.
+        The bytes, or None where neither is known.
     """
     try:
         with open("/proc/meminfo") as fh:
@@ -262,8 +264,11 @@ def available_memory() -> int | None:
                 if line.startswith("MemAvailable:"):
                     return int(line.split()[1]) * 1024
     except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
         return None
-    return None
 
 
 def _check_joint_size(size: dict, max_nonzeros: int) -> None:
