@@ -211,6 +211,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("plan.step_period", "double", 1.0,
        "Seconds between consecutive poses of a get_plan path (one system step).",
        read_only=False, minimum=1e-6, maximum=3600.0),
+    _p("plan.policy", "string", "nominal",
+       "Policy that get_plan follows: nominal (the table's optimal policy, for its estimate V) "
+       "or robust (the policy the certified V_low is for; needs bounds.mode lower or both).",
+       read_only=False, choices=("nominal", "robust")),
 )
 
 PARAMETERS += (
@@ -235,7 +239,7 @@ BOUNDED_BY = {"default_horizon": "horizon"}
 #: parameters that do not change the tables (excluded from the cache key)
 RUNTIME_ONLY = frozenset(
     {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems",
-     "plan.step_period", "service_queue_depth", "max_cells", "cache_max_mb"}
+     "plan.step_period", "plan.policy", "service_queue_depth", "max_cells", "cache_max_mb"}
 )
 
 
@@ -370,6 +374,9 @@ def validate(
         raise ConfigError(source, "bounds.mode", "none unless system.type is heading_robot "
                           "(sound bounds are certified for the heading robot only)",
                           params["bounds.mode"])
+    if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
+        raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
+                          "(the robust policy is computed with the bounds)", "robust")
     return ReachConfig(params, source, base_dir or Path.cwd())
 
 

@@ -7,6 +7,10 @@ Conventions: docs/design.md, section 3.
   certain cell into 1 %. Rounding is never in the safe direction beyond that tolerance: the
   published percentage is at least ``100 (1 - V) - RISK_TOL``.
 * ``safe_set``: 0 inside Omega(p) = {x : V(x) >= p}, 100 outside (Nav2 keepout-mask style).
+
+Tables with sound bounds (issue 9, docs/bounds.md) serve the same layers of V_low or V_up
+(:data:`BOUNDS`, :func:`bound_values`): the *certified* risk map is ``risk_percent(V_low)`` and
+the certified safe set Omega_low(p) = {V_low >= p} is ``safe_set_mask(V_low, p)``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,18 @@ RISK_TOL = 1e-9
 
 #: layer names accepted by ``query_map`` (aliases map to the canonical name)
 LAYERS = {"risk": "risk", "risk_map": "risk", "safe_set": "safe_set"}
+
+#: which value array a layer is made of: ``query_map``'s ``bound`` argument -> table attribute
+BOUNDS = {"nominal": "values", "lower": "values_lower", "upper": "values_upper"}
+
+
+def bound_values(table, bound: str, horizon: int) -> np.ndarray | None:
+    """V (``nominal``), V_low (``lower``) or V_up (``upper``) of ``table`` at ``horizon`` steps
+    remaining; None where the table has no such bound (``bounds.mode``)."""
+    arr = getattr(table, BOUNDS[bound])
+    if arr is None:
+        return None
+    return arr[table.horizon - horizon] if bound != "nominal" else table.values_at(horizon)
 
 
 def risk_percent(values: np.ndarray) -> np.ndarray:

@@ -9,7 +9,9 @@ background :class:`~reach_ros.ros.worker.Worker` while the executors keep answer
 first tables exist every query answers "not ready" (empty map or plan, LoadMap code 255) with a
 logged reason. Topics per problem ``~/<problem>/{risk_map, safe_set, values, policy_markers}``
 (transient_local, reliable, depth 1) are republished after every recompute and after a run-time
-change of ``threshold`` or ``default_horizon``; ``/diagnostics`` reports status and table age.
+change of ``threshold`` or ``default_horizon``; with sound bounds (``bounds.mode`` lower or
+both, docs/bounds.md) also ``~/<problem>/{certified_risk_map, certified_safe_set}``, made of
+V_low. ``/diagnostics`` reports status, table age and, with bounds, the gap between them.
 Node-wide services: ``~/recompute`` (std_srvs/Trigger) and ``~/set_map`` (nav_msgs/SetMap);
 the per-problem query services live in :mod:`reach_ros.ros.server`.
 
@@ -29,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
@@ -76,13 +79,16 @@ TOPICS = (
     ("values", Float32MultiArray),
     ("policy_markers", MarkerArray),
 )
+#: the layers of the certified lower bound V_low (only where ``bounds.mode`` is not none):
+#: topic -> layer of :mod:`reach_ros.ros.layers`
+CERTIFIED_TOPICS = {"certified_risk_map": "risk", "certified_safe_set": "safe_set"}
 #: parameters that can change at run time but never be deleted (all of them, in fact)
 _DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); set a value instead"
 
 
 def _settings(cfg: ReachConfig) -> Settings:
     return Settings(cfg["frame_id"], cfg["default_horizon"], cfg["threshold"],
-                    cfg["plan.step_period"])
+                    cfg["plan.step_period"], cfg["plan.policy"])
 
 
 def needs_safe_set(problems: Sequence[str]) -> bool:
@@ -129,6 +135,7 @@ class ReachServing:
         self._environment = "not configured"
         self._occupancy: OccupancyMap | None = None
         self._pub_lock = threading.Lock()
+        self._gap_cache: tuple | None = None  # (generation, horizon, p), bound-gap values
         self._values = declare(self, self._files.source)
         self._check_sections()
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -160,9 +167,12 @@ class ReachServing:
             self.state = ServingState(_settings(cfg))
         else:
             self.state.settings = _settings(cfg)
+        topics = list(TOPICS)
+        if cfg["bounds.mode"] != "none":
+            topics += [(name, OccupancyGrid) for name in CERTIFIED_TOPICS]
         self._pubs = {
             problem: {name: self.create_publisher(kind, f"~/{problem}/{name}", LATCHED)
-                      for name, kind in TOPICS}
+                      for name, kind in topics}
             for problem in cfg["problems"]
         }
         if cfg["map.topic"]:
@@ -249,7 +259,7 @@ class ReachServing:
     def log_interface(self) -> None:
         cache = self._cache
         base = self.get_fully_qualified_name()
-        topics = [f"{base}/{p}/{name}" for p in self._pubs for name, _ in TOPICS]
+        topics = [f"{base}/{p}/{name}" for p, pubs in self._pubs.items() for name in pubs]
         services = [f"{base}/recompute", f"{base}/set_map"]
         services += self.queries.names if self.queries is not None else []
         self._info(
@@ -334,6 +344,10 @@ class ReachServing:
                                                            state.default_query("risk")))
                     pubs["safe_set"].publish(state.map_msg(served, problem,
                                                            state.default_query("safe_set")))
+                    for name, layer in CERTIFIED_TOPICS.items():
+                        if name in pubs and table.values_lower is not None:
+                            pubs[name].publish(state.map_msg(
+                                served, problem, state.default_query(layer, "lower")))
                 if values:
                     pubs["values"].publish(values_msg(table.values_at(h), h))
                 if markers:
@@ -377,7 +391,43 @@ class ReachServing:
             "default_horizon": str(state.settings.default_horizon),
             "threshold": f"{state.settings.threshold:g}",
         })
+        if any(t.values_lower is not None for t in snap.tables.values()):
+            values["plan_policy"] = state.settings.plan_policy
+            values.update(self._bound_gap(served))
         return level, message, values
+
+    def _bound_gap(self, served) -> dict[str, str]:
+        """Per problem with bounds, at ``default_horizon`` over the cells of the safe set:
+        the mean and max of V_up - V_low (``both``; V - V_low with ``lower`` only) and the
+        share of Omega(threshold) that the certified Omega_low(threshold) keeps (cached per
+        generation, horizon and threshold)."""
+        s = self.state.settings
+        key = (served.snapshot.generation, s.default_horizon, s.threshold)
+        cached = self._gap_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        out: dict[str, str] = {}
+        for problem, table in served.snapshot.tables.items():
+            if table.values_lower is None:
+                continue
+            stage = table.horizon - s.default_horizon
+            low = table.values_lower[stage]
+            upper = table.values_upper is not None
+            high = table.values_upper[stage] if upper else table.values[stage]
+            cells = table.safe_mask
+            gap = (high - low)[cells] if cells.any() else np.zeros(1)
+            what = "upper - lower" if upper else "nominal - lower"
+            nominal = int(np.count_nonzero(table.values[stage] >= s.threshold))
+            certified = int(np.count_nonzero(low >= s.threshold))
+            out[f"{problem}.bound_gap"] = what
+            out[f"{problem}.bound_gap_mean"] = f"{float(gap.mean()):.4g}"
+            out[f"{problem}.bound_gap_max"] = f"{float(gap.max()):.4g}"
+            out[f"{problem}.safe_set_cells"] = str(nominal)
+            out[f"{problem}.certified_safe_set_cells"] = str(certified)
+            out[f"{problem}.certified_share"] = (f"{certified / nominal:.4g}" if nominal
+                                                 else "n/a (Omega(p) is empty)")
+        self._gap_cache = (key, out)
+        return out
 
     def _diagnostics(self) -> None:
         if not self.context.ok():

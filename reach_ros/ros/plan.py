@@ -1,5 +1,8 @@
 """Nominal closed-loop plans under a table's time-varying policy (what ``get_plan`` returns).
 
+The policy is the table's optimal ``policy``, or with ``robust=True`` its ``policy_robust``
+(tables with sound bounds, docs/bounds.md; ``get_plan`` under ``plan.policy: robust``).
+
 From a start state x_0 with horizon h (steps remaining), the plan applies the table's optimal
 action mu_{N-h}(x_0), moves by the noise-free dynamics x_1 = f(x_0, u, w = 0), applies
 mu_{N-h+1}(x_1), and so on. It stops after h steps, on entering a cell where the problem's
@@ -46,7 +49,10 @@ class PlanError(ValueError):
 class Planner:
     """Plans for one table; holds flat lookups so that a plan is a few list/array reads."""
 
-    def __init__(self, table: ValueTable, system: System, yaw_actions: bool):
+    def __init__(self, table: ValueTable, system: System, yaw_actions: bool,
+                 robust: bool = False):
+        """``robust``: follow ``table.policy_robust`` (the policy the certified V_low is for,
+        docs/bounds.md) instead of the nominal ``table.policy``."""
         grid = table.grid
         if grid.ndim != 2:
             raise ValueError(f"plans need a 2-D grid, got {grid.ndim}-D")
@@ -57,7 +63,10 @@ class Planner:
         self._safe = table.safe_mask.ravel().tolist()
         cont = Problem(table.problem).sets(table.safe_mask, table.target_mask)[2]
         self._cont = cont.ravel().tolist()
-        self._policy = table.policy.reshape(self._n, -1)
+        policy = table.policy_robust if robust else table.policy
+        if policy is None:
+            raise ValueError("the table has no robust policy (bounds.mode none)")
+        self._policy = policy.reshape(self._n, -1)
         self._yaw = table.actions[:, 0].tolist() if yaw_actions else None
         self._system = system
         m = system.n_actions

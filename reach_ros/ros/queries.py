@@ -3,9 +3,13 @@
 Grammar: ``<layer>[?<key>=<value>[&<key>=<value>...]]`` with layer ``risk`` (alias
 ``risk_map``) or ``safe_set``; keys ``horizon`` (integer steps remaining, 0..N; default: the
 ``default_horizon`` parameter) and, for ``safe_set`` only, ``p`` (threshold in [0, 1]; default:
-the ``threshold`` parameter). :func:`parse_map_url` raises :class:`QueryError` whose ``kind``
-is ``"unknown_layer"`` or ``"bad_argument"``; the node answers those with LoadMap's
-``RESULT_MAP_DOES_NOT_EXIST`` and ``RESULT_INVALID_MAP_METADATA``.
+the ``threshold`` parameter), and for both ``bound`` (``nominal``, the default: the table's V;
+``lower``: the certified V_low; ``upper``: V_up; docs/bounds.md). :func:`parse_map_url`
+raises :class:`QueryError` whose ``kind`` is ``"unknown_layer"`` or ``"bad_argument"``; the
+node answers those with LoadMap's
+``RESULT_MAP_DOES_NOT_EXIST`` and ``RESULT_INVALID_MAP_METADATA``. A ``bound`` the served table
+does not have (``bounds.mode`` none, or ``upper`` with ``lower``) is checked by the server
+against the table, and answered ``RESULT_MAP_DOES_NOT_EXIST`` (the map does not exist there).
 
 Numbers are plain ASCII: ``int()`` and ``float()`` would also take other scripts' digits
 (``'١٠'``) and underscores (``'1_0'``), which no other ROS tool reads as numbers.
@@ -17,7 +21,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from .layers import LAYERS
+from .layers import BOUNDS, LAYERS
 
 
 class QueryError(ValueError):
@@ -31,11 +35,12 @@ class QueryError(ValueError):
 
 @dataclass(frozen=True)
 class MapQuery:
-    """A parsed query: canonical layer name, horizon and threshold."""
+    """A parsed query: canonical layer name, horizon, threshold and which bound."""
 
     layer: str
     horizon: int
     p: float
+    bound: str = "nominal"
 
 
 _INTEGER = re.compile(r"[+-]?[0-9]+\Z", re.ASCII)
@@ -88,13 +93,17 @@ def parse_map_url(url: str, default_horizon: int, default_p: float, max_horizon:
         if key in args:
             raise QueryError("bad_argument", f"argument {_shown(key)} given twice")
         args[key] = value
-    allowed = {"horizon", "p"} if layer == "safe_set" else {"horizon"}
+    allowed = {"horizon", "p", "bound"} if layer == "safe_set" else {"horizon", "bound"}
     extra = sorted(set(args) - allowed)
     if extra:
         raise QueryError(
             "bad_argument",
-            f"layer {layer!r} takes {' and '.join(sorted(allowed))}, not {_shown(extra[0])}",
+            f"layer {layer!r} takes {', '.join(sorted(allowed))}, not {_shown(extra[0])}",
         )
+    bound = args.get("bound", "nominal").strip()
+    if bound not in BOUNDS:
+        raise QueryError("bad_argument", f"bound must be one of {', '.join(BOUNDS)}, got "
+                         f"{_shown(args['bound'])}")
     horizon = parse_horizon(args["horizon"], max_horizon) if "horizon" in args else default_horizon
     p = parse_p(args["p"]) if "p" in args else default_p
-    return MapQuery(layer, horizon, p)
+    return MapQuery(layer, horizon, p, bound)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import OccupancyGrid
@@ -33,7 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..core.tables import ActionUnits
 from .convert import empty_grid, occupancy_grid, path_msg
 from .guard import Faults, WarningLimiter, clip, guarded
-from .layers import LAYERS, layer_data
+from .layers import BOUNDS, LAYERS, bound_values, layer_data
 from .plan import STOP_REASONS, PlanError, Planner
 from .queries import MapQuery, QueryError, parse_map_url
 from .worker import Snapshot
@@ -64,6 +64,7 @@ class Settings:
     default_horizon: int
     threshold: float
     step_period: float
+    plan_policy: str = "nominal"  # get_plan follows the nominal or the robust policy
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,8 @@ class Served:
     snapshot: Snapshot
     planners: dict[str, Planner]
     stamp: Time
+    #: planners under the robust policy, for the tables that have one (bounds.mode)
+    robust: dict[str, Planner] = field(default_factory=dict)
 
 
 class ServingState:
@@ -89,24 +92,31 @@ class ServingState:
     def install(self, snapshot: Snapshot, stamp: Time) -> Served:
         """Make ``snapshot`` the served one (planners built here, outside any request)."""
         yaw = all(t.action_units is ActionUnits.YAW_RAD for t in snapshot.tables.values())
-        planners = {p: Planner(t, snapshot.model.system, yaw) for p, t in snapshot.tables.items()}
-        served = Served(snapshot, planners, stamp)
+        system = snapshot.model.system
+        planners = {p: Planner(t, system, yaw) for p, t in snapshot.tables.items()}
+        robust = {p: Planner(t, system, yaw, robust=True) for p, t in snapshot.tables.items()
+                  if t.policy_robust is not None}
+        served = Served(snapshot, planners, stamp, robust)
         self.served = served
         with self._lock:
             self._maps.clear()
         return served
 
     def map_msg(self, served: Served, problem: str, query: MapQuery) -> OccupancyGrid:
-        """The OccupancyGrid of a layer (cached per generation, problem, layer, horizon, p)."""
+        """The OccupancyGrid of a layer (cached per generation, problem, layer, horizon, p,
+        bound); ``query.bound`` must be one the table has (:meth:`has_bound`)."""
         p = query.p if query.layer == "safe_set" else math.nan
-        key = (served.snapshot.generation, problem, query.layer, query.horizon, p)
+        key = (served.snapshot.generation, problem, query.layer, query.horizon, p, query.bound)
         with self._lock:
             msg = self._maps.get(key)
             if msg is not None:
                 self._maps.move_to_end(key)
                 return msg
         table = served.snapshot.tables[problem]
-        data = layer_data(query.layer, table.values_at(query.horizon), query.p)
+        values = bound_values(table, query.bound, query.horizon)
+        if values is None:
+            raise ValueError(f"table {problem!r} has no {query.bound} bound")
+        data = layer_data(query.layer, values, query.p)
         msg = occupancy_grid(data, table.grid, served.snapshot.frame_id, served.stamp)
         with self._lock:
             self._maps[key] = msg
@@ -114,9 +124,14 @@ class ServingState:
                 self._maps.popitem(last=False)
         return msg
 
-    def default_query(self, layer: str) -> MapQuery:
+    def default_query(self, layer: str, bound: str = "nominal") -> MapQuery:
         s = self.settings
-        return MapQuery(layer, s.default_horizon, s.threshold)
+        return MapQuery(layer, s.default_horizon, s.threshold, bound)
+
+
+def has_bound(served: Served, problem: str, bound: str) -> bool:
+    """Whether the served table of ``problem`` has ``bound`` (a key of :data:`BOUNDS`)."""
+    return getattr(served.snapshot.tables[problem], BOUNDS[bound]) is not None
 
 
 def _stamp_ns(stamp: Time) -> int:
@@ -258,6 +273,13 @@ class QueryServer:
                 self._bad(service, f"map_url {clip(request.map_url)}: {exc.reason}")
                 response.result = QUERY_CODES[exc.kind]
                 return response
+            if not has_bound(served, problem, query.bound):
+                mode = served.snapshot.model.config["bounds.mode"]
+                self._bad(service, f"map_url {clip(request.map_url)}: no {query.bound} bound "
+                                   f"in this table (bounds.mode is {mode!r}; lower needs "
+                                   "'lower' or 'both', upper needs 'both')")
+                response.result = LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
+                return response
             response.map = self.state.map_msg(served, problem, query)
             response.result = LoadMap.Response.RESULT_SUCCESS
             return response
@@ -296,10 +318,16 @@ class QueryServer:
             response.plan.header.frame_id = frame
             if served is None:
                 return response
-            planner = served.planners[problem]
             settings = self.state.settings
             start = request.start
             try:
+                if settings.plan_policy == "robust":
+                    planner = served.robust.get(problem)
+                    if planner is None:
+                        raise PlanError("plan.policy is 'robust' but this table has no robust "
+                                        "policy (bounds.mode none)")
+                else:
+                    planner = served.planners[problem]
                 if start.header.frame_id not in ("", frame):
                     raise PlanError(f"frame_id {clip(start.header.frame_id)} is not the node's "
                                     f"frame {frame!r}")
