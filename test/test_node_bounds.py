@@ -5,6 +5,8 @@ certified layers of V_low, ``query_map``'s ``bound`` argument, ``get_plan`` unde
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import yaml
@@ -98,6 +100,16 @@ def tables(node, model):
     return out
 
 
+def _publishers(ros, topic: str, timeout: float = 15.0):
+    """The topic's publishers once discovery has seen one (a loaded machine is slow)."""
+    deadline = time.monotonic() + timeout
+    infos = ros.node.get_publishers_info_by_topic(topic)
+    while not infos and time.monotonic() < deadline:
+        time.sleep(0.05)
+        infos = ros.node.get_publishers_info_by_topic(topic)
+    return infos
+
+
 def _query(ros, problem: str, url: str):
     return ros.call(LoadMap, f"{NODE}/{problem}/query_map", LoadMap.Request(map_url=url))
 
@@ -111,7 +123,7 @@ def test_certified_layers_are_published_latched_from_v_low(ros, tables, problem)
     table = tables[problem]
     low = table.values_lower[table.horizon - H]
     for name in ("certified_risk_map", "certified_safe_set"):
-        infos = ros.node.get_publishers_info_by_topic(f"{NODE}/{problem}/{name}")
+        infos = _publishers(ros, f"{NODE}/{problem}/{name}")
         assert len(infos) == 1
         assert infos[0].qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
         assert infos[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
