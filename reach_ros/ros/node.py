@@ -597,6 +597,11 @@ def run_node(make, argv: Sequence[str] | None, name: str) -> int:
         node.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # a signal can end the context while the executor builds its wait set ("context is
+        # not valid"): that is a shutdown, not a failure
+        if node.context.ok():
+            raise
     finally:
         entry.set_phase("closing")
         node.close()
