@@ -80,15 +80,6 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
         self.cleanup()
         return TransitionCallbackReturn.SUCCESS
 
-    # -- process --------------------------------------------------------------------------
-    def spin(self) -> None:
-        self._executor.spin()
-
-    def close(self) -> None:
-        print(f"{self.get_name()}: shutting down", file=sys.stderr, flush=True)
-        self._executor.shutdown(timeout_sec=5.0)
-        self.cleanup()
-        self.destroy_node()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

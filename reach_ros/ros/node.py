@@ -188,6 +188,17 @@ class ReachServing:
         self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
 
+    def spin(self) -> None:
+        """Spin this node on its ``_executor`` (calling thread); queries spin in their own."""
+        self._executor.spin()
+
+    def close(self) -> None:
+        """Stop the worker (a job in progress is abandoned, nothing half-written is kept)."""
+        print(f"{self.get_name()}: shutting down", file=sys.stderr, flush=True)
+        self._executor.shutdown(timeout_sec=5.0)
+        self.cleanup()
+        self.destroy_node()
+
     def start_computing(self) -> None:
         """Queue the first computation (or wait for the first map of ``map.topic``)."""
         cfg = self.config
@@ -556,17 +567,6 @@ class ReachNode(ReachServing, Node):
         self._executor.add_node(self)
         self.log_interface()
         self.start_computing()
-
-    def spin(self) -> None:
-        """Spin this node (calling thread); the query node spins in its own thread."""
-        self._executor.spin()
-
-    def close(self) -> None:
-        """Stop the worker (a job in progress is abandoned, nothing half-written is kept)."""
-        print(f"{self.get_name()}: shutting down", file=sys.stderr, flush=True)
-        self._executor.shutdown(timeout_sec=5.0)
-        self.cleanup()
-        self.destroy_node()
 
 
 def run_node(make, argv: Sequence[str] | None, name: str) -> int:
