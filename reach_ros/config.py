@@ -31,7 +31,7 @@ from .core.kernel import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
 from .core.problems import PROBLEMS
 
 METHODS = ("dp", "lp", "lp-joint", "rbf")
-SYSTEM_TYPES = ("heading_robot", "double_integrator")
+SYSTEM_TYPES = ("heading_robot", "double_integrator", "unicycle")
 NODE_NAME = "reach_node"
 #: beyond this many intermediate states per step the path check costs more than it resolves
 MAX_SUBSTEPS = 1000
@@ -131,6 +131,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        length=2),
     _p("grid.size", "double_array", [50.0, 50.0], "Extent of the grid per axis, metres.", length=2),
     _p("grid.resolution", "double", 1.0, "Cell side, metres.", minimum=1e-6),
+    _p("grid.yaw_bins", "int", 72,
+       "Unicycle: equal yaw bins of [-pi, pi) (the third, periodic grid axis).",
+       minimum=1, maximum=3600),
     _p("system.type", "string", "heading_robot", "Dynamics model.", choices=SYSTEM_TYPES),
     _p("system.step_length", "double", 3.0, "Heading robot: distance driven per step, metres.",
        minimum=1e-9),
@@ -138,7 +141,17 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Heading robot: standard deviation of the heading noise, radians.", minimum=0.0),
     _p("system.num_actions", "int", 18, "Heading robot: number of evenly spaced headings.",
        minimum=1, maximum=3600),
-    _p("system.dt", "double", 0.5, "Double integrator: time step, seconds.", minimum=1e-9),
+    _p("system.dt", "double", 0.5, "Double integrator and unicycle: time step, seconds.",
+       minimum=1e-9),
+    _p("system.speeds", "double_array", [0.0, 0.25, 0.5],
+       "Unicycle: forward speeds of the action set, m/s (actions: speeds x turn_rates)."),
+    _p("system.turn_rates", "double_array", [-1.0, -0.5, 0.0, 0.5, 1.0],
+       "Unicycle: turn rates of the action set, rad/s (counter-clockwise positive)."),
+    _p("system.speed_noise_std", "double", 0.05,
+       "Unicycle: standard deviation of the speed noise (held over a step), m/s.", minimum=0.0),
+    _p("system.turn_rate_noise_std", "double", 0.1,
+       "Unicycle: standard deviation of the turn-rate noise (held over a step), rad/s.",
+       minimum=0.0),
     _p("system.accelerations", "double_array", [-1.0, 0.0, 1.0],
        "Double integrator: the finite set of accelerations, m/s^2."),
     _p("system.noise_std", "double", 0.1, "Double integrator: acceleration noise std, m/s^2.",
@@ -184,6 +197,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("obstacles.polygons", "string_array", [], "Walls removed from A, polygons."),
     _p("target.boxes", "double_array", [], "Target set T, flat boxes.", multiple_of=4),
     _p("target.polygons", "string_array", [], "Target set T, polygons."),
+    _p("target.yaw", "double", 0.0,
+       "Unicycle: heading the target asks for, radians (REP 103 yaw); see yaw_tolerance.",
+       minimum=-math.pi, maximum=math.pi),
+    _p("target.yaw_tolerance", "double", math.pi,
+       "Unicycle: the target holds yaw bins whose centre is within this of target.yaw, "
+       "radians; pi (the default) admits every heading.", minimum=0.0, maximum=math.pi),
     _p("map.yaml_file", "string", "",
        "map_server map (YAML + PGM) whose free cells form A (intersected with safe_set.*)."),
     _p("map.topic", "string", "",
@@ -366,10 +385,17 @@ def validate(
     if params["system.type"] != "heading_robot" and params["kernel.method"] == "quadrature":
         raise ConfigError(source, "kernel.method", "quadrature only with system.type heading_robot",
                           params["kernel.method"])
-    if params["system.type"] != "heading_robot" and params["kernel.method"] == "stencil":
+    if params["system.type"] == "double_integrator" and params["kernel.method"] == "stencil":
         raise ConfigError(source, "kernel.method",
-                          "stencil only for translation-invariant dynamics (heading_robot)",
-                          params["kernel.method"])
+                          "stencil only for translation-invariant dynamics (heading_robot, "
+                          "unicycle)", params["kernel.method"])
+    if params["system.type"] == "unicycle":
+        if params["method"] == "rbf":
+            raise ConfigError(source, "method", "dp, lp or lp-joint with system.type unicycle "
+                              "(the RBF approximation is planar)", "rbf")
+        for name in ("system.speeds", "system.turn_rates"):
+            if not params[name]:
+                raise ConfigError(source, name, "a non-empty list of numbers", params[name])
     if params["system.type"] != "heading_robot" and params["bounds.mode"] != "none":
         raise ConfigError(source, "bounds.mode", "none unless system.type is heading_robot "
                           "(sound bounds are certified for the heading robot only)",

@@ -26,7 +26,10 @@ class SizeError(ValueError):
 def grid_counts(cfg: ReachConfig) -> tuple[int, ...]:
     """Cells per axis of the configured grid (as :func:`reach_ros.model.build_grid`)."""
     res = cfg["grid.resolution"]
-    return tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
+    counts = tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
+    if cfg["system.type"] == "unicycle":
+        counts += (int(cfg["grid.yaw_bins"]),)
+    return counts
 
 
 def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> int:
@@ -40,6 +43,8 @@ def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> in
 def _actions(cfg: ReachConfig) -> int:
     if cfg["system.type"] == "heading_robot":
         return int(cfg["system.num_actions"])
+    if cfg["system.type"] == "unicycle":
+        return len(cfg["system.speeds"]) * len(cfg["system.turn_rates"])
     return len(cfg["system.accelerations"])
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from .config import ConfigError, ReachConfig, parse_polygon
 from .core.crop import Crop, crop_to_continue_set
 from .core.dp import solve_dp
-from .core.grid import Grid
+from .core.grid import Grid, heading_grid
 from .core.kernel import (
     SPARSE_BACKEND_MAX_CELLS,
     Kernel,
@@ -37,11 +37,13 @@ from .core.regions import (
     OccupancyRegion,
     Polygon,
     Region,
+    HeadingWindow,
+    Planar,
     Union,
     erode,
     inflate,
 )
-from .core.systems import HeadingRobot, System, double_integrator
+from .core.systems import HeadingRobot, System, Unicycle, double_integrator
 from .core.tables import ValueTable
 from .frames import interface_actions
 from .limits import check_grid
@@ -86,9 +88,13 @@ def rbf_settings(cfg: ReachConfig) -> RBFSettings:
 
 
 def build_grid(cfg: ReachConfig) -> Grid:
+    """The (x, y) grid, or the (x, y, yaw) grid of a unicycle (``grid.yaw_bins``)."""
     res = cfg["grid.resolution"]
     counts = [max(1, int(round(s / res))) for s in cfg["grid.size"]]
-    return Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
+    planar = Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
+    if cfg["system.type"] == "unicycle":
+        return heading_grid(planar, cfg["grid.yaw_bins"])
+    return planar
 
 
 def build_system(cfg: ReachConfig) -> System:
@@ -96,6 +102,10 @@ def build_system(cfg: ReachConfig) -> System:
         return HeadingRobot(
             cfg["system.step_length"], cfg["system.heading_noise_std"], cfg["system.num_actions"]
         )
+    if cfg["system.type"] == "unicycle":
+        return Unicycle(tuple(cfg["system.speeds"]), tuple(cfg["system.turn_rates"]),
+                        cfg["system.dt"], cfg["system.speed_noise_std"],
+                        cfg["system.turn_rate_noise_std"])
     return double_integrator(cfg["system.dt"], tuple(cfg["system.accelerations"]),
                              cfg["system.noise_std"])
 
@@ -142,8 +152,10 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     room's outer boundary where no safe_set is given) shrinks by r, the map's non-free cells
     grow by r on the map raster, and obstacles grow by r (docs/design.md, "Footprint"). Under
     swept semantics T is cut to A, since the robot cannot stand where it would collide.
+    For a unicycle both are :class:`Planar` (evaluated on x, y) and T also asks for
+    ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
     """
-    grid = grid or build_grid(cfg)
+    grid = (grid or build_grid(cfg)).planar()
     radius = cfg["robot.radius"]
     safe_parts = _region(cfg, "safe_set")
     room = Box(grid.origin, grid.upper)
@@ -160,6 +172,10 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
     if cfg["safety.path"] == "swept" and target_parts:
         target = target & safe
+    if cfg["system.type"] == "unicycle":
+        safe, target = Planar(safe), Planar(target)
+        if target_parts and cfg["target.yaw_tolerance"] < np.pi:
+            target = target & HeadingWindow(cfg["target.yaw"], cfg["target.yaw_tolerance"])
     return safe, target
 
 

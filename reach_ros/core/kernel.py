@@ -1005,6 +1005,9 @@ def build_kernel(
 ) -> Kernel:
     """Build the kernel by ``method``; ``auto`` takes the stencil path where it applies.
 
+    Systems invariant in (x, y) only (``planar_invariant``, the unicycle) take the per-yaw-bin
+    stencil of :func:`reach_ros.core.heading.heading_stencil_kernel` for ``auto`` and
+    ``stencil``.
     ``path`` is the path semantics (``landing`` or ``swept``); a swept kernel needs
     ``traversable``, the gridded safe set its motions must stay in. ``start`` says where in
     its cell a transition starts (``centre`` or uniform over the ``cell``); ``start_points``
@@ -1038,6 +1041,11 @@ def build_kernel(
     Kernel
         The kernel.
     """
+    if system.planar_invariant and method in ("auto", "stencil"):
+        from .heading import heading_stencil_kernel  # heading builds on this module
+
+        return heading_stencil_kernel(system, grid, samples, seed, path, traversable, substeps,
+                                      start)
     if method == "auto":
         method = "stencil" if system.translation_invariant else "monte_carlo"
     if method == "stencil":

@@ -9,6 +9,11 @@ The robot's footprint (a disc of radius r, docs/design.md "Footprint") enters th
 shrinks by r: points at least r inside it), both exact for boxes and polygons
 (:meth:`Region.distance`, :meth:`Region.depth`); occupancy maps are inflated on their own
 raster the way Nav2's inflation layer marks lethal cells (:meth:`OccupancyRegion.inflated`).
+
+On an (x, y, yaw) grid obstacles and targets live on the (x, y) projection: :class:`Planar`
+evaluates a planar region on the first two coordinates (its mask is the planar mask broadcast
+over yaw), and :class:`HeadingWindow` constrains yaw alone (a target "facing +x within 20
+deg" is ``Planar(dock) & HeadingWindow(0, radians(20))``).
 """
 
 from __future__ import annotations
@@ -24,10 +29,12 @@ __all__ = [
     "Complement",
     "Eroded",
     "Everything",
+    "HeadingWindow",
     "Inflated",
     "Intersection",
     "Nothing",
     "OccupancyRegion",
+    "Planar",
     "Polygon",
     "Region",
     "Union",
@@ -253,6 +260,45 @@ def erode(region: Region, radius: float) -> Region:
         The points whose ``radius``-disc lies in the region.
     """
     return region if radius == 0 else Eroded(region, float(radius))
+
+
+@dataclass(frozen=True)
+class Planar(Region):
+    """A planar region of (x, y) seen in a state space with more axes: only x, y count."""
+
+    inner: Region
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float)
+        return self.inner.contains(pts.reshape(len(pts), -1)[:, :2])
+
+    def mask(self, grid: Grid) -> np.ndarray:
+        """The inner region's mask on ``grid.planar()``, broadcast over the other axes."""
+        planar = self.inner.mask(grid.planar())
+        return np.ascontiguousarray(np.broadcast_to(planar, grid.shape))
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float)
+        return self.inner.distance(pts.reshape(len(pts), -1)[:, :2])
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float)
+        return self.inner.depth(pts.reshape(len(pts), -1)[:, :2])
+
+
+@dataclass(frozen=True)
+class HeadingWindow(Region):
+    """States whose yaw (coordinate 2, REP 103) lies within ``tolerance`` of ``centre``
+    (wrapped, closed); a tolerance of pi or more admits every heading."""
+
+    centre: float
+    tolerance: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, float)
+        yaw = pts.reshape(len(pts), -1)[:, 2]
+        gap = np.abs(np.mod(yaw - self.centre + np.pi, 2 * np.pi) - np.pi)
+        return gap <= self.tolerance
 
 
 @dataclass(frozen=True)

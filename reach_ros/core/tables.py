@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .grid import Grid
+from .grid import Grid, axis_description
 
 __all__ = [
     "ActionUnits",
@@ -70,7 +70,11 @@ def package_version() -> str:
 
 
 def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
-    """The metadata every solver writes: grid, problem, horizon, method, version, time.
+    """The metadata every solver writes: grid, axes, problem, horizon, method, version, time.
+
+    ``axes`` names each state axis with its unit and periodicity
+    (:func:`reach_ros.core.grid.axis_description`); ``values`` is laid out with these axes
+    reversed after the stage axis, e.g. ``(N + 1, n_yaw, n_y, n_x)``.
 
     Parameters
     ----------
@@ -90,6 +94,7 @@ def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
     """
     return {
         "grid": grid.to_dict(),
+        "axes": axis_description(grid),
         "problem": problem,
         "horizon": int(horizon),
         "method": method,
