@@ -33,12 +33,12 @@ from .core.problems import Problem
 from .core.rbf import RBFSettings
 from .core.regions import (
     Box,
+    HeadingWindow,
     Nothing,
     OccupancyRegion,
+    Planar,
     Polygon,
     Region,
-    HeadingWindow,
-    Planar,
     Union,
     erode,
     inflate,
