@@ -1,4 +1,4 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node] [--quick]``: measured numbers.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node,heading] [--quick]``: measured numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
 :class:`reach_ros.experiments.common.Row` objects; the node suite runs
@@ -12,7 +12,7 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "heading")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -51,6 +51,10 @@ def run(args: argparse.Namespace) -> int:
             from ..experiments.bench_bounds import bench_bounds
 
             new = bench_bounds(args.quick)
+        elif suite == "heading":
+            from ..experiments.bench_heading import bench_heading
+
+            new = bench_heading(args.quick)
         elif suite == "physics":
             from ..experiments.bench_physics import bench_physics
 

@@ -32,7 +32,8 @@ def format_summary(table, model, seconds: float) -> str:
     lines = [
         f"problem      {s['problem']} (horizon N = {s['horizon']}, method "
         f"{table.metadata.get('method')})",
-        f"grid         {g.counts[0]} x {g.counts[1]} cells of {g.resolution[0]:g} m, origin "
+        f"grid         {' x '.join(map(str, g.counts))} cells of {g.resolution[0]:g} m"
+        f"{' x ' + format(g.resolution[2], '.4g') + ' rad (yaw)' if g.ndim == 3 else ''}, origin "
         f"({g.origin[0]:g}, {g.origin[1]:g}); safe {s['safe_cells']} cells, target "
         f"{s['target_cells']} cells",
         f"system       {model.system.to_dict()}",

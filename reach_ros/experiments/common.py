@@ -44,9 +44,10 @@ __all__ = [
 PAPER_SECONDS: dict[str, float] = {"Grid100": 90.0, "Grid25": 4.0, "RBF5": 27.0, "RBF20": 5355.0}
 
 
-def paper_params_file() -> Path:
-    """``config/paper_room.yaml``: from the source tree, else the installed share directory."""
-    name = Path("config") / "paper_room.yaml"
+def paper_params_file(file: str = "paper_room.yaml") -> Path:
+    """``config/<file>`` (default the paper's room): from the source tree, else the installed
+    share directory."""
+    name = Path("config") / file
     candidates = [Path(__file__).resolve().parents[2] / name,
                   Path(sys.prefix) / "share" / "reach_ros" / name]
     try:
@@ -59,7 +60,7 @@ def paper_params_file() -> Path:
         if path.is_file():
             return path
     raise FileNotFoundError(
-        "config/paper_room.yaml not found (looked in " + ", ".join(map(str, candidates)) + ")"
+        f"config/{file} not found (looked in " + ", ".join(map(str, candidates)) + ")"
     )
 
 

@@ -154,6 +154,14 @@ class ReachServing:
         """Validate the parameters, load the map, create publishers and the worker, and start
         computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
+        if cfg["system.type"] == "unicycle":
+            # (x, y, yaw) tables are computed by the core and the CLI; serving them (maps per
+            # heading, plans from the pose's yaw) is not built: refuse rather than serve 2-D
+            # answers of a 3-D table (docs/node.md, "Robots with a heading")
+            raise ConfigError(cfg.source, "system.type",
+                              "heading_robot or double_integrator for reach_node (unicycle "
+                              "(x, y, yaw) tables are computed with 'reach-ros compute'; the "
+                              "node does not serve them yet)", "unicycle")
         check_grid(cfg)
         self._grid = build_grid(cfg)
         occupancy = load_map_file(cfg)

@@ -1,0 +1,49 @@
+# The paper's 50 m x 50 m room (config/paper_room.yaml: the same walls and target corner) with a
+# small differential-drive robot instead of the paper's heading robot: state (x, y, yaw), yaw
+# in 72 bins of 5 deg, actions = 3 forward speeds x 5 turn rates held for dt = 0.5 s, Gaussian
+# noise on speed and turn rate, the exact unicycle arc within a step (docs/design.md,
+# "Heading tables"). 0.25 m cells: 200 x 200 x 72 = 2.88 M states.
+/**:
+  ros__parameters:
+    frame_id: map
+    problems: [reach_avoid_max]
+    horizon: 100
+    default_horizon: 100
+    threshold: 0.9
+    method: dp
+    grid:
+      origin: [0.0, 0.0]
+      size: [50.0, 50.0]
+      resolution: 0.25
+      yaw_bins: 72
+    system:
+      type: unicycle
+      dt: 0.5
+      speeds: [0.0, 0.25, 0.5]
+      turn_rates: [-1.0, -0.5, 0.0, 0.5, 1.0]
+      speed_noise_std: 0.05
+      turn_rate_noise_std: 0.1
+      # exact points of each arc joined by chords for the swept check
+      substeps: 8
+    kernel:
+      method: auto
+      samples: 1000
+      seed: 0
+      start: cell
+    safety:
+      path: swept
+    # a robot about 0.5 m across; walls on whole metres inflate onto 0.25 m cell edges
+    robot:
+      radius: 0.25
+    safe_set:
+      boxes: [0.0, 0.0, 50.0, 50.0]
+    obstacles:
+      boxes: [0.0, 34.0, 30.0, 35.0,
+              20.0, 17.0, 50.0, 18.0,
+              14.0, 0.0, 15.0, 10.0]
+    # the dock in the top-left corner; any heading (yaw_tolerance pi). For "facing +x within
+    # 20 deg" set yaw: 0.0 and yaw_tolerance: 0.349
+    target:
+      boxes: [0.0, 42.0, 8.0, 50.0]
+      yaw: 0.0
+      yaw_tolerance: 3.141592653589793
