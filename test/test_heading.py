@@ -46,8 +46,8 @@ def _small_grid(bins: int = 12) -> Grid:
 def test_periodic_yaw_axis_wraps_points_onto_the_grid():
     grid = _small_grid(12)
     assert grid.shape == (12, 8, 10) and grid.periodic == (False, False, True)
-    pts = np.array([[0.1, 0.1, np.pi + 0.01], [0.1, 0.1, -np.pi - 0.01], [0.1, 0.1, 2 * np.pi + 0.1],
-                    [-0.1, 0.1, 0.0], [0.1, 0.1, np.nan]])
+    pts = np.array([[0.1, 0.1, np.pi + 0.01], [0.1, 0.1, -np.pi - 0.01],
+                    [0.1, 0.1, 2 * np.pi + 0.1], [-0.1, 0.1, 0.0], [0.1, 0.1, np.nan]])
     idx = grid.cell_index(pts)
     assert idx[0] == 0  # just past +pi is bin 0 ([-pi, -pi + d))
     assert idx[1] == 11 * 80  # just below -pi is the last bin

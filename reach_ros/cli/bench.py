@@ -1,4 +1,6 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node,heading] [--quick]``: measured numbers.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node,heading] [--quick]``.
+
+Measured numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
 :class:`reach_ros.experiments.common.Row` objects; the node suite runs
