@@ -12,7 +12,7 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
-from nav_msgs.srv import GetPlan, LoadMap
+from nav_msgs.srv import GetMap, GetPlan, LoadMap
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
@@ -25,10 +25,12 @@ from ros_helpers import (
     wait_ready,
     write_params,
 )
+from visualization_msgs.msg import MarkerArray
 
 from reach_ros.cache import TableCache
 from reach_ros.config import ConfigError, flatten, validate
 from reach_ros.model import build_model, table_key
+from reach_ros.ros.convert import quaternion_yaw
 from reach_ros.ros.layers import bound_values, risk_percent, safe_set_mask
 from reach_ros.ros.plan import Planner
 from reach_ros.ros.queries import QueryError, parse_map_url
@@ -136,6 +138,55 @@ def test_certified_layers_are_published_latched_from_v_low(ros, tables, problem)
     # certified: never less risk than the nominal map, Omega_low inside Omega
     assert (_grid(risk, table) >= _grid(nominal, table)).all()
     assert not ((_grid(safe, table) == 0) & (safe_set_mask(table.values_at(H), P) == 100)).any()
+
+
+@pytest.mark.parametrize("problem", PROBLEMS)
+def test_certified_get_map_services_answer_the_v_low_layers(ros, tables, problem):
+    table = tables[problem]
+    low = table.values_lower[table.horizon - H]
+    risk = ros.call(GetMap, f"{NODE}/{problem}/get_certified_risk_map", GetMap.Request()).map
+    safe = ros.call(GetMap, f"{NODE}/{problem}/get_certified_safe_set", GetMap.Request()).map
+    assert np.array_equal(_grid(risk, table), risk_percent(low))
+    assert np.array_equal(_grid(safe, table), safe_set_mask(low, P))
+    nominal = ros.call(GetMap, f"{NODE}/{problem}/get_risk_map", GetMap.Request()).map
+    assert np.array_equal(_grid(nominal, table), risk_percent(table.values_at(H)))
+
+
+def _arrows(msg: MarkerArray) -> dict[int, tuple[float, float]]:
+    """Marker id -> (yaw, green) of every arrow."""
+    return {m.id: (quaternion_yaw(m.pose.orientation), m.color.g)
+            for m in msg.markers if m.action == m.ADD}
+
+
+def _expected_arrows(table, policy: np.ndarray, shade: np.ndarray) -> dict[int, tuple]:
+    yaws = table.actions[:, 0]
+    nx = table.grid.counts[0]
+    return {int(i * nx + j): (float(np.arctan2(np.sin(yaws[policy[i, j]]),
+                                               np.cos(yaws[policy[i, j]]))),
+                              float(np.clip(shade[i, j], 0, 1)))
+            for i, j in zip(*np.nonzero(policy >= 0))}
+
+
+def _arrows_match(got: dict, expected: dict) -> bool:
+    return got.keys() == expected.keys() and all(
+        abs(np.angle(np.exp(1j * (got[k][0] - expected[k][0])))) < 1e-6
+        and abs(got[k][1] - expected[k][1]) < 1e-6 for k in got)
+
+
+def test_policy_markers_show_the_policy_that_plan_policy_selects(ros, tables):
+    problem = "reach_avoid_max"
+    table = tables[problem]
+    stage = table.horizon - H
+    robust = _expected_arrows(table, table.policy_robust[stage], table.values_lower[stage])
+    nominal = _expected_arrows(table, table.policy_at(H), table.values_at(H))
+    assert robust != nominal  # otherwise the test could not tell them apart
+    topic = f"{NODE}/{problem}/policy_markers"
+    try:
+        assert _set(ros, "plan.policy", "robust").successful
+        ros.wait_for_message(MarkerArray, topic, lambda m: _arrows_match(_arrows(m), robust))
+    finally:
+        assert _set(ros, "plan.policy", "nominal").successful
+    ros.wait_for_message(MarkerArray, topic, lambda m: _arrows_match(_arrows(m), nominal))
 
 
 @pytest.mark.parametrize("bound", ["lower", "nominal", "upper"])
@@ -254,6 +305,10 @@ def test_a_node_without_bounds_refuses_them_and_keeps_serving(plain, ros):
         plain.wait_for_log(f"no {bound} bound in this table")
     res = ros.call(LoadMap, service, LoadMap.Request(map_url="risk?bound=nominal"))
     assert res.result == OK
+    empty = ros.call(GetMap, f"{base}/reach_avoid_max/get_certified_risk_map",
+                     GetMap.Request()).map
+    assert empty.info.width == 0 and len(empty.data) == 0
+    plain.wait_for_log(r"has no certified bound \(bounds.mode is 'none'")
     topics = {n for n, _ in ros.node.get_topic_names_and_types()}
     assert f"{base}/reach_avoid_max/risk_map" in topics
     assert not any(n.startswith(base) and "certified" in n for n in topics)

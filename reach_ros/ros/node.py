@@ -91,6 +91,21 @@ def _settings(cfg: ReachConfig) -> Settings:
                     cfg["plan.step_period"], cfg["plan.policy"])
 
 
+def marker_layers(table, horizon: int, plan_policy: str
+                  ) -> tuple[np.ndarray | None, np.ndarray]:
+    """The policy the arrows show and the values that colour them: the policy ``get_plan``
+    follows (``plan.policy``), so under ``robust`` the robust policy coloured by the certified
+    V_low it guarantees, else the nominal policy coloured by V. No arrows (None) for tables
+    whose actions are not yaws, or at horizon 0."""
+    robust = plan_policy == "robust" and table.policy_robust is not None
+    shade = table.values_lower[table.horizon - horizon] if robust else table.values_at(horizon)
+    if table.action_units is not ActionUnits.YAW_RAD or horizon < 1:
+        return None, shade
+    if robust:
+        return table.policy_robust[table.horizon - horizon], shade
+    return table.policy_at(horizon), shade
+
+
 def needs_safe_set(problems: Sequence[str]) -> bool:
     """Whether any problem uses the safe set A (all but the pure reach problems)."""
     return any(Problem(p).uses_safe_set for p in problems)
@@ -362,10 +377,9 @@ class ReachServing:
                 if values:
                     pubs["values"].publish(values_msg(table.values_at(h), h))
                 if markers:
-                    yaw = table.action_units is ActionUnits.YAW_RAD
-                    policy = table.policy_at(h) if yaw and h >= 1 else None
+                    policy, shade = marker_layers(table, h, state.settings.plan_policy)
                     pubs["policy_markers"].publish(policy_markers(
-                        policy, table.actions[:, 0], table.values_at(h), table.grid,
+                        policy, table.actions[:, 0], shade, table.grid,
                         served.snapshot.frame_id, served.stamp, problem))
 
     def health(self) -> tuple[int, str, dict[str, str]]:
@@ -485,6 +499,10 @@ class ReachServing:
             self._diag_timer = self.create_timer(candidate["diagnostics_period"],
                                                  self._diagnostics)
         horizon_changed = new.default_horizon != old.default_horizon
+        policy_changed = new.plan_policy != old.plan_policy
+        if self.state.served is not None and policy_changed and not horizon_changed:
+            self._publish(maps=False, values=False, markers=True)
+            self._info(f"republished policy_markers for plan.policy {new.plan_policy}")
         if self.state.served is not None and (horizon_changed or new.threshold != old.threshold):
             self._publish(maps=True, values=horizon_changed, markers=horizon_changed)
             self._info(f"republished maps for default_horizon {new.default_horizon}, "

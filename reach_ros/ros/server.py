@@ -1,4 +1,5 @@
-"""The query services: ``~/<problem>/{get_risk_map, get_safe_set, query_map, get_plan}``.
+"""The query services: ``~/<problem>/{get_risk_map, get_safe_set, get_certified_risk_map,
+get_certified_safe_set, query_map, get_plan}``.
 
 They read a :class:`ServingState`: the current :class:`Snapshot` (swapped in atomically by the
 node when the worker finishes), the run-time settings (threshold, default horizon, plan step)
@@ -210,6 +211,10 @@ class QueryServer:
             for suffix, srv, handler, fallback in (
                 ("get_risk_map", GetMap, self._get_map(problem, "risk"), failed_map),
                 ("get_safe_set", GetMap, self._get_map(problem, "safe_set"), failed_map),
+                ("get_certified_risk_map", GetMap, self._get_map(problem, "risk", "lower"),
+                 failed_map),
+                ("get_certified_safe_set", GetMap, self._get_map(problem, "safe_set", "lower"),
+                 failed_map),
                 ("query_map", LoadMap, self._query_map(problem), _failed_query),
                 ("get_plan", GetPlan, self._get_plan(problem), failed_plan),
             ):
@@ -243,16 +248,25 @@ class QueryServer:
             self._log.warning(line)
 
     # -- handlers -------------------------------------------------------------------------
-    def _get_map(self, problem: str, layer: str):
-        service = f"{problem}/get_{'risk_map' if layer == 'risk' else layer}"
+    def _get_map(self, problem: str, layer: str, bound: str = "nominal"):
+        """``get_risk_map`` / ``get_safe_set`` (nominal V), or with ``bound`` lower their
+        certified twins ``get_certified_*`` (V_low; an empty map and a logged reason where the
+        table has no bounds, ``bounds.mode`` none)."""
+        name = "risk_map" if layer == "risk" else layer
+        service = f"{problem}/get_{'certified_' if bound == 'lower' else ''}{name}"
 
         def handle(request: GetMap.Request, response: GetMap.Response) -> GetMap.Response:
             served = self._served(service)
             if served is None:
                 response.map = empty_grid(self.state.settings.frame_id)
+            elif not has_bound(served, problem, bound):
+                mode = served.snapshot.model.config["bounds.mode"]
+                self._bad(service, f"this table has no certified bound (bounds.mode is "
+                                   f"{mode!r}; set it to 'lower' or 'both')")
+                response.map = empty_grid(self.state.settings.frame_id)
             else:
                 response.map = self.state.map_msg(served, problem,
-                                                  self.state.default_query(layer))
+                                                  self.state.default_query(layer, bound))
             return response
 
         return handle
