@@ -163,8 +163,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Sound bounds on the continuous robot's probability (docs/bounds.md): none, lower "
        "(certified V_low and the robust policy) or both (also V_up). Heading robot only.",
        choices=("none", "lower", "both")),
-    _p("bounds.subboxes", "int", 4,
-       "Sound bounds: each cell is split into subboxes x subboxes start boxes.",
+    _p("bounds.subboxes", "int", 2,
+       "Sound bounds: each cell is split into subboxes x subboxes sub-boxes, the lattice "
+       "the bounds are computed on (finer: tighter and slower).",
        minimum=1, maximum=16),
     _p("bounds.intervals", "int", 720,
        "Sound bounds: equal heading-noise intervals of [0, 2 pi).", minimum=8, maximum=8192),

@@ -367,7 +367,20 @@ def _attach_bounds(model: Model, problem: str, horizon: int, table: ValueTable,
     bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
                       model.target_region, horizon, path=cfg["safety.path"], settings=settings,
                       mode=cfg["bounds.mode"])
-    table.values_lower, table.values_upper = bt.values_lower, bt.values_upper
+    # The certified bounds bracket the continuous system; the nominal table is an estimate
+    # that can be pessimistic (the cell abstraction re-spreads the robot over each landing
+    # cell, the centre rule classifies boundary cells) and then lie below V_low (or above
+    # V_up). Serve V_low <= V <= V_up on every cell anyway: min(V_low, V) is still sound.
+    above = bt.values_lower > table.values
+    table.values_lower = np.minimum(bt.values_lower, table.values)
+    below = None
+    if bt.values_upper is not None:
+        below = bt.values_upper < table.values
+        table.values_upper = np.maximum(bt.values_upper, table.values)
     table.policy_robust = bt.policy.astype(np.int16)
     table.__post_init__()
-    table.metadata["bounds"] = {**bt.info, "seconds": time.perf_counter() - t0}
+    table.metadata["bounds"] = {
+        **bt.info, "seconds": time.perf_counter() - t0,
+        "lower_above_nominal_cells": int(np.count_nonzero(above[0])),
+        "upper_below_nominal_cells": int(np.count_nonzero(below[0])) if below is not None else 0,
+    }

@@ -3,38 +3,48 @@
 The gridded value is an estimate (every start point of a cell behaves like its centre or like
 the cell average). This module computes, for the heading robot, tables V_low <= W <= V_up
 where W is the continuous system's probability from *every* start point of the cell, by the
-induction of issue 9 ("The construction that works"): if V_low,k+1(D) <= W_k+1(x') for every
-x' in every cell D, then
+induction of issue 9 ("The construction that works"), carried on a **sub-box lattice**: each
+cell C is split into s x s sub-boxes B (``BoundSettings.subboxes``), and the bound is kept
+per sub-box. If V_low,k+1(B') <= W_k+1(x') for every x' in every sub-box B', then
 
-    V_low,k(C) = max_u  min_{B in subboxes(C)}  sum_I p_I(u) ell(B, I)
+    V_low,k(B) = min_{x in B}  sum_I p_I(u*) min_{B' met from x under I} V_low,k+1(B'),
+    u*(C)      = argmax_u  min_{B in C}  (the same sum with u),
 
-is again a lower bound on every x in C, under the cell-wise policy that attains the max.
+is again a lower bound on every x in B under the cell-wise policy u* (induction), and the
+table serves V_low(C) = min_{B in C} V_low(B). Keeping the bound per sub-box matters: a bound
+kept per cell lets the adversary move the robot anywhere inside its landing cell at every
+step (measured: 0.68 / 0.77 of the nominal Omega(0.9) kept at 20 / 40 steps at 0.5 m cells);
+per sub-box it can move it only inside a sub-box (0.81 / 0.89 with s = 2).
 
-* **Sub-boxes** B: an ``s x s`` split of the cell (``BoundSettings.subboxes``).
 * **Heading intervals** I: ``n_I`` equal intervals of [0, 2 pi) shared by all actions, with the
   wrapped normal mass p_I(u) = sum_k Phi((b - u + 2 pi k)/sigma) - Phi((a - u + 2 pi k)/sigma)
   rounded down (lower bound; the mass that falls short of 1 counts 0) or up (upper bound).
 * **Landing box**: for x in B and theta in I the landing point lies in B + hull(arc_L(I)), the
   exact bounding box of the arc (end points plus the axis extremes inside I), rounded outwards
-  rigorously (:func:`_window`). The open cells it meets, relative to the start
-  cell, are a small window (anchor, width): ell = the min (max for V_up) of V over it.
-* **Swept semantics**: the motion from x in B with theta in I lies in B + hull({0} u arc(I)).
-  Where that box meets a cell that is not certainly safe (or leaves the grid), the lower bound
-  charges the interval 0. It does so as ``landing part - blocked mass``: since ell <= 1,
-  ``sum_I p_I ell_I clear_I >= sum_I p_I ell_I - sum_I p_I (1 - clear_I)``, and intervals
-  whose landing window meets a cell with V = 0 at every stage (outside ones u continue, or off
-  the grid) are not charged twice. The blocked mass is map dependent but stage independent,
-  so it is computed once per solve. The upper bound ignores blocking (blocking only removes
-  mass).
-* **Translation invariance**: per sub-box and window shape the operator is a stencil over the
-  window-min arrays ``Vmin_shape`` (``Vmin_shape[c] = min of V over the window anchored at c``);
-  all (sub-box, action) pairs are applied as one matrix product of the stencil weights with
-  the shifted window-min arrays (im2col), chunked over cells. Every term is non-negative, so
-  the product's round-off is at most ``k eps`` relative (k terms); the lower bound is scaled
-  down and the upper bound up by :data:`PRODUCT_MARGIN`.
-* **Cell classification**: the lower bound uses cells wholly in the safe set / target
-  (:func:`reach_ros.core.regions.cell_classes` ``inner``), the upper bound cells that may meet
-  them (``outer``); the problem's (final, ones, continue) sets are taken on each.
+  rigorously (:func:`_window`). The open sub-boxes it meets, relative to B, are a small window
+  (anchor, width): the min (max for V_up) of V over it stands for the interval.
+* **Policy and ties**: u* is read by :class:`reach_ros.core.policy.PolicyPass` from the cell's
+  worst sub-box; the sub-box values are the worst over every action within the tie tolerance
+  (the rule's candidates), so they hold whichever of them the rule picks.
+* **Swept semantics**: the motion from x in B with theta in I lies in B + hull({0} u arc(I)),
+  cut into pieces of one sub-box length. Where a piece's box meets a sub-box that is not
+  certainly safe (or leaves the grid), the lower bound charges the interval 0. It does so as
+  ``landing part - blocked mass``: since ell <= 1, ``sum_I p_I ell_I clear_I >= sum_I p_I
+  ell_I - sum_I p_I (1 - clear_I)``, and intervals whose landing window meets a sub-box with
+  V = 0 at every stage (outside ones u continue, or off the grid) are not charged twice. The
+  blocked mass is map dependent but stage independent, so it is computed once per solve. The
+  upper bound ignores blocking (blocking only removes mass).
+* **Translation invariance**: on the lattice the operator is one stencil per action over the
+  window-min arrays ``Vmin_shape`` (``Vmin_shape[b] = min of V over the window anchored at
+  b``), applied as one matrix product of the stencil weights with the shifted window-min
+  arrays (im2col), chunked over rows. The product runs in float32; every term is
+  non-negative, so its round-off is at most gamma_{k+2} relative (k terms, each input rounded
+  once), and the lower bound is scaled down and the upper bound up by that much
+  (:meth:`HeadingBoundOperator.margin`, about 1e-5 per step for the paper's robot).
+* **Classification**: the lower bound uses sub-boxes wholly in the safe set / target
+  (:func:`reach_ros.core.regions.cell_classes` ``inner`` on the lattice), the upper bound
+  sub-boxes that may meet them (``outer``); the problem's (final, ones, continue) sets are
+  taken on each.
 
 What is guaranteed: the continuous heading robot under the model's noise, from every start
 point of the cell, following the cell-wise robust policy (:attr:`BoundTables.policy`), has
@@ -48,6 +58,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
 from .grid import Grid
@@ -64,6 +75,7 @@ __all__ = [
     "BoundTables",
     "HeadingBoundOperator",
     "bound_memory_bytes",
+    "block_reduce",
     "bound_sets",
     "check_bounds",
     "check_bounds_system",
@@ -79,6 +91,8 @@ ROUND_REL = 8 * np.finfo(float).eps
 PRODUCT_MARGIN = 1e-11
 #: absolute margin on each interval's normal mass (ndtr is accurate to ~1e-16)
 MASS_MARGIN = 1e-14
+#: pieces of the swept motion per cell length (finer pieces hug a diagonal motion closer)
+PIECES_PER_CELL = 1
 #: cells per chunk of the stencil product (bounds the im2col buffer)
 _CHUNK_BYTES = 64 << 20
 
@@ -89,9 +103,10 @@ class BoundError(ValueError):
 
 @dataclass(frozen=True)
 class BoundSettings:
-    """``subboxes`` s (an s x s split of each cell) and ``intervals`` n_I (of the heading)."""
+    """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
+    computed on) and ``intervals`` n_I (of the heading)."""
 
-    subboxes: int = 4
+    subboxes: int = 2
     intervals: int = 720
 
     def __post_init__(self) -> None:
@@ -99,6 +114,12 @@ class BoundSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"bounds.{name} must be a positive integer, got {v!r}")
+
+    def lattice(self, grid: Grid) -> Grid:
+        """The sub-box lattice of ``grid``: same origin, ``subboxes`` times finer per axis."""
+        s = self.subboxes
+        return Grid(grid.origin, tuple(r / s for r in grid.resolution),
+                    tuple(c * s for c in grid.counts))
 
 
 def check_bounds_system(system: System) -> HeadingRobot:
@@ -201,12 +222,14 @@ def _window(b_lo: np.ndarray, b_hi: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarr
 
 @dataclass
 class HeadingBoundOperator:
-    """The map-free part of the bound operator: stencils per (sub-box, action), window shapes.
+    """The map-free part of the bound operator on the sub-box lattice (one box per lattice
+    cell): the stencil of window columns per action, and the windows of the blocked mass.
 
-    ``shapes`` lists the window widths (wx, wy); ``columns`` (n_cols, 3) the (shape id, ox, oy)
-    that some stencil uses; ``w_low``/``w_up`` (s^2 m, n_cols) the interval masses gathered
-    on them (row ``b * m + u``). ``sectors`` holds, per sub-box, the intervals' swept windows
-    and landing windows for the blocked mass.
+    ``grid`` is the lattice (the table's grid, ``settings.subboxes`` times finer per axis);
+    ``shapes`` lists the window widths (wx, wy); ``columns`` (n_cols, 3) the (shape id, ox,
+    oy) of the stencil; ``w_low``/``w_up`` (m, n_cols) the interval masses gathered on them.
+    ``landing`` and ``sector`` hold per interval the landing window and the windows of the
+    pieces of the swept motion (anchors and widths in lattice cells).
     """
 
     grid: Grid
@@ -217,8 +240,8 @@ class HeadingBoundOperator:
     w_low: np.ndarray
     w_up: np.ndarray
     p_low: np.ndarray
-    landing: tuple[np.ndarray, np.ndarray]  # anchors (s^2, n_I, 2), widths (s^2, n_I, 2)
-    sector: tuple[np.ndarray, np.ndarray]  # per piece of the motion: (s^2, n_I, K, 2) each
+    landing: tuple[np.ndarray, np.ndarray]  # anchors (n_I, 2), widths (n_I, 2)
+    sector: tuple[np.ndarray, np.ndarray]  # per piece of the motion: (n_I, K, 2) each
     reach: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -232,127 +255,96 @@ class HeadingBoundOperator:
     def n_actions(self) -> int:
         return self.robot.n_actions
 
-    @property
-    def n_subboxes(self) -> int:
-        return self.settings.subboxes ** 2
-
     @classmethod
     def build(cls, robot: HeadingRobot, grid: Grid, settings: BoundSettings | None = None
               ) -> HeadingBoundOperator:
-        """Precompute the stencils (issue 9, item 1) for ``robot`` on ``grid``'s cell size."""
+        """Precompute the stencils (issue 9, item 1) for ``robot`` on the sub-box lattice of
+        ``grid`` (:meth:`BoundSettings.lattice`)."""
         if grid.ndim != 2:
             raise BoundError("the heading robot's bounds need a 2-D grid")
         settings = settings or BoundSettings()
-        s, n_i = settings.subboxes, settings.intervals
+        lattice = settings.lattice(grid)
+        n_i = settings.intervals
         L = robot.step_length
-        rx, ry = grid.resolution
+        rx, ry = lattice.resolution
         edges = 2 * np.pi * np.arange(n_i + 1) / n_i
         s_lo, s_hi, c_lo, c_hi = _arc_hull(edges[:-1], edges[1:])
-        ax_lo, ax_hi = L * s_lo / rx, L * s_hi / rx  # displacement ranges in cells
-        ay_lo, ay_hi = L * c_lo / ry, L * c_hi / ry
-        ticks = np.arange(s + 1) / s
-        bx, by = np.meshgrid(np.arange(s), np.arange(s))
-        bx, by = bx.reshape(-1), by.reshape(-1)  # sub-box b = by * s + bx
-        b_lo = np.stack([ticks[bx], ticks[by]], axis=1)[:, None, :]  # (s^2, 1, 2)
-        b_hi = np.stack([ticks[bx + 1], ticks[by + 1]], axis=1)[:, None, :]
-        d_lo = np.stack([ax_lo, ay_lo], axis=1)[None]  # (1, n_I, 2)
-        d_hi = np.stack([ax_hi, ay_hi], axis=1)[None]
+        d_lo = np.stack([L * s_lo / rx, L * c_lo / ry], axis=1)  # (n_I, 2), in lattice cells
+        d_hi = np.stack([L * s_hi / rx, L * c_hi / ry], axis=1)
+        b_lo, b_hi = np.zeros(2), np.ones(2)  # the box: one lattice cell
         land = _window(b_lo, b_hi, d_lo, d_hi)
-        # the swept set {x + t L e(theta)}: t in [0, 1] cut into pieces of at most one cell,
-        # each piece in B + the exact box of {t e(theta): t in [t0, t1], theta in I}
+        # the swept set {x + t L e(theta)}: t in [0, 1] cut into pieces of at most one
+        # lattice cell, each piece in B + the exact box of {t e(theta): t in [t0, t1], theta in I}
         pieces = max(1, int(np.ceil(L / min(rx, ry))))
         t = np.arange(pieces + 1) / pieces
-        t0, t1 = t[:-1, None, None, None], t[1:, None, None, None]  # (K, 1, 1, 1)
+        t0, t1 = t[:-1, None, None], t[1:, None, None]  # (K, 1, 1)
         p_lo = np.minimum(t0 * d_lo, t1 * d_lo)
         p_hi = np.maximum(t0 * d_hi, t1 * d_hi)
-        sect = _window(b_lo[None], b_hi[None], p_lo, p_hi)  # (K, s^2, n_I, 2)
-        sect = tuple(np.moveaxis(a, 0, 2) for a in sect)  # (s^2, n_I, K, 2)
+        sect = tuple(np.moveaxis(a, 0, 1) for a in _window(b_lo, b_hi, p_lo, p_hi))
         p_low, p_up = interval_masses(robot, n_i)
         anchor, width = land
-        shapes_arr, shape_id = np.unique(width.reshape(-1, 2), axis=0, return_inverse=True)
-        shape_id = shape_id.reshape(-1)
-        keys = np.concatenate([shape_id[:, None], anchor.reshape(-1, 2)], axis=1)
+        shapes_arr, shape_id = np.unique(width, axis=0, return_inverse=True)
+        keys = np.concatenate([shape_id.reshape(-1, 1), anchor], axis=1)
         columns, col_id = np.unique(keys, axis=0, return_inverse=True)
-        col_id = col_id.reshape(s * s, n_i)
-        m = robot.n_actions
-        w_low = np.zeros((s * s * m, len(columns)))
-        w_up = np.zeros_like(w_low)
-        for b in range(s * s):
-            # (n_I, m) masses summed onto the columns of sub-box b's intervals
-            onehot = np.zeros((len(columns), n_i))
-            onehot[col_id[b], np.arange(n_i)] = 1.0
-            w_low[b * m : (b + 1) * m] = (onehot @ p_low).T
-            w_up[b * m : (b + 1) * m] = (onehot @ p_up).T
+        onehot = np.zeros((len(columns), n_i))
+        onehot[col_id.reshape(-1), np.arange(n_i)] = 1.0
+        w_low, w_up = (onehot @ p_low).T, (onehot @ p_up).T  # (m, n_cols)
         shapes = [(int(w[0]), int(w[1])) for w in shapes_arr]
-        return cls(grid, robot, settings, shapes, columns.astype(np.int64), w_low, w_up,
+        return cls(lattice, robot, settings, shapes, columns.astype(np.int64), w_low, w_up,
                    p_low, land, sect)
 
     # -- map-dependent part ---------------------------------------------------------------
     def blocked_mass(self, safe_low: np.ndarray, live: np.ndarray) -> np.ndarray:
-        """``(s^2, m, n_cells)``: per sub-box and action, the lower-rounded mass of the
-        intervals whose swept box meets a cell outside ``safe_low`` (or the grid) while their
+        """``(m, n_lattice_cells)``: per action, the lower-rounded mass of the intervals
+        whose swept box meets a lattice cell outside ``safe_low`` (or the grid) while their
         landing window lies in ``live`` (cells whose value may be nonzero) - the mass the
-        lower bound charges 0 (module docstring)."""
+        lower bound charges 0 (module docstring).
+
+        Vectorised: per window width, the unsafe mask dilated by that window is one
+        summed-area pass; a window at each cell is then one gather of it. An interval is
+        blocked where any of its pieces is, and intervals with the same windows are summed
+        before one matrix product."""
         grid, r = self.grid, self.reach
         ny, nx = grid.shape
-        s2, m = self.n_subboxes, self.n_actions
-
-        def table(mask: np.ndarray) -> np.ndarray:
-            t = np.pad(np.pad(mask.astype(np.int32), r, constant_values=1), [(1, 0), (1, 0)])
-            return t.cumsum(0).cumsum(1)
-
-        bad_t = table(~np.asarray(safe_low, bool))
-        dead_t = table(~np.asarray(live, bool))
-        out = np.zeros((s2, m, grid.n_cells))
-        # only cells within reach of a cell outside safe_low can have a blocked motion
-        from scipy.ndimage import maximum_filter
-
-        bad = np.pad(~np.asarray(safe_low, bool), r, constant_values=True)
+        m = self.n_actions
+        out = np.zeros((m, grid.n_cells))
+        unsafe = ~np.asarray(safe_low, bool)
+        bad = np.pad(unsafe, r, constant_values=True)
         near = maximum_filter(bad.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
         cells = np.flatnonzero(near.reshape(-1))
         if cells.size == 0:
             return out
-        ii, jj = cells // nx + r, cells % nx + r
-
-        def hits(t: np.ndarray, anchor: np.ndarray, width: np.ndarray) -> np.ndarray:
-            x0, y0 = jj + anchor[0], ii + anchor[1]
-            x1, y1 = x0 + width[0], y0 + width[1]
-            return (t[y1, x1] - t[y0, x1] - t[y1, x0] + t[y0, x0]) > 0
-
-        cache: dict[tuple[int, ...], np.ndarray] = {}
-
-        def piece_hits(key: tuple[int, ...]) -> np.ndarray:
-            if key not in cache:
-                cache[key] = hits(bad_t, np.asarray(key[:2]), np.asarray(key[2:]))
-            return cache[key]
-
-        n_pieces = self.sector[0].shape[2]
-        for b in range(s2):
-            # per interval: (anchor, width) of every piece, then the landing window
-            pieces = np.concatenate([self.sector[0][b], self.sector[1][b]], axis=2)
-            keys = np.concatenate([pieces.reshape(len(self.p_low), -1), self.landing[0][b],
-                                   self.landing[1][b]], axis=1)
-            uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-            inv = inv.reshape(-1)
-            ind = np.zeros((len(uniq), cells.size))
-            for g, k in enumerate(uniq):
-                blocked = piece_hits(tuple(int(v) for v in k[0:4])).copy()
-                for piece in range(1, n_pieces):
-                    blocked |= piece_hits(tuple(int(v) for v in k[4 * piece : 4 * piece + 4]))
-                ind[g] = blocked & ~hits(dead_t, k[-4:-2], k[-2:])
-            group_p = np.zeros((len(uniq), m))
-            np.add.at(group_p, inv, self.p_low)
-            out[b][:, cells] = group_p.T @ ind
+        pieces = np.concatenate(self.sector, axis=2)  # (n_I, K, 4)
+        landing = np.concatenate(self.landing, axis=1)  # (n_I, 4)
+        piece_keys, piece_id = np.unique(pieces.reshape(-1, 4), axis=0, return_inverse=True)
+        piece_id = piece_id.reshape(len(landing), -1)
+        land_keys, land_id = np.unique(landing, axis=0, return_inverse=True)
+        groups, inv = np.unique(np.concatenate([piece_id, land_id.reshape(-1, 1)], axis=1),
+                                axis=0, return_inverse=True)
+        group_p = np.zeros((len(groups), m))
+        np.add.at(group_p, inv.reshape(-1), self.p_low)
+        unsafe_at = _Dilations(unsafe, r, piece_keys[:, 2:])
+        dead_at = _Dilations(~np.asarray(live, bool), r, land_keys[:, 2:])
+        per_cell = len(piece_keys) + len(land_keys) + groups.size
+        step = max(1, _CHUNK_BYTES // per_cell)
+        for c0 in range(0, cells.size, step):
+            chunk = cells[c0 : c0 + step]
+            ii, jj = chunk // nx + r, chunk % nx + r
+            piece_hit = unsafe_at.windows(piece_keys, ii, jj)  # (n_piece_keys, chunk)
+            land_dead = dead_at.windows(land_keys, ii, jj)
+            blocked = piece_hit[groups[:, :-1]].any(axis=1) & ~land_dead[groups[:, -1]]
+            out[:, chunk] = group_p.T @ blocked
         return out * (1.0 + PRODUCT_MARGIN)
 
     # -- the one-step operator ------------------------------------------------------------
     def window_extremes(self, v: np.ndarray, lower: bool) -> np.ndarray:
-        """``(n_shapes, ny + 2R, nx + 2R)``: per window shape, the min (``lower``) or max of v
-        over the window anchored at each cell of the grid padded by R = reach zeros."""
+        """``(n_shapes, ny + 2R, nx + 2R)`` float32: per window shape, the min (``lower``)
+        or max of v over the window anchored at each lattice cell, the lattice padded by
+        R = reach zeros (off the grid, V = 0)."""
         r = self.reach
-        vp = np.pad(np.asarray(v, float).reshape(self.grid.shape), r)
+        vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape), r)
         op = np.minimum if lower else np.maximum
-        out = np.zeros((len(self.shapes), *vp.shape))
+        out = np.zeros((len(self.shapes), *vp.shape), np.float32)
         for k, (wx, wy) in enumerate(self.shapes):
             acc = vp.copy()
             for dy in range(wy):
@@ -366,34 +358,115 @@ class HeadingBoundOperator:
 
     def q_values(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None = None
                  ) -> np.ndarray:
-        """Q_low (``lower``: min over sub-boxes, rounded down, minus the blocked mass) or Q_up
-        (max over sub-boxes, rounded up) against V_{k+1} = ``v``, shaped ``(m, *grid.shape)``."""
-        grid, r = self.grid, self.reach
-        ny, nx = grid.shape
+        """Q_low (``lower``: rounded down, minus the blocked mass) or Q_up (rounded up) of
+        each lattice cell against V_{k+1} = ``v`` on the lattice, shaped ``(m, *shape)``.
+
+        The stencil product runs in float32 (im2col over row chunks, then one matrix product
+        per chunk). It stays sound by the classic error bound for sums of non-negative terms:
+        with unit round-off u and k terms, each input rounded once to float32, the computed
+        sum lies within a relative gamma_{k+2} = (k + 2) u / (1 - (k + 2) u) of the exact one
+        whatever the summation order; the lower bound is scaled down by that much and the
+        upper bound up by twice that (:meth:`margin`)."""
+        r = self.reach
+        ny, nx = self.grid.shape
+        m, n_cols = self.n_actions, len(self.columns)
         ext = self.window_extremes(v, lower)
-        weights = self.w_low if lower else self.w_up
-        s2, m = self.n_subboxes, self.n_actions
-        n_cols = len(self.columns)
-        rows_per_chunk = max(1, _CHUNK_BYTES // (8 * nx * (n_cols + s2 * m)))
+        weights = self._weights32(lower)
+        gamma = self.margin()
+        rows = max(1, _CHUNK_BYTES // (4 * nx * (n_cols + m)))
         out = np.empty((m, ny, nx))
         sid, ox, oy = self.columns[:, 0], self.columns[:, 1], self.columns[:, 2]
-        for i0 in range(0, ny, rows_per_chunk):
-            i1 = min(ny, i0 + rows_per_chunk)
-            patch = np.empty((n_cols, i1 - i0, nx))
+        for i0 in range(0, ny, rows):
+            i1 = min(ny, i0 + rows)
+            patch = np.empty((n_cols, i1 - i0, nx), np.float32)
             for c in range(n_cols):
                 y0, x0 = r + i0 + oy[c], r + ox[c]
                 patch[c] = ext[sid[c], y0 : y0 + (i1 - i0), x0 : x0 + nx]
-            q = (weights @ patch.reshape(n_cols, -1)).reshape(s2, m, -1)
+            q = (weights @ patch.reshape(n_cols, -1)).astype(float)
             if lower:
-                q *= 1.0 - PRODUCT_MARGIN
+                q *= 1.0 - gamma
                 if blocked is not None:
-                    q -= blocked[:, :, i0 * nx : i1 * nx]
-                best = np.clip(q.min(axis=0), 0.0, 1.0)
+                    q -= blocked[:, i0 * nx : i1 * nx]
             else:
-                q *= 1.0 + PRODUCT_MARGIN
-                best = np.clip(q.max(axis=0), 0.0, 1.0)
-            out[:, i0:i1] = best.reshape(m, i1 - i0, nx)
+                q *= 1.0 + 2.0 * gamma
+            out[:, i0:i1] = np.clip(q, 0.0, 1.0).reshape(m, i1 - i0, nx)
         return out
+
+    def margin(self) -> float:
+        """gamma_{k+2} for the k stencil columns in float32, plus one float64 ulp for the
+        scaling itself (:meth:`q_values`)."""
+        u = float(np.finfo(np.float32).eps) / 2
+        k2 = len(self.columns) + 2
+        return k2 * u / (1.0 - k2 * u) + float(np.finfo(float).eps)
+
+    def _weights32(self, lower: bool) -> np.ndarray:
+        key = "_w32_low" if lower else "_w32_up"
+        if key not in self.__dict__:
+            self.__dict__[key] = (self.w_low if lower else self.w_up).astype(np.float32)
+        return self.__dict__[key]
+
+
+class _Dilations:
+    """Per window width (wx, wy), ``mask`` (padded by ``r`` ones: off the grid counts as
+    marked) dilated by the window: ``hit[y, x]`` = the window [x, x + wx) x [y, y + wy) of
+    the padded mask holds a marked cell. One summed-area table, one pass per width."""
+
+    def __init__(self, mask: np.ndarray, r: int, widths: np.ndarray):
+        padded = np.pad(np.asarray(mask, bool), r, constant_values=True)
+        table = np.pad(padded.astype(np.int32), [(1, 0), (1, 0)]).cumsum(0).cumsum(1)
+        h, w = padded.shape
+        self.widths = np.unique(np.asarray(widths).reshape(-1, 2), axis=0)
+        self.hit = []
+        for wx, wy in self.widths:
+            ys, xs = np.arange(h - wy + 1)[:, None], np.arange(w - wx + 1)[None]
+            d = np.zeros((h, w), bool)
+            d[: h - wy + 1, : w - wx + 1] = (table[ys + wy, xs + wx] - table[ys, xs + wx]
+                                             - table[ys + wy, xs] + table[ys, xs]) > 0
+            self.hit.append(d)
+
+    def windows(self, keys: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """``(n_keys, n_cells)``: whether the window (ax, ay, wx, wy) anchored at each padded
+        cell (ii, jj) holds a marked cell."""
+        out = np.empty((len(keys), ii.size), bool)
+        for k, wid in enumerate(self.widths):
+            sel = np.flatnonzero((keys[:, 2] == wid[0]) & (keys[:, 3] == wid[1]))
+            out[sel] = self.hit[k][ii[None] + keys[sel, 1:2], jj[None] + keys[sel, 0:1]]
+        return out
+
+
+def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
+    """Reduce the last two axes of ``a`` over ``factor x factor`` blocks (lattice -> cells).
+
+    Parameters
+    ----------
+    a : ndarray (..., factor * ny, factor * nx)
+        Values on the lattice.
+    factor : int
+        Lattice cells per table cell and axis.
+    reduce : callable
+        ``numpy.min``, ``numpy.max`` or ``numpy.any`` (with an ``axis`` argument).
+
+    Returns
+    -------
+    ndarray (..., ny, nx)
+        The reduction over each cell's lattice cells.
+    """
+    if factor == 1:
+        return a
+    pair = {np.min: np.minimum, np.max: np.maximum, np.any: np.logical_or}[reduce]
+    out = a[..., ::factor, ::factor].copy()
+    for dy in range(factor):
+        for dx in range(factor):
+            if dy or dx:
+                pair(out, a[..., dy::factor, dx::factor], out=out)
+    return out
+
+
+def _expand(a: np.ndarray, factor: int) -> np.ndarray:
+    """Repeat each cell of the last two axes over its ``factor x factor`` lattice cells."""
+    if factor == 1:
+        return a
+    return np.repeat(np.repeat(a, factor, axis=-2), factor, axis=-1)
 
 
 def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,
@@ -422,11 +495,12 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
         Estimated bytes.
     """
     n = grid.n_cells
-    s2 = settings.subboxes ** 2
+    n_lattice = settings.subboxes ** 2 * n
     tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
-    blocked = s2 * n_actions * n * 8 * (1 if swept else 0)
-    work = 6 * n_actions * n * 8 + 8 * n * 8 + 2 * _CHUNK_BYTES
-    ops = 2 * s2 * n_actions * settings.intervals * 8  # the stencil weights, at most
+    blocked = n_actions * n_lattice * 8 * (1 if swept else 0)
+    # Q_low, Q_up and the masked copies of the policy step, the lattice values and sets
+    work = 6 * n_actions * n_lattice * 8 + 8 * n_lattice * 8 + 4 * _CHUNK_BYTES
+    ops = 2 * n_actions * settings.intervals * 8  # the stencil weights, at most
     return int(tables + blocked + work + ops)
 
 
@@ -581,36 +655,61 @@ def solve_bounds(
     robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory)
     both = mode == "both"
     op = operator or HeadingBoundOperator.build(robot, grid, settings)
+    f = settings.subboxes
+    lattice = op.grid
     (final_l, ones_l, cont_l), (final_u, ones_u, cont_u), safe_low = bound_sets(
-        prob, safe_region, target_region, grid)
-    blocked = None
-    if path == "swept":
-        blocked = op.blocked_mass(safe_low, ones_l | cont_l)
+        prob, safe_region, target_region, lattice)
+    blocked = op.blocked_mass(safe_low, ones_l | cont_l) if path == "swept" else None
     low = np.empty((horizon + 1, *grid.shape))
-    low[horizon] = final_l
     up = np.empty((horizon + 1, *grid.shape)) if both else None
+    v_low = final_l.astype(float)
+    v_up = final_u.astype(float) if both else None
+    low[horizon] = block_reduce(v_low, f, np.min)
     if both:
-        up[horizon] = final_u
+        up[horizon] = block_reduce(v_up, f, np.max)
+    # the policy is cell-wise: it is read from the cell's worst lattice cell (max problems:
+    # the min of Q_low over the cell's continuing lattice cells; min problems: the max of Q_up)
     by_lower = prob.maximise or not both
-    pol_cont = cont_l if by_lower else cont_u
+    pol_cont_lattice = cont_l if by_lower else cont_u
+    pol_cont = block_reduce(pol_cont_lattice, f, np.any)
     policies = PolicyPass(horizon, pol_cont, prob.maximise, tie_tol)
-    opt = np.max if prob.maximise else np.min
-    # the policy takes an action within tie_tol of the optimum of the Q it is read from, so
-    # that bound is moved by tie_tol towards the safe side: it is what the policy guarantees
-    slack_l = -tie_tol if (by_lower and prob.maximise) else 0.0
-    slack_u = tie_tol if (both and not prob.maximise) else 0.0
+    worst = np.inf if prob.maximise else -np.inf
+
+    def cell_q(q: np.ndarray) -> np.ndarray:
+        masked = np.where(pol_cont_lattice[None], q, worst)
+        cq = block_reduce(masked, f, np.min if prob.maximise else np.max)
+        return np.where(pol_cont[None], cq, 0.0)
+
+    def under_policy(q: np.ndarray, cq: np.ndarray) -> np.ndarray:
+        """The lattice value whatever action within tie_tol of the cell's optimum the
+        policy rule picks (:class:`PolicyPass` rule 1): the worst over those candidates."""
+        if prob.maximise:
+            cand = cq >= cq.max(axis=0, keepdims=True) - tie_tol
+            return np.where(_expand(cand, f), q, np.inf).min(axis=0)
+        cand = cq <= cq.min(axis=0, keepdims=True) + tie_tol
+        return np.where(_expand(cand, f), q, -np.inf).max(axis=0)
+
     for k in range(horizon - 1, -1, -1):
-        ql = op.q_values(low[k + 1], True, blocked)
-        qu = op.q_values(up[k + 1], False) if both else None
-        policies.push(ql if by_lower else qu)
-        best_l = np.clip(opt(ql, axis=0) + slack_l, 0.0, 1.0)
-        low[k] = np.where(ones_l, 1.0, np.where(cont_l, best_l, 0.0))
+        ql = op.q_values(v_low, True, blocked)
+        qu = op.q_values(v_up, False) if both else None
+        cq = cell_q(ql if by_lower else qu)
+        policies.push(cq)
+        if by_lower and prob.maximise:  # V_low under the robust policy, V_up for any policy
+            best_l = under_policy(ql, cq)
+            best_u = qu.max(axis=0) if both else None
+        elif by_lower:  # min problem, lower only: V_low bounds every policy
+            best_l, best_u = ql.min(axis=0), None
+        else:  # min problem, both: V_up under the robust policy, V_low for any policy
+            best_l, best_u = ql.min(axis=0), under_policy(qu, cq)
+        v_low = np.where(ones_l, 1.0, np.where(cont_l, np.clip(best_l, 0.0, 1.0), 0.0))
+        low[k] = block_reduce(v_low, f, np.min)
         if both:
-            best_u = np.clip(opt(qu, axis=0) + slack_u, 0.0, 1.0)
-            up[k] = np.where(ones_u, 1.0, np.where(cont_u, best_u, 0.0))
+            v_up = np.where(ones_u, 1.0, np.where(cont_u, np.clip(best_u, 0.0, 1.0), 0.0))
+            up[k] = block_reduce(v_up, f, np.max)
     further = None
     if horizon:
-        further = op.q_values(low[0], True, blocked) if by_lower else op.q_values(up[0], False)
+        further = cell_q(op.q_values(v_low, True, blocked) if by_lower
+                         else op.q_values(v_up, False))
     policy = policies.finish(further)
     info = {"subboxes": settings.subboxes, "intervals": settings.intervals, "path": path,
             "mode": mode, "memory_estimate_bytes": need, "columns": int(len(op.columns)),

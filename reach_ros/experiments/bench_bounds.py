@@ -15,11 +15,12 @@ import numpy as np
 
 from ..config import ReachConfig
 from ..core.bounds import BoundSettings, HeadingBoundOperator, solve_bounds
+from ..core.regions import cell_classes
 from ..model import build_model, solve
 from .common import Row, paper_config
 
 
-def bench_bounds(quick: bool = False, subboxes: int = 4, intervals: int = 720,
+def bench_bounds(quick: bool = False, subboxes: int = 2, intervals: int = 720,
                  config: ReachConfig | None = None) -> list[Row]:
     """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratio to
     the nominal DP of the same run, and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
@@ -60,13 +61,35 @@ def bench_bounds(quick: bool = False, subboxes: int = 4, intervals: int = 720,
             row["gap_mean"] = float(gap.mean())
             row["gap_p90"] = float(np.quantile(gap, 0.9))
         rows.append(row)
+    rows.extend(gap_by_cell_size(cfg, settings, (1.0, 0.5) if quick else (1.0, 0.5, 0.25)))
     return [Row(r.pop("name"), r.pop("seconds"), 0.0, r) for r in rows]
+
+
+def gap_by_cell_size(cfg: ReachConfig, settings: BoundSettings, sizes: tuple[float, ...],
+                     horizon: int = 20) -> list[dict]:
+    """Issue 9, item 4 (c): the distribution of V_up - V_low over the certainly safe cells,
+    ``horizon`` steps to go, as the cells shrink (reach-avoid max, the same room)."""
+    rows = []
+    for h in sizes:
+        model = build_model(cfg.replace(**{"grid.resolution": h, "horizon": horizon,
+                                           "default_horizon": horizon}))
+        t0 = time.perf_counter()
+        bt = solve_bounds("reach_avoid_max", model.system, model.grid, model.safe_region,
+                          model.target_region, horizon, path=cfg["safety.path"],
+                          settings=settings, mode="both")
+        inside = cell_classes(model.safe_region, model.grid)[0]
+        gap = (bt.values_upper[0] - bt.values_lower[0])[inside]
+        rows.append({"name": f"gap V_up - V_low at {h:g} m cells, N={horizon}",
+                     "seconds": time.perf_counter() - t0, "cells": model.grid.n_cells,
+                     "gap_mean": float(gap.mean()),
+                     **{f"gap_p{q}": float(np.quantile(gap, q / 100)) for q in (50, 90, 99)}})
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--subboxes", type=int, default=4)
+    p.add_argument("--subboxes", type=int, default=2)
     p.add_argument("--intervals", type=int, default=720)
     args = p.parse_args(argv)
     for row in bench_bounds(args.quick, args.subboxes, args.intervals):
