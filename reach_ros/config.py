@@ -371,10 +371,6 @@ def validate(
         raise ConfigError(source, "kernel.method",
                           "stencil only for translation-invariant dynamics (heading_robot)",
                           params["kernel.method"])
-    if params["system.type"] != "heading_robot" and params["bounds.mode"] != "none":
-        raise ConfigError(source, "bounds.mode", "none unless system.type is heading_robot "
-                          "(sound bounds are certified for the heading robot only)",
-                          params["bounds.mode"])
     if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
         raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
                           "(the robust policy is computed with the bounds)", "robust")

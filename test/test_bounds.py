@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.special import ndtr
+from scipy.special import ndtr, ndtri
 
 from reach_ros.core.bounds import (
     BoundError,
@@ -25,7 +25,12 @@ from reach_ros.core.kernel import StencilKernel, _heading_arcs, quadrature_kerne
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.core.regions import Box, Polygon, Union, cell_classes, erode, inflate
 from reach_ros.core.simulate import rollout
-from reach_ros.core.systems import CallableSystem, HeadingRobot, double_integrator
+from reach_ros.core.systems import (
+    CallableSystem,
+    HeadingRobot,
+    LinearGaussian,
+    double_integrator,
+)
 from reach_ros.core.tables import ValueTable, base_metadata
 
 ROBOT = HeadingRobot(3.0, np.pi / 5, 18)
@@ -167,8 +172,12 @@ def test_bounds_refuse_systems_without_a_certificate_and_grids_that_would_not_fi
     user = CallableSystem(lambda x, u, w: x, lambda rng, n: np.zeros((n, 1)), [[0.0]])
     with pytest.raises(BoundError, match="callable"):
         solve_bounds("reach_max", user, grid, safe, target, 3)
-    with pytest.raises(BoundError, match="heading robot only"):
-        solve_bounds("reach_max", double_integrator(), grid, safe, target, 3)
+    generic = LinearGaussian(np.eye(2), np.eye(2), [[0.5, 0.0]], 0.04 * np.eye(2))
+    with pytest.raises(BoundError, match="motion within a step"):
+        solve_bounds("reach_max", generic, grid, safe, target, 3, path="swept")
+    bt = solve_bounds("reach_max", generic, grid, safe, target, 3, path="landing",
+                      settings=BoundSettings(1, 16))
+    assert np.all(bt.values_lower <= bt.values_upper)
     with pytest.raises(BoundError, match="MiB"):
         solve_bounds("reach_max", ROBOT, grid, safe, target, 3, memory=1000)
     with pytest.raises(ValueError, match="subboxes"):
@@ -206,5 +215,75 @@ def test_solve_keeps_the_bounds_and_the_robust_policy_through_save_load_and_the_
     old = ValueTable.load(plain.save(tmp_path / "old.npz"))
     assert old.values_lower is None and old.policy_robust is None
     check_members(tmp_path / "old.npz", table.values.shape[1:], 4, len(table.actions))
-    with pytest.raises(ConfigError, match="bounds.mode"):
-        cfg.replace(**{"system.type": "double_integrator"})
+    di = cfg.replace(**{"system.type": "double_integrator"})  # certified too (landing, swept)
+    assert di["bounds.mode"] == "both"
+    with pytest.raises(ConfigError, match="plan.policy"):
+        cfg.replace(**{"bounds.mode": "none", "plan.policy": "robust"})
+
+
+# -- linear-Gaussian systems (the double integrator) -----------------------------------------
+DI = double_integrator(dt=0.5, noise_std=0.3)
+
+
+def di_problem():
+    grid = Grid((-2.0, -2.0), (0.25, 0.25), (16, 16))
+    return grid, Box((-1.75, -1.75), (1.75, 1.75)), Box((-0.5, -0.5), (0.5, 0.5))
+
+
+def test_linear_gaussian_one_step_bound_brackets_the_expectation_at_every_start_point():
+    from reach_ros.core.bounds_linear import LinearBoundOperator
+
+    grid, _, _ = di_problem()
+    settings = BoundSettings(2, 64)
+    op = LinearBoundOperator.build(DI, grid, settings)
+    rng = np.random.default_rng(5)
+    v = np.clip(rng.uniform(-0.3, 1.2, grid.shape), 0, 1)
+    lattice_v = np.repeat(np.repeat(v, 2, axis=0), 2, axis=1)
+    q_low = block_reduce(op.q_values(lattice_v, True), 2, np.min)
+    q_up = block_reduce(op.q_values(lattice_v, False), 2, np.max)
+    # the double integrator's noise is rank one (plus a 1e-12 jitter): 2000 equal-mass
+    # quantiles along it give each expectation to about (cell crossings) / 2000 < 0.005
+    direction = np.linalg.cholesky(DI.noise_cov)[:, 0]
+    noise = np.outer(ndtri((np.arange(2000) + 0.5) / 2000), direction)
+    ticks = (np.arange(4) + 0.5) / 4
+    flat = v.reshape(-1)
+    for a in range(DI.n_actions):
+        lo = np.full(grid.n_cells, np.inf)
+        hi = np.full(grid.n_cells, -np.inf)
+        for tx in ticks:
+            for ty in ticks:
+                x = grid.centres() + (np.array([tx, ty]) - 0.5) * np.asarray(grid.resolution)
+                nxt = (x @ DI.A.T + DI.actions[a] @ DI.B.T)[:, None] + noise[None]
+                idx = grid.cell_index(nxt.reshape(-1, 2)).reshape(len(x), -1)
+                e = np.where(idx >= 0, flat[np.maximum(idx, 0)], 0.0).mean(axis=1)
+                lo, hi = np.minimum(lo, e), np.maximum(hi, e)
+        assert np.all(q_low[a].reshape(-1) <= lo + 0.01)
+        assert np.all(q_up[a].reshape(-1) >= hi - 0.01)
+        assert (lo - q_low[a].reshape(-1)).mean() < 0.5  # and not vacuous
+
+
+@pytest.mark.parametrize("path", ["landing", "swept"])
+def test_double_integrator_rollouts_never_fall_below_the_lower_bound(path):
+    grid, safe, target = di_problem()
+    n = 6
+    bt = solve_bounds("reach_avoid_max", DI, grid, safe, target, n, path=path,
+                      settings=BoundSettings(2, 64), mode="both")
+    assert np.all(bt.values_lower <= bt.values_upper)
+    meta = base_metadata(grid, "reach_avoid_max", n, "bounds")
+    meta["safety"] = {"path": path, "substeps": 8}
+    table = ValueTable(bt.values_lower, bt.policy, DI.actions, safe.mask(grid),
+                       target.mask(grid), meta)
+    rng = np.random.default_rng(3)
+    v0 = bt.values_lower[0].reshape(-1)
+    cells = np.flatnonzero(v0 > 0.05)
+    assert cells.size > 10
+    cells = rng.choice(cells, size=min(24, cells.size), replace=False)
+    centres = grid.centres()[cells]
+    starts = centres + rng.uniform(-0.5, 0.5, centres.shape) * np.asarray(grid.resolution)
+    runs = 400
+    res = rollout(table, DI, starts, n_rollouts=runs, seed=13, safe_region=safe,
+                  target_region=target, path=path, substeps=8)
+    v = v0[cells]
+    sigma = np.sqrt(np.maximum(v * (1 - v), 1e-4) / runs)
+    assert np.all(res.success_rate >= v - 3 * sigma), (res.success_rate - v).min()
+    assert np.all(res.success_rate <= bt.values_upper[0].reshape(-1)[cells] + 3 * sigma)

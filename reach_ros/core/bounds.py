@@ -61,12 +61,13 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
+from .bounds_linear import LinearBoundOperator, noise_boxes
 from .grid import Grid
 from .lp import available_memory
 from .policy import PolicyPass
 from .problems import Problem, as_problem, check_horizon
 from .regions import Region, cell_classes
-from .systems import HeadingRobot, System
+from .systems import DoubleIntegrator, HeadingRobot, LinearGaussian, System
 
 __all__ = [
     "BOUND_MODES",
@@ -122,28 +123,39 @@ class BoundSettings:
                     tuple(c * s for c in grid.counts))
 
 
-def check_bounds_system(system: System) -> HeadingRobot:
-    """The system as a :class:`HeadingRobot`, or :class:`BoundError` where no certificate
-    exists here (user callables: no model to certify; linear-Gaussian: not built yet).
+def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot | LinearGaussian:
+    """The system, or :class:`BoundError` where no certificate exists here: user callables
+    (no model to certify), and swept semantics for a linear-Gaussian system whose motion
+    within the step is not known (only the double integrator's is).
 
     Parameters
     ----------
     system : System
         The system a bound is asked for.
+    path : str
+        ``landing`` or ``swept``.
 
     Returns
     -------
-    HeadingRobot
+    HeadingRobot or LinearGaussian
         The same object, when it can be certified.
     """
     if isinstance(system, HeadingRobot):
+        return system
+    if isinstance(system, LinearGaussian):
+        if path == "swept" and not isinstance(system, DoubleIntegrator):
+            raise BoundError("swept bounds need the motion within a step, which a generic "
+                             "linear-Gaussian system does not define (the double integrator "
+                             "does); use safety.path: landing or bounds.mode: none")
+        if system.state_dim != 2:
+            raise BoundError(f"linear-Gaussian bounds need a 2-D state, got {system.state_dim}")
         return system
     name = type(system).__name__
     if name == "CallableSystem":
         raise BoundError("bounds cannot be certified for a user-defined (callable) system: "
                          "its dynamics are opaque; set bounds.mode: none")
-    raise BoundError(f"sound bounds are implemented for the heading robot only, not for {name}; "
-                     "set bounds.mode: none")
+    raise BoundError(f"sound bounds are implemented for the heading robot and linear-Gaussian "
+                     f"systems, not for {name}; set bounds.mode: none")
 
 
 def interval_masses(robot: HeadingRobot, n_intervals: int) -> tuple[np.ndarray, np.ndarray]:
@@ -533,7 +545,8 @@ def bound_sets(problem: Problem, safe_region: Region, target_region: Region, gri
 
 
 def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
-                 path: str, mode: str, memory: int | None = None) -> tuple[HeadingRobot, int]:
+                 path: str, mode: str, memory: int | None = None
+                 ) -> tuple[HeadingRobot | LinearGaussian, int]:
     """Every refusal of :func:`solve_bounds`, before any work (issue 9, "Bad input").
 
     Raises :class:`BoundError` for a system that cannot be certified, a bad mode or path, or
@@ -558,18 +571,24 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
 
     Returns
     -------
-    robot : HeadingRobot
+    robot : HeadingRobot or LinearGaussian
         The system, certified.
     need : int
         Estimated peak bytes.
     """
-    robot = check_bounds_system(system)
-    if mode not in ("lower", "both"):
-        raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
     if path not in ("landing", "swept"):
         raise BoundError(f"path must be 'landing' or 'swept', got {path!r}")
+    robot = check_bounds_system(system, path)
+    if mode not in ("lower", "both"):
+        raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
+    if grid.ndim != 2:
+        raise BoundError(f"sound bounds need a 2-D grid, got {grid.ndim} axes")
     need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
                               mode == "both")
+    if isinstance(robot, LinearGaussian):
+        # the two sparse operators: at most one entry per (cell, action, noise box)
+        n_z = len(noise_boxes(robot, settings.lattice(grid), settings.intervals)[2])
+        need += 2 * 16 * robot.n_actions * settings.subboxes ** 2 * grid.n_cells * n_z
     avail = available_memory() if memory is None else memory
     if avail is not None and need > 0.7 * avail:
         raise BoundError(f"the bound computation needs about {need / 2**20:,.0f} MiB, more than "
@@ -600,7 +619,7 @@ def solve_bounds(
     path: str = "landing",
     settings: BoundSettings | None = None,
     mode: str = "both",
-    operator: HeadingBoundOperator | None = None,
+    operator: HeadingBoundOperator | LinearBoundOperator | None = None,
     memory: int | None = None,
     tie_tol: float = 1e-12,
 ) -> BoundTables:
@@ -654,7 +673,12 @@ def solve_bounds(
     settings = settings or BoundSettings()
     robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory)
     both = mode == "both"
-    op = operator or HeadingBoundOperator.build(robot, grid, settings)
+    if operator is not None:
+        op = operator
+    elif isinstance(robot, HeadingRobot):
+        op = HeadingBoundOperator.build(robot, grid, settings)
+    else:
+        op = LinearBoundOperator.build(robot, grid, settings)
     f = settings.subboxes
     lattice = op.grid
     (final_l, ones_l, cont_l), (final_u, ones_u, cont_u), safe_low = bound_sets(
