@@ -64,12 +64,17 @@ def wilson_interval(
     return np.clip(centre - half, 0, 1), np.clip(centre + half, 0, 1)
 
 
-def _motion_safe(states: np.ndarray, in_safe, spacing: float) -> np.ndarray:
+def _motion_safe(states: np.ndarray, in_safe, spacing: float,
+                 measured: np.ndarray | None = None) -> np.ndarray:
     """True where every point of the polyline ``states`` (S + 1, n, d), sampled at most
-    ``spacing`` apart on each chord, is safe (the end points included)."""
+    ``spacing`` apart on each chord, is safe (the end points included). ``measured`` selects
+    the axes whose distance counts (default all; a periodic yaw is not a distance: the
+    unicycle's safe set is planar, so its points are spaced in (x, y))."""
     ok = np.ones(states.shape[1], bool)
+    axes = slice(None) if measured is None else measured
     for a, b in zip(states[:-1], states[1:]):
-        pieces = int(np.ceil(np.max(np.linalg.norm(b - a, axis=1), initial=0.0) / spacing))
+        length = np.linalg.norm((b - a)[:, axes], axis=1)
+        pieces = int(np.ceil(np.max(length, initial=0.0) / spacing))
         for t in np.linspace(0.0, 1.0, max(pieces, 1) + 1)[1:]:
             live = np.flatnonzero(ok)
             if live.size == 0:
@@ -96,8 +101,8 @@ def rollout(
 
     Vectorised over all rollouts; the only loop is over time steps. ``path`` (default: the
     table's semantics) ``swept`` checks each motion at points ``path_spacing`` apart (default
-    a twentieth of the smallest cell side) through ``substeps`` states of ``system.path``
-    (default: the table's).
+    a twentieth of the smallest cell side; distances leave periodic axes such as yaw out)
+    through ``substeps`` states of ``system.path`` (default: the table's).
 
     Parameters
     ----------
@@ -135,7 +140,8 @@ def rollout(
     safety = table.metadata.get("safety", {})
     path = path or safety.get("path", "landing")
     substeps = int(substeps or safety.get("substeps", 1))
-    spacing = path_spacing or min(grid.resolution) / 20
+    spacing = path_spacing or min(r for r, p in zip(grid.resolution, grid.periodic)
+                                  if not p) / 20
     starts = np.asarray(starts, float).reshape(-1, grid.ndim)
     rng = np.random.default_rng(seed)
     x = np.repeat(starts, n_rollouts, axis=0)
@@ -185,7 +191,8 @@ def rollout(
         w = system.sample_noise(rng, len(live))
         if path == "swept":
             states = system.path(x[live], system.actions[a], w, substeps)
-            alive[live[~_motion_safe(states, in_safe, spacing)]] = False
+            measured = np.flatnonzero(~np.asarray(grid.periodic))
+            alive[live[~_motion_safe(states, in_safe, spacing, measured)]] = False
             x[live] = states[-1]
         else:
             x[live] = system.next_state(x[live], system.actions[a], w)
