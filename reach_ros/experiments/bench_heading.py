@@ -59,7 +59,10 @@ def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dic
         ref = solve_dp("reach_avoid_max", csr, model.safe_mask, model.target_mask, horizon)
         out["csr_dp_s"] = time.perf_counter() - t0
         out["max_abs_diff"] = float(np.abs(ref.values - table.values).max())
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    out["peak_rss_mb"] = usage.ru_maxrss / 1024
+    # CPU seconds of the whole case: on a shared machine the wall time includes waiting
+    out["cpu_s"] = usage.ru_utime + usage.ru_stime
     return out
 
 
