@@ -44,8 +44,9 @@ from .systems import System
 
 __all__ = ["HeadingStencilKernel", "heading_stencil_kernel", "planar_mask"]
 
-#: plane rows per band of :meth:`HeadingStencilKernel.expectation`
-_BAND_ROWS = 16
+#: plane rows per band of :meth:`HeadingStencilKernel.expectation` (4 measured 1.34x faster
+#: than 16 at 0.25 m x 72 bins: docs/benchmarks.md, issue 10)
+_BAND_ROWS = 4
 
 
 def planar_mask(mask: np.ndarray, grid: Grid) -> np.ndarray:
