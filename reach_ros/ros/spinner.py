@@ -13,7 +13,12 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import (
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 
 __all__ = ["SpinningNode"]
@@ -34,10 +39,16 @@ class SpinningNode:
         self._lock = threading.Lock()
 
     def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        """``executor.spin()``, except that an entity destroyed from another thread while the
+        executor builds its wait set (rclpy raises ``InvalidHandle`` in this thread then) does
+        not end the thread: the next wait set no longer holds it."""
+        while self.context.ok():
+            try:
+                self.executor.spin_once()  # raises ShutdownException once shut down
+            except (ExternalShutdownException, ShutdownException):
+                return
+            except InvalidHandle:
+                continue
 
     def client(self, srv_type: type, name: str, timeout: float | None = None, **kwargs: Any):
         """A cached service client for ``name``; with ``timeout``, after waiting for the
