@@ -1,0 +1,463 @@
+"""The DP on blocks with halos, on a Dask ``distributed`` cluster (issue 13).
+
+A stencil kernel reads, for a cell, only the cells within its reach r (landing offsets and,
+under swept semantics, the cells a motion crosses), so one Bellman step (paper section 3,
+eqs. (3)-(6); :func:`reach_ros.core.dp.dp_step`) of a block of the grid needs V_{k+1} only on
+the block grown by r: the overlap-save scheme of ``dask.array.map_overlap``, here as an
+explicit graph of one task per block and step. Each block's kernel is the global kernel on
+the grown block (:func:`block_kernel`; outside the grid V is 0 and nothing is traversable, as
+for the global kernel), built once and kept on the workers.
+
+The policy (:mod:`reach_ros.core.policy`, the one rule of every solver) needs per stage Q_k,
+Q_{k-1} and the sum of the later stages' Q: each block's task keeps Q_k and that sum on its
+worker until the next step settles mu_k, exactly as :class:`reach_ros.core.policy.PolicyPass`
+streams them, so values and policies equal the in-memory DP's (the same float64 arithmetic per
+cell; only an FFT's round-off, which depends on the tiling, differs at 1e-16, and can pick
+another of two actions that tie exactly).
+
+Per step, the driver pads V_{k+1} (and S) by r, scatters the grown blocks, and gathers V_k and
+mu_{k+1}, which it hands to a writer (:class:`reach_ros.core.chunked.ChunkedTableWriter`):
+memory O(grid) in the driver and 2 (actions x grid) float64 on the workers, never
+O(N x grid).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dp import ProgressFn, bellman_value
+from .grid import Grid
+from .kernel import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
+from .policy import select_policy
+from .problems import Problem, as_problem, check_horizon, problem_sets
+
+__all__ = [
+    "Block",
+    "ClusterRunner",
+    "SchedulerError",
+    "StageWriter",
+    "block_kernel",
+    "block_step",
+    "connect",
+    "kernel_halo",
+    "plan_blocks",
+    "solve_blocked",
+    "ThreadRunner",
+]
+
+#: ``writer(kind, k, array)`` with kind ``values`` (V_k) or ``policy`` (mu_k)
+StageWriter = Callable[[str, int, np.ndarray], None]
+
+
+class SchedulerError(RuntimeError):
+    """The ``compute.scheduler`` cannot be reached or started; names the address."""
+
+
+@dataclass(frozen=True)
+class Block:
+    """Cells ``rows x cols`` of the grid; in the array padded by the halo h, the grown block is
+    ``rows.start .. rows.stop + 2h`` (and likewise for the columns)."""
+
+    rows: slice
+    cols: slice
+
+    def grown(self, halo: int) -> tuple[slice, slice]:
+        """The block grown by ``halo`` cells, as slices of the array padded by ``halo``.
+
+        Parameters
+        ----------
+        halo : int
+            The halo width in cells.
+
+        Returns
+        -------
+        tuple of slice
+            Row and column slices.
+        """
+        return (slice(self.rows.start, self.rows.stop + 2 * halo),
+                slice(self.cols.start, self.cols.stop + 2 * halo))
+
+
+def plan_blocks(shape: tuple[int, int], block: int) -> list[Block]:
+    """Cut a 2-D grid into blocks of at most ``block`` x ``block`` cells.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(ny, nx)``.
+    block : int
+        Block side in cells.
+
+    Returns
+    -------
+    list of Block
+        Row-major.
+    """
+    if int(block) < 1:
+        raise ValueError(f"block must be a positive cell count, got {block!r}")
+    ny, nx = shape
+    return [Block(slice(r, min(r + block, ny)), slice(c, min(c + block, nx)))
+            for r in range(0, ny, block) for c in range(0, nx, block)]
+
+
+def kernel_halo(kernel: Kernel) -> int:
+    """The kernel's reach in cells: the halo a block needs.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        A :class:`StencilKernel` or :class:`SweptStencilKernel` on a 2-D grid.
+
+    Returns
+    -------
+    int
+        The largest |offset| of a landing or crossed cell, at least 1.
+
+    Raises
+    ------
+    ValueError
+        For a kernel without a finite stencil (a per-pair sparse kernel).
+    """
+    if kernel.grid.ndim != 2:
+        raise ValueError(f"the blocked DP runs on 2-D grids, got {kernel.grid.ndim}-D")
+    if isinstance(kernel, SweptStencilKernel):
+        return max(kernel_halo(kernel.landing), kernel.motion.reach, 1)
+    if isinstance(kernel, StencilKernel):
+        lo, hi = kernel.window()
+        return int(max(np.abs(lo).max(), np.abs(hi).max(), 1))
+    raise ValueError(f"the blocked DP needs a stencil kernel (finite reach); got a "
+                     f"{type(kernel).__name__} ({kernel.method})")
+
+
+def _uses_sparse(kernel: StencilKernel) -> bool:
+    from .kernel import SPARSE_BACKEND_MAX_CELLS
+
+    return kernel.backend == "sparse" or (
+        kernel.backend == "auto" and kernel.grid.n_cells <= SPARSE_BACKEND_MAX_CELLS)
+
+
+def block_kernel(kernel: Kernel, block: Block, halo: int) -> Kernel:
+    """The kernel on ``block`` grown by ``halo`` (cells beyond the grid: V = 0, untraversable).
+
+    Parameters
+    ----------
+    kernel : Kernel
+        The global stencil kernel.
+    block : Block
+        The block.
+    halo : int
+        :func:`kernel_halo` of ``kernel`` (or more).
+
+    Returns
+    -------
+    Kernel
+        A kernel on the grown block whose expectation equals the global one on the block's
+        cells. It uses the global kernel's backend (FFT or CSR), so the round-off is alike.
+    """
+    landing = kernel.landing if isinstance(kernel, SweptStencilKernel) else kernel
+    grid = kernel.grid
+    (ox, oy), (hx, hy) = grid.origin, grid.resolution
+    rows, cols = block.rows, block.cols
+    sub = Grid((ox + (cols.start - halo) * hx, oy + (rows.start - halo) * hy), (hx, hy),
+               (cols.stop - cols.start + 2 * halo, rows.stop - rows.start + 2 * halo))
+    tile = StencilKernel(sub, landing.offsets, landing.weights, landing.method, landing.info,
+                         tile_size=landing.tile_size, tiles_per_batch=landing.tiles_per_batch,
+                         backend="sparse" if _uses_sparse(landing) else "fft")
+    if not isinstance(kernel, SweptStencilKernel):
+        return tile
+    trav = np.pad(kernel.traversable, halo, constant_values=False)
+    return SweptStencilKernel(tile, kernel.motion, trav[block.grown(halo)])
+
+
+def block_step(
+    kernel: Kernel,
+    ones: np.ndarray,
+    cont: np.ndarray,
+    v_grown: np.ndarray,
+    pending: tuple[np.ndarray, np.ndarray | None] | None,
+    halo: int,
+    maximise: bool,
+    tie_tol: float,
+) -> tuple[np.ndarray, np.ndarray | None, tuple[np.ndarray, np.ndarray | None]]:
+    """One Bellman step on a block and the policy of the stage before it, a pure function.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        :func:`block_kernel` of the block.
+    ones, cont : numpy.ndarray
+        The problem's sets on the block (not grown).
+    v_grown : numpy.ndarray
+        V_{k+1} on the grown block.
+    pending : tuple or None
+        From the previous step on this block: ``(Q_{k+1}, sum_{i>k+1} Q_i or None)``; None
+        at the first step.
+    halo : int
+        The halo width.
+    maximise : bool
+        True for the max-problems.
+    tie_tol : float
+        Tie tolerance of the policy rule.
+
+    Returns
+    -------
+    tuple
+        ``(V_k, mu_{k+1} or None, (Q_k, sum_{i>k} Q_i or None))`` on the block, with
+        ``Q_k = E[V_{k+1}]`` per action (:func:`reach_ros.core.dp.dp_step`) and mu by
+        :func:`reach_ros.core.policy.select_policy`, exactly as
+        :class:`reach_ros.core.policy.PolicyPass` streams them.
+    """
+    inner = (slice(None), slice(halo, -halo), slice(halo, -halo))
+    q = np.ascontiguousarray(kernel.expectation(v_grown)[inner])
+    best = q.max(axis=0) if maximise else q.min(axis=0)
+    v = bellman_value(best, ones, cont)
+    if pending is None:
+        return v, None, (q, None)
+    q_next, sooner = pending
+    mu = select_policy(q_next, q, cont, maximise, tie_tol, sooner)
+    sooner = q_next if sooner is None else np.add(sooner, q_next, out=sooner)
+    return v, mu, (q, sooner)
+
+
+class ThreadRunner:
+    """Block tasks on Dask's threaded scheduler in this process (the Q-functions stay here).
+
+    Parameters
+    ----------
+    workers : int
+        Threads.
+    """
+
+    def __init__(self, workers: int):
+        self.workers = int(workers)
+
+    def put(self, items: list) -> list:
+        """The items themselves (nothing to ship).
+
+        Parameters
+        ----------
+        items : list
+            Block data.
+
+        Returns
+        -------
+        list
+            ``items``.
+        """
+        return list(items)
+
+    def step(self, calls: list[tuple]) -> tuple[list, list]:
+        """Run one task per block.
+
+        Parameters
+        ----------
+        calls : list of tuple
+            Arguments of :func:`_block_task` per block.
+
+        Returns
+        -------
+        tuple of list
+            ``(V_k, mu_{k+1}) per block`` and the handles of Q_k per block.
+        """
+        import dask
+
+        tasks = [dask.delayed(_block_task, pure=False)(*args) for args in calls]
+        results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
+        return [r[:2] for r in results], [r[2] for r in results]
+
+
+class ClusterRunner:
+    """Block tasks on a ``distributed`` cluster; each block's Q_k stays on its worker.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The cluster's client.
+    """
+
+    def __init__(self, client):
+        self.client = client
+
+    def put(self, items: list) -> list:
+        """Scatter block data to the workers.
+
+        Parameters
+        ----------
+        items : list
+            Block data.
+
+        Returns
+        -------
+        list
+            Futures.
+        """
+        return self.client.scatter(list(items), hash=False)
+
+    def step(self, calls: list[tuple]) -> tuple[list, list]:
+        """Run one task per block; gather V_k and mu_{k+1}, keep Q_k on the workers.
+
+        Parameters
+        ----------
+        calls : list of tuple
+            Arguments of :func:`_block_task` per block (futures where scattered).
+
+        Returns
+        -------
+        tuple of list
+            ``(V_k, mu_{k+1}) per block`` and the futures of Q_k per block.
+        """
+        c = self.client
+        futures = [c.submit(_block_task, *args, pure=False) for args in calls]
+        firsts = [c.submit(_select, f, slice(0, 2), pure=False) for f in futures]
+        pending = [c.submit(_select, f, 2, pure=False) for f in futures]
+        del futures
+        return c.gather(firsts), pending
+
+
+@contextmanager
+def connect(scheduler: str | None, workers: int | None = None):
+    """Where the block tasks run, from ``compute.scheduler``.
+
+    Parameters
+    ----------
+    scheduler : str or None
+        Empty or None: Dask's threaded scheduler in this process; ``local``: a
+        ``distributed.LocalCluster`` of one single-threaded worker process per core; else the
+        address of a ``distributed`` scheduler (``tcp://host:8786``).
+    workers : int or None
+        Threads or local worker processes (default: the usable cores).
+
+    Returns
+    -------
+    contextlib.AbstractContextManager
+        Yields a :class:`ThreadRunner` or :class:`ClusterRunner`; a local cluster and a
+        client are closed on exit.
+
+    Raises
+    ------
+    SchedulerError
+        The scheduler does not answer (within 5 s) or the local cluster cannot start.
+    """
+    count = workers or len(os.sched_getaffinity(0))
+    if not scheduler:
+        yield ThreadRunner(count)
+        return
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    try:
+        if scheduler == "local":
+            cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout="5s")
+    except (OSError, TimeoutError, ValueError, RuntimeError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise SchedulerError(f"compute.scheduler {scheduler!r}: no Dask scheduler answers "
+                             f"({type(exc).__name__}: {exc})") from exc
+    try:
+        yield ClusterRunner(client)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _select(result: tuple, i: int):
+    return result[i]
+
+
+def solve_blocked(
+    problem: str | Problem,
+    kernel: Kernel,
+    safe_mask: np.ndarray,
+    target_mask: np.ndarray,
+    horizon: int,
+    writer: StageWriter,
+    runner: ThreadRunner | ClusterRunner,
+    block: int = 1024,
+    tie_tol: float = 1e-12,
+    progress: ProgressFn | None = None,
+) -> dict:
+    """V_0..V_N and mu_0..mu_{N-1} by the blocked DP, handed stage by stage to ``writer``.
+
+    Parameters
+    ----------
+    problem : str or Problem
+        One of :data:`reach_ros.core.problems.PROBLEMS`.
+    kernel : Kernel
+        A stencil kernel on a 2-D grid (:func:`kernel_halo`).
+    safe_mask, target_mask : numpy.ndarray
+        Boolean A and T over the kernel's grid.
+    horizon : int
+        N >= 0.
+    writer : callable
+        ``writer(kind, k, array)`` with kind ``values`` (V_k, k = N..0) or ``policy``
+        (mu_k, k = N-1..0), each grid-shaped.
+    runner : ThreadRunner or ClusterRunner
+        Where the block tasks run (:func:`connect`).
+    block : int
+        Block side in cells.
+    tie_tol : float
+        Tie tolerance of the policy rule.
+    progress : callable or None
+        ``progress(done, total)`` after each stage.
+
+    Returns
+    -------
+    dict
+        ``{"blocks": count, "halo": cells, "block": side}``.
+    """
+    prob = as_problem(problem)
+    n = check_horizon(horizon)
+    validate_kernel(kernel)
+    halo = kernel_halo(kernel)
+    shape = kernel.grid.shape
+    _, _, (final, ones, cont) = problem_sets(prob, shape, safe_mask, target_mask)
+    blocks = plan_blocks(shape, block)
+    statics = runner.put([(block_kernel(kernel, b, halo), ones[b.rows, b.cols],
+                           cont[b.rows, b.cols]) for b in blocks])
+    v_next = final.astype(float)
+    writer("values", n, v_next)
+    pending: list = [None] * len(blocks)
+    settling = False  # whether this step settles a policy (mu_{k+1})
+    pad = ((halo, halo), (halo, halo))
+    for k in range(n - 1, -2, -1):
+        # this step: Q_k = E[V_{k+1}] (Q_{-1} = E[V_0] only settles mu_0), mu_{k+1}
+        vpad = np.pad(v_next, pad)
+        v_fs = runner.put([vpad[b.grown(halo)] for b in blocks])
+        del vpad
+        firsts, new_pending = runner.step([
+            (statics[i], v_fs[i], pending[i], halo, prob.maximise, tie_tol)
+            for i in range(len(blocks))])
+        del v_fs
+        v_k = np.empty(shape)
+        mu = np.empty(shape, np.int16) if settling else None
+        for b, (v_b, mu_b) in zip(blocks, firsts):
+            v_k[b.rows, b.cols] = v_b
+            if mu is not None:
+                mu[b.rows, b.cols] = mu_b
+        pending = new_pending if k >= 0 else [None] * len(blocks)
+        settling = True
+        if mu is not None:
+            writer("policy", k + 1, mu)
+        if k < 0:
+            break
+        writer("values", k, v_k)
+        v_next = v_k
+        if progress is not None:
+            progress(n - k, n)
+    return {"blocks": len(blocks), "halo": halo, "block": int(block)}
+
+
+def _block_task(static: tuple, v_grown: np.ndarray, pending: tuple | None, halo: int,
+                maximise: bool, tie_tol: float):
+    kernel, ones, cont = static
+    return block_step(kernel, ones, cont, v_grown, pending, halo, maximise, tie_tol)

@@ -1,0 +1,164 @@
+"""Tables of large sites: the blocked DP of a model straight into a chunked table (issue 13).
+
+:func:`solve_chunked` is :func:`reach_ros.model.solve` for tables that outgrow memory: the
+same crop to the continue set, the blocked DP (:mod:`reach_ros.core.blocked`) on Dask, and
+each stage written into a chunked table (:mod:`reach_ros.core.chunked`) that is published
+only when complete. :func:`choose_engine` decides between it and the in-memory DP by size.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .core.blocked import connect, solve_blocked
+from .core.chunked import ChunkedTable, ChunkedTableWriter
+from .core.dp import ProgressFn
+from .core.lp import available_memory
+from .core.problems import Problem, check_horizon
+from .core.tables import base_metadata
+from .frames import interface_actions
+from .model import Model, _cropped_kernel, problem_crop, table_metadata
+
+__all__ = ["choose_engine", "in_memory_bytes", "solve_chunked"]
+
+
+def in_memory_bytes(cells: int, horizon: int, n_actions: int) -> int:
+    """Estimated peak bytes of the in-memory DP and its ``.npz`` table.
+
+    Parameters
+    ----------
+    cells : int
+        Grid cells.
+    horizon : int
+        N.
+    n_actions : int
+        m.
+
+    Returns
+    -------
+    int
+        float64 values of every stage, int16 policies, and three (m x cells) float64
+        Q-functions (this stage's, the pending one and the tie-break sum).
+    """
+    return int(cells) * (8 * (horizon + 1) + 2 * horizon + 3 * 8 * n_actions)
+
+
+def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
+                  memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for the ``compute.engine`` setting.
+
+    Parameters
+    ----------
+    engine : str
+        ``auto``, ``memory`` or ``blocked``.
+    cells, horizon, n_actions : int
+        The problem's size.
+    memory : int or None
+        Available bytes (default: :func:`reach_ros.limits.available_memory`).
+
+    Returns
+    -------
+    str
+        ``blocked`` under ``auto`` when :func:`in_memory_bytes` exceeds half the available
+        memory, else ``memory``.
+    """
+    if engine not in ("auto", "memory", "blocked"):
+        raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
+    if engine != "auto":
+        return engine
+    avail = available_memory() if memory is None else memory
+    if avail is None:
+        return "memory"
+    return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
+
+
+def solve_chunked(
+    model: Model,
+    problem: str,
+    path: str | os.PathLike,
+    horizon: int | None = None,
+    scheduler: str | None = None,
+    block: int = 1024,
+    chunk: int = 512,
+    value_dtype: str = "float32",
+    keep_horizons: list[int] | None = None,
+    progress: ProgressFn | None = None,
+    workers: int | None = None,
+) -> ChunkedTable:
+    """Solve ``problem`` by the blocked DP into the chunked table ``path``.
+
+    Parameters
+    ----------
+    model : Model
+        The model (a stencil kernel on a 2-D grid).
+    problem : str
+        The problem name.
+    path : str or os.PathLike
+        The ``.zarr`` table to publish (an older table there stays until then).
+    horizon : int or None
+        N (default: the configured one).
+    scheduler : str or None
+        ``compute.scheduler`` (:func:`reach_ros.core.blocked.connect`).
+    block : int
+        DP block side in cells.
+    chunk : int
+        Table chunk side in cells.
+    value_dtype : str
+        ``float32`` (rounded down) or ``float64``.
+    keep_horizons : list of int or None
+        Horizons whose V is stored (plus N); None: all.
+    progress : callable or None
+        ``progress(done, total)`` per stage.
+    workers : int or None
+        Threads or local workers.
+
+    Returns
+    -------
+    ChunkedTable
+        The published table, opened.
+    """
+    n = check_horizon(model.config["horizon"] if horizon is None else horizon)
+    prob = Problem(problem)
+    actions, _ = interface_actions(model.system)
+    box = problem_crop(model, problem)
+    kernel, safe, target = model.kernel, model.safe_mask, model.target_mask
+    if box is not None:
+        kernel = _cropped_kernel(model, box)
+        safe, target = box.cut(model.safe_mask), box.cut(model.target_mask)
+    meta = base_metadata(model.grid, problem, n, method="dp-blocked")
+    meta["kernel"] = model.kernel.to_dict()
+    meta.update(table_metadata(model, problem))
+    if box is not None:
+        meta["crop"] = {"start": list(box.start), "counts": list(box.grid.counts)}
+    writer = ChunkedTableWriter(Path(path), model.grid, n, actions, model.safe_mask,
+                                model.target_mask, meta, keep_horizons, chunk, value_dtype)
+    final, ones, _ = prob.sets(model.safe_mask, model.target_mask)
+
+    def write(kind: str, k: int, array: np.ndarray) -> None:
+        if kind == "values" and not writer.wants_values(k):
+            return
+        if box is not None:
+            if kind == "values":
+                full = (final if k == n else ones).astype(float)
+            else:
+                full = np.full(model.grid.shape, -1, np.int16)
+            box.cut(full)[...] = array
+            array = full
+        (writer.write_values if kind == "values" else writer.write_policy)(k, array)
+
+    t0 = time.perf_counter()
+    try:
+        with connect(scheduler, workers) as runner:
+            info = solve_blocked(prob, kernel, safe, target, n, write, runner, block=block,
+                                 progress=progress)
+        writer.metadata["blocked"] = info
+        writer.metadata["compute_seconds"] = time.perf_counter() - t0
+        writer.metadata["kernel_seconds"] = model.kernel_seconds
+    except BaseException:
+        writer.abort()
+        raise
+    return ChunkedTable(writer.publish())
