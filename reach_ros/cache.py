@@ -19,6 +19,13 @@ place. A crash leaves at most that staging directory, which :meth:`TableCache.cl
 removes at the next start (its process is gone), along with temporaries of older versions
 (``.*.tmp`` in the cache directory, after ``stale_after`` seconds).
 
+Chunked tables (issue 13, :mod:`reach_ros.core.chunked`) live beside them as
+``<dir>/<problem>-<key>.zarr`` directories, written in place by
+:func:`reach_ros.large.solve_chunked` (a temporary directory published by a rename) and read by
+:meth:`TableCache.load_chunked`: the store must be complete, every chunk must pass its CRC
+(:meth:`reach_ros.core.chunked.ChunkedTable.verify`) and the metadata and masks must match as
+for ``.npz``; a defective store is moved aside like a file, so it is recomputed, not served.
+
 Size. With ``max_bytes``, :meth:`TableCache.trim` evicts the least recently used files (by
 modification time; a hit touches its file) until the directory fits, never the files of the
 tables being served.
@@ -36,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .core.chunked import ChunkedTable
 from .core.tables import OPTIONAL_KEYS, TABLE_KEYS, TableFormatError, ValueTable
 
 Log = Callable[[str], None]
@@ -138,6 +146,10 @@ class TableCache:
         """Where the table of ``problem`` with cache key ``key`` lives."""
         return self.directory / f"{problem}-{key}.npz"
 
+    def chunked_path(self, problem: str, key: str) -> Path:
+        """Where the chunked table of ``problem`` with cache key ``key`` lives."""
+        return self.directory / f"{problem}-{key}.zarr"
+
     # -- reading --------------------------------------------------------------------------
     def load(
         self,
@@ -166,16 +178,42 @@ class TableCache:
             self._log(f"cache: ignoring defective file {path} ({type(exc).__name__}: "
                       f"{detail}); {self._move_aside(path)}; recomputing")
             return None
-        meta = table.metadata
-        reason = None
-        if meta.get("config_hash") != key:
-            reason = f"its config_hash {str(meta.get('config_hash'))[:16]}... is not the key"
-        elif meta.get("problem") != problem:
-            reason = f"it holds problem {meta.get('problem')!r}, not {problem!r}"
-        elif safe_mask is not None and not np.array_equal(table.safe_mask, safe_mask):
-            reason = "its safe set differs from the configured one"
-        elif target_mask is not None and not np.array_equal(table.target_mask, target_mask):
-            reason = "its target set differs from the configured one"
+        reason = _mismatch(table, problem, key, safe_mask, target_mask)
+        if reason is not None:
+            self._log(f"cache: ignoring {path}: {reason}; recomputing")
+            return None
+        self._touch(path)
+        return table
+
+    def load_chunked(
+        self,
+        problem: str,
+        key: str,
+        safe_mask: np.ndarray | None = None,
+        target_mask: np.ndarray | None = None,
+        horizon: int | None = None,
+        n_actions: int | None = None,
+    ) -> ChunkedTable | None:
+        """The cached chunked table, or None on a miss or a defective store (reason logged;
+        an incomplete, inconsistent or corrupt store is moved aside)."""
+        path = self.chunked_path(problem, key)
+        if not path.exists():
+            return None
+        try:
+            table = ChunkedTable(path)
+            if horizon is not None and table.horizon != horizon:
+                raise TableFormatError(f"horizon {table.horizon}, expected {horizon}")
+            if n_actions is not None and len(table.actions) != n_actions:
+                raise TableFormatError(f"{len(table.actions)} actions, expected {n_actions}")
+            table.verify()
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - any defect of a store is a miss
+            self._log(f"cache: ignoring defective chunked table {path} "
+                      f"({type(exc).__name__}: {str(exc)[:300]}); {self._move_aside(path)}; "
+                      "recomputing")
+            return None
+        reason = _mismatch(table, problem, key, safe_mask, target_mask)
         if reason is not None:
             self._log(f"cache: ignoring {path}: {reason}; recomputing")
             return None
@@ -185,10 +223,12 @@ class TableCache:
     def _move_aside(self, path: Path) -> str:
         aside = path.with_name(path.name + CORRUPT_SUFFIX)
         try:
+            if aside.is_dir():
+                shutil.rmtree(aside)
             os.replace(path, aside)
         except OSError as exc:
             try:
-                path.unlink()
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
             except OSError:
                 return f"could not move it aside ({exc})"
             return "removed it"
@@ -251,7 +291,8 @@ class TableCache:
         return removed
 
     def files(self) -> list[tuple[Path, int, float]]:
-        """(path, bytes, mtime) of the cached and moved-aside tables."""
+        """(path, bytes, mtime) of the cached and moved-aside tables (``.npz`` files and
+        chunked ``.zarr`` directories)."""
         out = []
         try:
             entries = list(self.directory.iterdir())
@@ -264,6 +305,12 @@ class TableCache:
                 except OSError:
                     continue
                 out.append((entry, st.st_size, st.st_mtime))
+            elif entry.name.endswith((".zarr", ".zarr" + CORRUPT_SUFFIX)) and entry.is_dir():
+                try:
+                    size = sum(f.stat().st_size for f in entry.rglob("*") if f.is_file())
+                    out.append((entry, size, entry.stat().st_mtime))
+                except OSError:
+                    continue
         return out
 
     def trim(self, keep: Iterable[Path] = ()) -> list[Path]:
@@ -282,7 +329,7 @@ class TableCache:
             if path in keep_set:
                 continue
             try:
-                path.unlink()
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
             except OSError as exc:
                 self._log(f"cache: cannot evict {path} ({exc})")
                 continue
@@ -295,3 +342,18 @@ class TableCache:
             self._log(f"cache: the tables in use take {total / 2**20:.1f} MiB, more than the "
                       f"bound of {self.max_bytes / 2**20:g} MiB")
         return evicted
+
+
+def _mismatch(table, problem: str, key: str, safe_mask: np.ndarray | None,
+              target_mask: np.ndarray | None) -> str | None:
+    """Why a readable table is not the one asked for, or None."""
+    meta = table.metadata
+    if meta.get("config_hash") != key:
+        return f"its config_hash {str(meta.get('config_hash'))[:16]}... is not the key"
+    if meta.get("problem") != problem:
+        return f"it holds problem {meta.get('problem')!r}, not {problem!r}"
+    if safe_mask is not None and not np.array_equal(table.safe_mask, safe_mask):
+        return "its safe set differs from the configured one"
+    if target_mask is not None and not np.array_equal(table.target_mask, target_mask):
+        return "its target set differs from the configured one"
+    return None

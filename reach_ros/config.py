@@ -228,6 +228,25 @@ PARAMETERS += (
     _p("cache_max_mb", "double", 1024.0,
        "Size bound of the table cache in MiB (least recently used files are evicted); 0: none.",
        minimum=0.0),
+    # large sites (issue 13; docs/design.md, "Chunked tables and the blocked DP")
+    _p("compute.engine", "string", "auto",
+       "DP engine: in memory into a .npz table, blocked on Dask into a chunked .zarr table, or "
+       "auto (blocked when the in-memory DP would need more than half the available memory).",
+       choices=("auto", "memory", "blocked")),
+    _p("compute.scheduler", "string", "",
+       "Blocked DP: address of a Dask distributed scheduler (tcp://host:8786); empty: Dask's "
+       "threaded scheduler in this process; 'local': a local cluster, a process per core."),
+    _p("compute.block", "int", 1024,
+       "Blocked DP: block side in cells (a block's task holds two actions x block^2 float64 "
+       "arrays).", minimum=8, maximum=65536),
+    _p("table.chunk", "int", 512, "Chunked tables: chunk side in cells.", minimum=8,
+       maximum=65536),
+    _p("table.values_dtype", "string", "float32",
+       "Chunked tables: float32 (each value rounded down, at most 2^-24 below the DP's) or "
+       "float64 (exact).", choices=("float32", "float64")),
+    _p("table.keep_horizons", "int_array", [],
+       "Chunked tables: the horizons whose V is stored, besides the full horizon (maps and "
+       "queries need a kept horizon; the policy is always stored whole); empty: all."),
 )
 
 SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
@@ -239,7 +258,8 @@ BOUNDED_BY = {"default_horizon": "horizon"}
 #: parameters that do not change the tables (excluded from the cache key)
 RUNTIME_ONLY = frozenset(
     {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems",
-     "plan.step_period", "plan.policy", "service_queue_depth", "max_cells", "cache_max_mb"}
+     "plan.step_period", "plan.policy", "service_queue_depth", "max_cells", "cache_max_mb",
+     "compute.engine", "compute.scheduler", "compute.block", "table.chunk"}
 )
 
 

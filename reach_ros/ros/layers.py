@@ -30,10 +30,12 @@ BOUNDS = {"nominal": "values", "lower": "values_lower", "upper": "values_upper"}
 def bound_values(table, bound: str, horizon: int) -> np.ndarray | None:
     """V (``nominal``), V_low (``lower``) or V_up (``upper``) of ``table`` at ``horizon`` steps
     remaining; None where the table has no such bound (``bounds.mode``)."""
+    if bound == "nominal":
+        return table.values_at(horizon)  # a chunked table reads one stage (issue 13)
     arr = getattr(table, BOUNDS[bound])
     if arr is None:
         return None
-    return arr[table.horizon - horizon] if bound != "nominal" else table.values_at(horizon)
+    return arr[table.horizon - horizon]
 
 
 def risk_percent(values: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..core.chunked import ChunkedTable
 from ..core.motion import path_clear, segment_cells_2d
 from ..core.problems import Problem
 from ..core.systems import System
@@ -63,10 +64,16 @@ class Planner:
         self._safe = table.safe_mask.ravel().tolist()
         cont = Problem(table.problem).sets(table.safe_mask, table.target_mask)[2]
         self._cont = cont.ravel().tolist()
-        policy = table.policy_robust if robust else table.policy
-        if policy is None:
-            raise ValueError("the table has no robust policy (bounds.mode none)")
-        self._policy = policy.reshape(self._n, -1)
+        if isinstance(table, ChunkedTable):
+            if robust:
+                raise ValueError("the table has no robust policy (a chunked table holds none)")
+            self._action = table.policy_entry  # one chunk read per (stage, chunk), cached
+        else:
+            policy = table.policy_robust if robust else table.policy
+            if policy is None:
+                raise ValueError("the table has no robust policy (bounds.mode none)")
+            flat = policy.reshape(self._n, -1)
+            self._action = lambda k, c: int(flat[k, c])
         self._yaw = table.actions[:, 0].tolist() if yaw_actions else None
         self._system = system
         m = system.n_actions
@@ -147,7 +154,7 @@ class Planner:
             if not self._cont[c]:
                 reason = "unsafe" if not self._safe[c] else "target"
                 break
-            a = int(self._policy[self._n - h, c])
+            a = self._action(self._n - h, c)
             if a < 0:
                 reason = "no_action"
                 break

@@ -17,8 +17,10 @@ from dataclasses import dataclass
 
 from ..cache import TableCache
 from ..config import ConfigError, ReachConfig
+from ..core.chunked import ChunkedTable
 from ..core.kernel import Kernel
 from ..core.tables import ValueTable
+from ..large import choose_engine, solve_chunked
 from ..mapio import MapFormatError, OccupancyMap
 from ..model import Model, build_model, solve, table_key
 
@@ -170,28 +172,52 @@ class Worker:
             if self._superseded(job):
                 raise Cancelled
             key = table_key(model, problem)
+            cfg = job.config
+            blocked = cfg["method"] == "dp" and choose_engine(
+                cfg["compute.engine"], model.grid.n_cells, cfg["horizon"],
+                model.system.n_actions) == "blocked"
             table = None
             if self._cache is not None and job.use_cache:
-                table = self._cache.load(problem, key, model.safe_mask, model.target_mask,
-                                         job.config["horizon"], model.system.n_actions)
+                load = self._cache.load_chunked if blocked else self._cache.load
+                table = load(problem, key, model.safe_mask, model.target_mask, cfg["horizon"],
+                             model.system.n_actions)
             if table is not None:
                 sources[problem] = "cache"
             else:
                 self._log(f"generation {job.generation} ({job.reason}): computing {problem} "
-                          f"({job.config['method']}, N = {job.config['horizon']}, "
-                          f"{model.grid.n_cells} cells)")
-                table = solve(model, problem, progress=self._progress(job, problem))
+                          f"({cfg['method']}{', blocked' if blocked else ''}, "
+                          f"N = {cfg['horizon']}, {model.grid.n_cells} cells)")
+                progress = self._progress(job, problem)
+                if blocked:
+                    table = self._solve_blocked(model, problem, key, progress)
+                else:
+                    table = solve(model, problem, progress=progress)
                 sources[problem] = "computed"
                 self._log(f"generation {job.generation}: {problem} solved in "
                           f"{table.metadata.get('compute_seconds', 0.0):.2f} s")
-                if self._cache is not None and not self._superseded(job):
+                if self._cache is not None and not blocked and not self._superseded(job):
                     self._cache.store(problem, key, table)
             tables[problem] = table
-            keep.append(self._cache.path(problem, key) if self._cache is not None else None)
+            if self._cache is not None:
+                keep.append(self._cache.chunked_path(problem, key) if blocked
+                            else self._cache.path(problem, key))
         if self._cache is not None:
             self._cache.trim(keep=[k for k in keep if k is not None])
         return Snapshot(job.generation, model, tables, sources, time.perf_counter() - t0,
                         time.time(), job.reason)
+
+    def _solve_blocked(self, model: Model, problem: str, key: str,
+                       progress: Callable[[int, int], None]) -> ChunkedTable:
+        """The blocked DP into the cache's chunked table (published only when complete)."""
+        if self._cache is None:
+            raise ValueError("compute.engine: the blocked DP writes its chunked table into the "
+                             "table cache, and this node has none")
+        cfg = model.config
+        return solve_chunked(model, problem, self._cache.chunked_path(problem, key),
+                             scheduler=cfg["compute.scheduler"], block=cfg["compute.block"],
+                             chunk=cfg["table.chunk"], value_dtype=cfg["table.values_dtype"],
+                             keep_horizons=cfg["table.keep_horizons"] or None,
+                             progress=progress)
 
     def _progress(self, job: Job, problem: str) -> Callable[[int, int], None]:
         state = {"last": time.perf_counter()}
