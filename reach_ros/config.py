@@ -236,9 +236,11 @@ PARAMETERS += (
     _p("compute.scheduler", "string", "",
        "Blocked DP: address of a Dask distributed scheduler (tcp://host:8786); empty: Dask's "
        "threaded scheduler in this process; 'local': a local cluster, a process per core."),
-    _p("compute.block", "int", 1024,
+    _p("compute.block", "int", 0,
        "Blocked DP: block side in cells (a block's task holds two actions x block^2 float64 "
-       "arrays).", minimum=8, maximum=65536),
+       "arrays); 0: 1024, 512 or 256 less twice the halo, the largest that gives every "
+       "thread two blocks.",
+       minimum=0, maximum=65536),
     _p("table.chunk", "int", 512, "Chunked tables: chunk side in cells.", minimum=8,
        maximum=65536),
     _p("table.values_dtype", "string", "float32",

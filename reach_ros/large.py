@@ -3,7 +3,8 @@
 :func:`solve_chunked` is :func:`reach_ros.model.solve` for tables that outgrow memory: the
 same crop to the continue set, the blocked DP (:mod:`reach_ros.core.blocked`) on Dask, and
 each stage written into a chunked table (:mod:`reach_ros.core.chunked`) that is published
-only when complete. :func:`choose_engine` decides between it and the in-memory DP by size.
+only when complete. :func:`reach_ros.limits.choose_engine` decides between it and the
+in-memory DP by size.
 """
 
 from __future__ import annotations
@@ -17,63 +18,12 @@ import numpy as np
 from .core.blocked import connect, solve_blocked
 from .core.chunked import ChunkedTable, ChunkedTableWriter
 from .core.dp import ProgressFn
-from .core.lp import available_memory
 from .core.problems import Problem, check_horizon
 from .core.tables import base_metadata
 from .frames import interface_actions
 from .model import Model, _cropped_kernel, problem_crop, table_metadata
 
-__all__ = ["choose_engine", "in_memory_bytes", "solve_chunked"]
-
-
-def in_memory_bytes(cells: int, horizon: int, n_actions: int) -> int:
-    """Estimated peak bytes of the in-memory DP and its ``.npz`` table.
-
-    Parameters
-    ----------
-    cells : int
-        Grid cells.
-    horizon : int
-        N.
-    n_actions : int
-        m.
-
-    Returns
-    -------
-    int
-        float64 values of every stage, int16 policies, and three (m x cells) float64
-        Q-functions (this stage's, the pending one and the tie-break sum).
-    """
-    return int(cells) * (8 * (horizon + 1) + 2 * horizon + 3 * 8 * n_actions)
-
-
-def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
-                  memory: int | None = None) -> str:
-    """``memory`` or ``blocked`` for the ``compute.engine`` setting.
-
-    Parameters
-    ----------
-    engine : str
-        ``auto``, ``memory`` or ``blocked``.
-    cells, horizon, n_actions : int
-        The problem's size.
-    memory : int or None
-        Available bytes (default: :func:`reach_ros.limits.available_memory`).
-
-    Returns
-    -------
-    str
-        ``blocked`` under ``auto`` when :func:`in_memory_bytes` exceeds half the available
-        memory, else ``memory``.
-    """
-    if engine not in ("auto", "memory", "blocked"):
-        raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
-    if engine != "auto":
-        return engine
-    avail = available_memory() if memory is None else memory
-    if avail is None:
-        return "memory"
-    return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
+__all__ = ["solve_chunked"]
 
 
 def solve_chunked(
@@ -82,7 +32,7 @@ def solve_chunked(
     path: str | os.PathLike,
     horizon: int | None = None,
     scheduler: str | None = None,
-    block: int = 1024,
+    block: int = 0,
     chunk: int = 512,
     value_dtype: str = "float32",
     keep_horizons: list[int] | None = None,
@@ -104,7 +54,7 @@ def solve_chunked(
     scheduler : str or None
         ``compute.scheduler`` (:func:`reach_ros.core.blocked.connect`).
     block : int
-        DP block side in cells.
+        DP block side in cells (0: :func:`reach_ros.core.blocked.auto_block`).
     chunk : int
         Table chunk side in cells.
     value_dtype : str

@@ -57,14 +57,92 @@ def _mib(n: float) -> str:
     return f"{n / 2**20:,.0f} MiB" if n < 2**30 else f"{n / 2**30:,.1f} GiB"
 
 
+def in_memory_bytes(cells: int, horizon: int, n_actions: int) -> int:
+    """Estimated peak bytes of the in-memory DP and its ``.npz`` table.
+
+    Parameters
+    ----------
+    cells : int
+        Grid cells.
+    horizon : int
+        N.
+    n_actions : int
+        m.
+
+    Returns
+    -------
+    int
+        float64 values of every stage, int16 policies, and three (m x cells) float64
+        Q-functions (this stage's, the pending one and the tie-break sum).
+    """
+    return int(cells) * (8 * (horizon + 1) + 2 * horizon + 3 * 8 * n_actions)
+
+
+def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
+                  memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for the ``compute.engine`` setting.
+
+    Parameters
+    ----------
+    engine : str
+        ``auto``, ``memory`` or ``blocked``.
+    cells, horizon, n_actions : int
+        The problem's size.
+    memory : int or None
+        Available bytes (default: :func:`reach_ros.core.lp.available_memory`).
+
+    Returns
+    -------
+    str
+        ``blocked`` under ``auto`` when :func:`in_memory_bytes` exceeds half the available
+        memory, else ``memory``.
+    """
+    if engine not in ("auto", "memory", "blocked"):
+        raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
+    if engine != "auto":
+        return engine
+    from .core.lp import available_memory
+
+    avail = available_memory() if memory is None else memory
+    if avail is None:
+        return "memory"
+    return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
+
+
+def blocked_bytes(cells: int, n_actions: int) -> int:
+    """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
+
+    Parameters
+    ----------
+    cells : int
+        Grid cells.
+    n_actions : int
+        m.
+
+    Returns
+    -------
+    int
+        Two (m x cells) float64 arrays kept over the blocks (Q and the later stages' sum)
+        and six grid-sized float64 arrays in the driver (the blocks in flight add
+        threads x m x block^2 x 8 bytes a few times over, not counted).
+    """
+    return int(cells) * 8 * (2 * n_actions + 6)
+
+
 def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:
     """The configured grid's cell count; :class:`ConfigError` (naming ``grid.resolution``) when
-    it exceeds ``max_cells`` or the tables' estimate exceeds 70 % of the memory."""
+    it exceeds ``max_cells`` or the tables' estimate exceeds 70 % of the memory (for the
+    blocked engine, :func:`blocked_bytes`: its tables are on disk)."""
     counts = grid_counts(cfg)
     cells = 1
     for c in counts:
         cells *= c
-    est = table_bytes(cells, cfg["horizon"], _actions(cfg), len(cfg["problems"]))
+    m = _actions(cfg)
+    blocked = cfg["method"] == "dp" and choose_engine(cfg["compute.engine"], cells,
+                                                      cfg["horizon"], m, memory) == "blocked"
+    # the blocked DP writes its tables to disk and solves one problem at a time
+    est = blocked_bytes(cells, m) if blocked else table_bytes(cells, cfg["horizon"], m,
+                                                                len(cfg["problems"]))
     shape = " x ".join(str(c) for c in counts)
     what = (f"a grid of at most max_cells = {cfg['max_cells']:,} cells; grid.size "
             f"{list(cfg['grid.size'])} at resolution {cfg['grid.resolution']:g} m is {shape} = "
@@ -76,7 +154,9 @@ def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:
         raise ConfigError(cfg.source, "grid.resolution",
                           f"tables that fit in memory: {shape} = {cells:,} cells with N = "
                           f"{cfg['horizon']} are estimated at {_mib(est)}, more than "
-                          f"{MEMORY_FRACTION:.0%} of the {_mib(memory)} of this machine")
+                          f"{MEMORY_FRACTION:.0%} of the {_mib(memory)} of this machine"
+                          + ("" if blocked else
+                             " (compute.engine blocked keeps the tables on disk)"))
     return cells
 
 

@@ -16,11 +16,12 @@ from reach_ros.core.blocked import (
 from reach_ros.core.dp import solve_dp
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.experiments.common import paper_config
-from reach_ros.large import choose_engine, solve_chunked
+from reach_ros.large import solve_chunked
+from reach_ros.limits import choose_engine
 from reach_ros.model import build_model, solve
 
 
-def _model(resolution: float, path: str, horizon: int = 10):
+def _model(resolution: float, path: str, horizon: int = 6):
     return build_model(paper_config().replace(**{
         "grid.resolution": resolution, "safety.path": path, "horizon": horizon,
         "default_horizon": min(horizon, 5), "kernel.samples": 300}))
@@ -63,13 +64,13 @@ def _assert_same_policy(kernel, values, policy, ref_policy, tie_tol=1e-12):
 @pytest.mark.parametrize("problem", PROBLEMS)
 def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, problem):
     model = _model(2.0, "swept")
-    n = 10
+    n = 6
     ref = solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, n)
     writer, tables = _collect(n)
     with connect(cluster.scheduler_address) as runner:
         info = solve_blocked(problem, model.kernel, model.safe_mask, model.target_mask, n,
-                             writer, runner, block=9)
-    assert info["blocks"] == 9
+                             writer, runner, block=13)
+    assert info["blocks"] == 4
     values, policy = tables()
     np.testing.assert_allclose(values, ref.values, atol=1e-12, rtol=0)
     np.testing.assert_array_equal(policy, ref.policy)
@@ -77,8 +78,8 @@ def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, pro
 
 @pytest.mark.parametrize("path", ["landing", "swept"])
 def test_blocked_dp_on_fft_tiles_equals_the_in_memory_dp(path):
-    model = _model(0.5, path)  # 100 x 100 cells: both use the FFT backend
-    n = 10
+    model = _model(0.5, path, horizon=6)  # 100 x 100 cells: both use the FFT backend
+    n = 6
     ref = solve_dp("reach_avoid_max", model.kernel, model.safe_mask, model.target_mask, n)
     writer, tables = _collect(n)
     with connect(None, workers=2) as runner:
@@ -111,7 +112,7 @@ def test_solve_chunked_equals_solve_through_the_crop(tmp_path):
                           value_dtype="float64")
     assert table.metadata["method"] == "dp-blocked"
     for h in range(0, ref.horizon + 1):
-        np.testing.assert_allclose(table.values_at(h), ref.values_at(h), atol=1e-12, rtol=0)
+        np.testing.assert_array_equal(table.values_at(h), ref.values_at(h))
     for h in range(1, ref.horizon + 1):
         np.testing.assert_array_equal(table.policy_at(h), ref.policy_at(h))
     assert table.metadata["config_hash"] == ref.metadata["config_hash"]

@@ -38,6 +38,7 @@ from .problems import Problem, as_problem, check_horizon, problem_sets
 
 __all__ = [
     "Block",
+    "auto_block",
     "ClusterRunner",
     "SchedulerError",
     "StageWriter",
@@ -103,6 +104,31 @@ def plan_blocks(shape: tuple[int, int], block: int) -> list[Block]:
     ny, nx = shape
     return [Block(slice(r, min(r + block, ny)), slice(c, min(c + block, nx)))
             for r in range(0, ny, block) for c in range(0, nx, block)]
+
+
+def auto_block(shape: tuple[int, int], threads: int, halo: int = 0) -> int:
+    """The default block side: of the grown sides 1024, 512, 256 (whole FFT tiles of 256
+    once grown by the halo on both sides) the largest that gives every thread two blocks.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(ny, nx)``.
+    threads : int
+        Tasks that run at once.
+    halo : int
+        The halo width in cells.
+
+    Returns
+    -------
+    int
+        The block side in cells (at least 8).
+    """
+    for grown in (1024, 512):
+        side = max(8, grown - 2 * halo)
+        if len(plan_blocks(shape, side)) >= 2 * threads:
+            return side
+    return max(8, 256 - 2 * halo)
 
 
 def kernel_halo(kernel: Kernel) -> int:
@@ -213,7 +239,7 @@ def block_step(
         :class:`reach_ros.core.policy.PolicyPass` streams them.
     """
     inner = (slice(None), slice(halo, -halo), slice(halo, -halo))
-    q = np.ascontiguousarray(kernel.expectation(v_grown)[inner])
+    q = kernel.expectation(v_grown)[inner]  # a view: a copy would cost more than the halo
     best = q.max(axis=0) if maximise else q.min(axis=0)
     v = bellman_value(best, ones, cont)
     if pending is None:
@@ -235,6 +261,11 @@ class ThreadRunner:
 
     def __init__(self, workers: int):
         self.workers = int(workers)
+
+    @property
+    def threads(self) -> int:
+        """Tasks that run at once."""
+        return self.workers
 
     def put(self, items: list) -> list:
         """The items themselves (nothing to ship).
@@ -282,6 +313,11 @@ class ClusterRunner:
 
     def __init__(self, client):
         self.client = client
+
+    @property
+    def threads(self) -> int:
+        """Tasks that run at once (the cluster's threads)."""
+        return max(1, sum(self.client.nthreads().values()))
 
     def put(self, items: list) -> list:
         """Scatter block data to the workers.
@@ -382,7 +418,7 @@ def solve_blocked(
     horizon: int,
     writer: StageWriter,
     runner: ThreadRunner | ClusterRunner,
-    block: int = 1024,
+    block: int = 0,
     tie_tol: float = 1e-12,
     progress: ProgressFn | None = None,
 ) -> dict:
@@ -404,7 +440,7 @@ def solve_blocked(
     runner : ThreadRunner or ClusterRunner
         Where the block tasks run (:func:`connect`).
     block : int
-        Block side in cells.
+        Block side in cells; 0: :func:`auto_block`.
     tie_tol : float
         Tie tolerance of the policy rule.
     progress : callable or None
@@ -421,6 +457,7 @@ def solve_blocked(
     halo = kernel_halo(kernel)
     shape = kernel.grid.shape
     _, _, (final, ones, cont) = problem_sets(prob, shape, safe_mask, target_mask)
+    block = block or auto_block(shape, runner.threads, halo)
     blocks = plan_blocks(shape, block)
     statics = runner.put([(block_kernel(kernel, b, halo), ones[b.rows, b.cols],
                            cont[b.rows, b.cols]) for b in blocks])

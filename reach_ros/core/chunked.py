@@ -320,15 +320,16 @@ class ChunkedTable:
     """A chunked table read lazily, with :class:`ValueTable`'s lookup API.
 
     Chunks are read on demand, checked against their CRC (a mismatch raises
-    :class:`TableFormatError`) and kept in a small LRU cache; :meth:`values_at` of one horizon
-    reads one stage, never the whole table.
+    :class:`TableFormatError`) and kept in an LRU cache bounded in bytes (a plan of N steps
+    reads a chunk or two of each of N stages); :meth:`values_at` of one horizon reads one
+    stage, never the whole table.
 
     Parameters
     ----------
     path : str or os.PathLike
         A published ``.zarr`` table.
-    cache_chunks : int
-        Decoded chunks kept in memory.
+    cache_bytes : int
+        Bytes of decoded chunks kept in memory.
 
     Raises
     ------
@@ -340,7 +341,7 @@ class ChunkedTable:
     values_upper = None
     policy_robust = None
 
-    def __init__(self, path: str | os.PathLike, cache_chunks: int = 64):
+    def __init__(self, path: str | os.PathLike, cache_bytes: int = 256 * 2**20):
         import zarr
 
         self.path = Path(path)
@@ -363,7 +364,8 @@ class ChunkedTable:
         self._slot = {k: i for i, k in enumerate(self.stages)}
         self._cache: OrderedDict = OrderedDict()
         self._lock = threading.Lock()  # the node's service threads share one table
-        self._cache_chunks = int(cache_chunks)
+        self._cache_bytes = int(cache_bytes)
+        self._cached = 0
         self._stage_cache: tuple[int, np.ndarray] | None = None
         self.actions = self._read_small("actions").astype(float)
         self.safe_mask = self._read_small("safe_mask").astype(bool)
@@ -454,9 +456,11 @@ class ChunkedTable:
         block = self._read_checked(name, index, ci)
         block.flags.writeable = False
         with self._lock:
-            self._cache[key] = block
-            if len(self._cache) > self._cache_chunks:
-                self._cache.popitem(last=False)
+            if key not in self._cache:
+                self._cache[key] = block
+                self._cached += block.nbytes
+            while self._cached > self._cache_bytes and len(self._cache) > 1:
+                self._cached -= self._cache.popitem(last=False)[1].nbytes
         return block
 
     def _stage_array(self, name: str, index: int, dtype) -> np.ndarray:

@@ -104,12 +104,12 @@ def time_to_first_plan(client: Client, params: Path, cache: Path, log: Path,
                        start: tuple[float, float], problem: str) -> tuple[float, float | None]:
     """Seconds from Popen to the first non-empty plan; the node's own figure from its log."""
     name = f"{NODE}/{problem}/get_plan"
-    client.client(GetPlan, name)
+    plan_client = client.client(GetPlan, name)
     t0 = time.perf_counter()
     proc = start_node(params, cache, log)
     try:
         while True:
-            while not client.clients[name].wait_for_service(timeout_sec=0.01):
+            while not plan_client.wait_for_service(timeout_sec=0.01):
                 if proc.poll() is not None or time.perf_counter() - t0 > 60:
                     raise RuntimeError(f"{name} did not appear: {log.read_text()}")
             if client.call(GetPlan, name, plan_request(*start)).plan.poses:

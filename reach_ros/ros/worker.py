@@ -20,7 +20,8 @@ from ..config import ConfigError, ReachConfig
 from ..core.chunked import ChunkedTable
 from ..core.kernel import Kernel
 from ..core.tables import ValueTable
-from ..large import choose_engine, solve_chunked
+from ..large import solve_chunked
+from ..limits import choose_engine
 from ..mapio import MapFormatError, OccupancyMap
 from ..model import Model, build_model, solve, table_key
 
