@@ -21,7 +21,8 @@ removes at the next start (its process is gone), along with temporaries of older
 
 Chunked tables (issue 13, :mod:`reach_ros.core.chunked`) live beside them as
 ``<dir>/<problem>-<key>.zarr`` directories, written in place by
-:func:`reach_ros.large.solve_chunked` (a temporary directory published by a rename) and read by
+:func:`reach_ros.large.solve_chunked` (a temporary directory ``.<name>.<pid>.*.tmp``, published by
+a rename; :meth:`TableCache.clean_stale` removes those of dead writers) and read by
 :meth:`TableCache.load_chunked`: the store must be complete, every chunk must pass its CRC
 (:meth:`reach_ros.core.chunked.ChunkedTable.verify`) and the metadata and masks must match as
 for ``.npz``; a defective store is moved aside like a file, so it is recomputed, not served.
@@ -263,8 +264,9 @@ class TableCache:
 
     # -- housekeeping ---------------------------------------------------------------------
     def clean_stale(self) -> list[Path]:
-        """Remove what crashed writers left: staging directories of processes that are gone
-        and old ``.*.tmp`` files; the paths removed."""
+        """Remove what crashed writers left: staging directories and chunked tables'
+        temporary stores of processes that are gone, and old ``.*.tmp`` files; the paths
+        removed."""
         removed: list[Path] = []
         try:
             entries = list(self.directory.iterdir())
@@ -282,6 +284,12 @@ class TableCache:
                 elif name.startswith(".") and name.endswith(".tmp") and entry.is_file():
                     if now - entry.stat().st_mtime > self.stale_after:
                         entry.unlink()
+                        removed.append(entry)
+                elif name.startswith(".") and name.endswith(".tmp") and entry.is_dir():
+                    # a chunked table's temporary store: ".<name>.zarr.<pid>.<random>.tmp"
+                    pid = name.split(".")[-3]
+                    if pid.isdigit() and not _pid_alive(int(pid)):
+                        shutil.rmtree(entry)
                         removed.append(entry)
             except OSError as exc:
                 self._log(f"cache: cannot remove stale {entry} ({exc})")

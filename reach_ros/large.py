@@ -70,7 +70,17 @@ def solve_chunked(
     -------
     ChunkedTable
         The published table, opened.
+
+    Raises
+    ------
+    ValueError
+        ``bounds.mode`` asks for sound bounds (not computed blockwise), or the kernel has no
+        finite reach; :class:`reach_ros.core.blocked.SchedulerError`,
+        :class:`reach_ros.core.chunked.TableStoreError` as their names say.
     """
+    if model.config["bounds.mode"] != "none":
+        raise ValueError("bounds.mode: the blocked DP (compute.engine) computes no sound bounds;"
+                         " set bounds.mode none, or compute.engine memory for a table that fits")
     n = check_horizon(model.config["horizon"] if horizon is None else horizon)
     prob = Problem(problem)
     actions, _ = interface_actions(model.system)

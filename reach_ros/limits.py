@@ -109,6 +109,30 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
     return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
 
 
+def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
+    """The engine of a configuration: ``blocked`` only for ``method: dp`` and, under ``auto``,
+    only without sound bounds (``bounds.mode``: they are computed in memory).
+
+    Parameters
+    ----------
+    cfg : ReachConfig
+        The configuration.
+    cells : int
+        Grid cells.
+    memory : int or None
+        Available bytes (default: measured).
+
+    Returns
+    -------
+    str
+        ``memory`` or ``blocked``.
+    """
+    engine = cfg["compute.engine"]
+    if cfg["method"] != "dp" or (engine == "auto" and cfg["bounds.mode"] != "none"):
+        return "memory"
+    return choose_engine(engine, cells, cfg["horizon"], _actions(cfg), memory)
+
+
 def blocked_bytes(cells: int, n_actions: int) -> int:
     """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
 
@@ -138,8 +162,7 @@ def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:
     for c in counts:
         cells *= c
     m = _actions(cfg)
-    blocked = cfg["method"] == "dp" and choose_engine(cfg["compute.engine"], cells,
-                                                      cfg["horizon"], m, memory) == "blocked"
+    blocked = configured_engine(cfg, cells, memory) == "blocked"
     # the blocked DP writes its tables to disk and solves one problem at a time
     est = blocked_bytes(cells, m) if blocked else table_bytes(cells, cfg["horizon"], m,
                                                                 len(cfg["problems"]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -114,3 +115,21 @@ def test_a_scheduler_that_does_not_answer_keeps_the_last_good_tables(model, tmp_
     key = table_key(model, "reach_avoid_max")
     assert cache.load_chunked("reach_avoid_max", key) is not None
     assert [p.name for p in tmp_path.iterdir()] == [f"reach_avoid_max-{key}.zarr"]
+
+
+def test_the_blocked_engine_refuses_to_drop_requested_bounds(tmp_path):
+    model = build_model(validate({**PARAMS, "bounds.mode": "lower"}))
+    with pytest.raises(ValueError, match="bounds.mode"):
+        solve_chunked(model, "reach_avoid_max", tmp_path / "t.zarr")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_crashed_chunked_write_is_cleaned_at_the_next_start(model, tmp_path):
+    from reach_ros.core.chunked import ChunkedTableWriter
+
+    cache = TableCache(tmp_path)
+    writer = ChunkedTableWriter(tmp_path / "x.zarr", model.grid, 2, [[0.0]], model.safe_mask,
+                                model.target_mask, {})
+    dead = writer.tmp.with_name(writer.tmp.name.replace(f".{os.getpid()}.", ".999999999."))
+    writer.tmp.rename(dead)  # as if its writer had died
+    assert cache.clean_stale() == [dead] and list(tmp_path.iterdir()) == []

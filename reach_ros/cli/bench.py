@@ -1,4 +1,4 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node] [--quick]``: measured numbers.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node] [--quick]``: numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
 :class:`reach_ros.experiments.common.Row` objects; the node suite runs
@@ -12,7 +12,7 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +47,10 @@ def run(args: argparse.Namespace) -> int:
             new = bench.bench_grids(args.quick)
         elif suite == "site":
             new = bench.bench_large_site(args.quick)
+        elif suite == "large":
+            from ..experiments.bench_large import bench_large
+
+            new = bench_large(args.quick)
         elif suite == "bounds":
             from ..experiments.bench_bounds import bench_bounds
 

@@ -145,8 +145,9 @@ class ChunkedTableWriter:
         self.policy_dtype = _policy_dtype(len(actions))
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                             dir=self.path.parent))
+            # the writer's pid in the name: a cache start-up removes those of dead writers
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.{os.getpid()}.",
+                                             suffix=".tmp", dir=self.path.parent))
         except OSError as exc:
             raise TableStoreError(f"cannot write a chunked table under {self.path.parent}: "
                                   f"{exc.strerror or exc}") from exc

@@ -21,7 +21,7 @@ from ..core.chunked import ChunkedTable
 from ..core.kernel import Kernel
 from ..core.tables import ValueTable
 from ..large import solve_chunked
-from ..limits import choose_engine
+from ..limits import configured_engine
 from ..mapio import MapFormatError, OccupancyMap
 from ..model import Model, build_model, solve, table_key
 
@@ -174,9 +174,7 @@ class Worker:
                 raise Cancelled
             key = table_key(model, problem)
             cfg = job.config
-            blocked = cfg["method"] == "dp" and choose_engine(
-                cfg["compute.engine"], model.grid.n_cells, cfg["horizon"],
-                model.system.n_actions) == "blocked"
+            blocked = configured_engine(cfg, model.grid.n_cells) == "blocked"
             table = None
             if self._cache is not None and job.use_cache:
                 load = self._cache.load_chunked if blocked else self._cache.load
