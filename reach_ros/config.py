@@ -163,8 +163,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Sound bounds on the continuous robot's probability (docs/bounds.md): none, lower "
        "(certified V_low and the robust policy) or both (also V_up). Heading robot only.",
        choices=("none", "lower", "both")),
-    _p("bounds.subboxes", "int", 4,
-       "Sound bounds: each cell is split into subboxes x subboxes start boxes.",
+    _p("bounds.subboxes", "int", 2,
+       "Sound bounds: each cell is split into subboxes x subboxes sub-boxes, the lattice "
+       "the bounds are computed on (finer: tighter and slower).",
        minimum=1, maximum=16),
     _p("bounds.intervals", "int", 720,
        "Sound bounds: equal heading-noise intervals of [0, 2 pi).", minimum=8, maximum=8192),
@@ -392,10 +393,6 @@ def validate(
         raise ConfigError(source, "kernel.method",
                           "stencil only for translation-invariant dynamics (heading_robot)",
                           params["kernel.method"])
-    if params["system.type"] != "heading_robot" and params["bounds.mode"] != "none":
-        raise ConfigError(source, "bounds.mode", "none unless system.type is heading_robot "
-                          "(sound bounds are certified for the heading robot only)",
-                          params["bounds.mode"])
     if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
         raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
                           "(the robust policy is computed with the bounds)", "robust")
