@@ -133,3 +133,20 @@ def test_a_crashed_chunked_write_is_cleaned_at_the_next_start(model, tmp_path):
     dead = writer.tmp.with_name(writer.tmp.name.replace(f".{os.getpid()}.", ".999999999."))
     writer.tmp.rename(dead)  # as if its writer had died
     assert cache.clean_stale() == [dead] and list(tmp_path.iterdir()) == []
+
+
+def test_cli_compute_writes_a_chunked_table_for_a_zarr_out(repo_root, tmp_path, capsys):
+    from reach_ros.cli import main
+
+    out = tmp_path / "ra.zarr"
+    rc = main(["compute", str(repo_root / "config" / "paper_room.yaml"), "--problem",
+               "reach_avoid_max", "--horizon", "8", "--out", str(out)])
+    assert rc == 0 and "wrote" in capsys.readouterr().out
+    table = ChunkedTable(out)
+    assert table.horizon == 8 and table.metadata["method"] == "dp-blocked"
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("not a directory")
+    rc = main(["compute", str(repo_root / "config" / "paper_room.yaml"), "--horizon", "8",
+               "--out", str(blocker / "t.zarr")])
+    assert rc == 2 and f"reach-ros: error: cannot write a chunked table under {blocker}" in \
+        capsys.readouterr().err

@@ -1,4 +1,9 @@
-"""``reach-ros compute PARAMS_FILE --problem NAME [--horizon N] [--method M] [--out FILE]``."""
+"""``reach-ros compute PARAMS_FILE --problem NAME [--horizon N] [--method M] [--out FILE]``.
+
+An ``--out`` ending in ``.zarr`` runs the blocked DP into a chunked table (issue 13;
+``compute.*`` and ``table.*`` from the parameters file), any other the in-memory DP into
+``.npz``.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +12,13 @@ import sys
 import time
 
 from ..config import METHODS, ConfigError, load_params_file
+from ..core.blocked import SchedulerError
+from ..core.chunked import TableStoreError
 from ..core.lp import LPError
 from ..core.problems import PROBLEMS
 from ..limits import check_grid
 from ..mapio import MapFormatError
+from ..large import solve_chunked
 from ..model import build_model, solve
 from .progress import StderrProgress
 
@@ -21,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--problem", choices=PROBLEMS, help="problem (default: the file's first)")
     p.add_argument("--horizon", type=int, help="N (default: the file's horizon)")
     p.add_argument("--method", choices=METHODS, help="solver (default: the file's method)")
-    p.add_argument("--out", help="write the table to this .npz file")
+    p.add_argument("--out", help="write the table to this .npz file (a .zarr directory: the "
+                                 "blocked DP into a chunked table)")
     p.set_defaults(func=run)
 
 
@@ -59,12 +68,25 @@ def run(args: argparse.Namespace) -> int:
                                                                 default_horizon=0))
         model = build_model(cfg)
         progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
-        table = solve(model, problem, args.horizon, args.method, progress)
-    except (ConfigError, MapFormatError, LPError) as exc:
+        chunked = bool(args.out) and args.out.rstrip("/").endswith(".zarr")
+        if chunked:
+            if (args.method or cfg["method"]) != "dp":
+                raise ConfigError("--out", "method", "dp for a chunked (.zarr) table",
+                                  args.method or cfg["method"])
+            table = solve_chunked(
+                model, problem, args.out, args.horizon, scheduler=cfg["compute.scheduler"],
+                block=cfg["compute.block"], chunk=cfg["table.chunk"],
+                value_dtype=cfg["table.values_dtype"],
+                keep_horizons=cfg["table.keep_horizons"] or None, progress=progress)
+        else:
+            table = solve(model, problem, args.horizon, args.method, progress)
+    except (ConfigError, MapFormatError, LPError, SchedulerError, TableStoreError) as exc:
         print(f"reach-ros: error: {exc}", file=sys.stderr)
         return 2
     print(format_summary(table, model, time.perf_counter() - t0))
-    if args.out:
+    if chunked:
+        print(f"wrote        {table.path} ({table.nbytes_on_disk() / 2**20:.1f} MiB)")
+    elif args.out:
         path = table.save(args.out)
         print(f"wrote        {path}")
     return 0
