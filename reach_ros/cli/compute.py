@@ -16,9 +16,9 @@ from ..core.blocked import SchedulerError
 from ..core.chunked import TableStoreError
 from ..core.lp import LPError
 from ..core.problems import PROBLEMS
+from ..large import solve_chunked
 from ..limits import check_grid
 from ..mapio import MapFormatError
-from ..large import solve_chunked
 from ..model import build_model, solve
 from .progress import StderrProgress
 
