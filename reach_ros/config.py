@@ -396,6 +396,12 @@ def validate(
     if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
         raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
                           "(the robust policy is computed with the bounds)", "robust")
+    keep = params["table.keep_horizons"]
+    if keep and (any(not 0 <= h <= params["horizon"] for h in keep) or
+                 params["default_horizon"] not in {*keep, params["horizon"]}):
+        raise ConfigError(source, "table.keep_horizons",
+                          f"horizons in [0, {params['horizon']}] that include default_horizon "
+                          f"({params['default_horizon']}) unless it is the full horizon", keep)
     return ReachConfig(params, source, base_dir or Path.cwd())
 
 

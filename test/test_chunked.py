@@ -124,3 +124,14 @@ def test_a_full_disk_keeps_the_last_good_table(table, tmp_path, monkeypatch):
     monkeypatch.undo()
     assert ChunkedTable(path).kept_horizons == [1, table.horizon]
     assert [p.name for p in tmp_path.iterdir()] == ["t.zarr"]
+
+
+def test_kept_horizons_must_hold_the_default_horizon():
+    from reach_ros.config import ConfigError, validate
+
+    assert validate({"horizon": 10, "default_horizon": 4,
+                     "table.keep_horizons": [4]})["table.keep_horizons"] == [4]
+    with pytest.raises(ConfigError, match="table.keep_horizons.*default_horizon"):
+        validate({"horizon": 10, "default_horizon": 4, "table.keep_horizons": [5]})
+    with pytest.raises(ConfigError, match="table.keep_horizons"):
+        validate({"horizon": 10, "default_horizon": 10, "table.keep_horizons": [11]})
