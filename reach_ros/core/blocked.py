@@ -1,10 +1,11 @@
-"""The DP on blocks with halos, on a Dask ``distributed`` cluster (issue 13).
+"""The DP on blocks with halos, on Dask (threads, or a ``distributed`` cluster; issue 13).
 
 A stencil kernel reads, for a cell, only the cells within its reach r (landing offsets and,
 under swept semantics, the cells a motion crosses), so one Bellman step (paper section 3,
 eqs. (3)-(6); :func:`reach_ros.core.dp.dp_step`) of a block of the grid needs V_{k+1} only on
-the block grown by r: the overlap-save scheme of ``dask.array.map_overlap``, here as an
-explicit graph of one task per block and step. Each block's kernel is the global kernel on
+the block grown by r: the overlap scheme of ``dask.array.map_overlap``, here as an explicit
+graph of one task per block and step (a block's task also takes the state its previous task
+left, which ``map_overlap`` cannot express). Each block's kernel is the global kernel on
 the grown block (:func:`block_kernel`; outside the grid V is 0 and nothing is traversable, as
 for the global kernel), built once and kept on the workers.
 
@@ -15,7 +16,7 @@ streams them, so values and policies equal the in-memory DP's (the same float64 
 cell; only an FFT's round-off, which depends on the tiling, differs at 1e-16, and can pick
 another of two actions that tie exactly).
 
-Per step, the driver pads V_{k+1} (and S) by r, scatters the grown blocks, and gathers V_k and
+Per step, the driver pads V_{k+1} by r, scatters the grown blocks, and gathers V_k and
 mu_{k+1}, which it hands to a writer (:class:`reach_ros.core.chunked.ChunkedTableWriter`):
 memory O(grid) in the driver and 2 (actions x grid) float64 on the workers, never
 O(N x grid).
