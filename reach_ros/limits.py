@@ -146,11 +146,11 @@ def blocked_bytes(cells: int, n_actions: int) -> int:
     Returns
     -------
     int
-        Two (m x cells) float64 arrays kept over the blocks (Q and the later stages' sum)
-        and six grid-sized float64 arrays in the driver (the blocks in flight add
-        threads x m x block^2 x 8 bytes a few times over, not counted).
+        5 (m x cells) float64 arrays: Q and the later stages' sum kept per block, the
+        previous Q still referenced during a step, and the blocks in flight; measured 720 B
+        per cell at m = 18 on 1e7 cells (docs/benchmarks.md, "Large sites").
     """
-    return int(cells) * 8 * (2 * n_actions + 6)
+    return int(cells) * 8 * 5 * n_actions
 
 
 def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:
