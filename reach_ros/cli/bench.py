@@ -1,4 +1,4 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,node,heading] [--quick]``.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading] [--quick]``.
 
 Measured numbers.
 
@@ -14,7 +14,7 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "heading")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +49,10 @@ def run(args: argparse.Namespace) -> int:
             new = bench.bench_grids(args.quick)
         elif suite == "site":
             new = bench.bench_large_site(args.quick)
+        elif suite == "large":
+            from ..experiments.bench_large import bench_large
+
+            new = bench_large(args.quick)
         elif suite == "bounds":
             from ..experiments.bench_bounds import bench_bounds
 
