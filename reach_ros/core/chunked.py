@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .grid import Grid
-from .tables import ActionUnits, TableFormatError, ValueTable
+from .tables import ActionUnits, TableFormatError, ValueTable, table_summary
 
 __all__ = [
     "CHUNKED_FORMAT",
@@ -634,19 +634,8 @@ class ChunkedTable:
         dict
             Problem, horizon, grid shape, set sizes, max V_0 and the safe fractions.
         """
-        v0 = self.values_at(self.horizon)
-        safe = self.safe_mask
-        n_safe = max(1, int(safe.sum()))
-        return {
-            "problem": self.problem,
-            "horizon": self.horizon,
-            "grid_shape": list(v0.shape),
-            "safe_cells": int(safe.sum()),
-            "target_cells": int(self.target_mask.sum()),
-            "max_value": float(v0.max()) if v0.size else 0.0,
-            **{f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe)
-               for p in (0.5, 0.9, 0.99)},
-        }
+        return table_summary(self.problem, self.horizon, self.values_at(self.horizon),
+                             self.safe_mask, self.target_mask)
 
     def verify(self) -> None:
         """Read every chunk and check its CRC.

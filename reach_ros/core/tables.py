@@ -34,6 +34,7 @@ __all__ = [
     "ValueTable",
     "base_metadata",
     "package_version",
+    "table_summary",
 ]
 
 TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
@@ -293,18 +294,39 @@ class ValueTable:
 
     def summary(self) -> dict:
         """Fractions of the safe set with V_0 >= 0.5 / 0.9 / 0.99, and other headline numbers."""
-        v0 = self.values[0]
-        safe = self.safe_mask
-        n_safe = max(1, int(safe.sum()))
-        return {
-            "problem": self.problem,
-            "horizon": self.horizon,
-            "grid_shape": list(v0.shape),
-            "safe_cells": int(safe.sum()),
-            "target_cells": int(self.target_mask.sum()),
-            "max_value": float(v0.max()) if v0.size else 0.0,
-            **{
-                f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe)
-                for p in (0.5, 0.9, 0.99)
-            },
-        }
+        return table_summary(self.problem, self.horizon, self.values[0], self.safe_mask,
+                             self.target_mask)
+
+
+def table_summary(problem: str, horizon: int, v0: np.ndarray, safe: np.ndarray,
+                  target: np.ndarray) -> dict:
+    """The headline numbers of a table (in memory or chunked) from its V_0.
+
+    Parameters
+    ----------
+    problem : str
+        The problem's name.
+    horizon : int
+        N.
+    v0 : numpy.ndarray
+        V_0, grid-shaped.
+    safe, target : numpy.ndarray
+        The safe and target masks.
+
+    Returns
+    -------
+    dict
+        Problem, horizon, grid shape, set sizes, max V_0 and the fractions of the safe set
+        with V_0 >= 0.5 / 0.9 / 0.99.
+    """
+    n_safe = max(1, int(safe.sum()))
+    return {
+        "problem": problem,
+        "horizon": horizon,
+        "grid_shape": list(v0.shape),
+        "safe_cells": int(safe.sum()),
+        "target_cells": int(target.sum()),
+        "max_value": float(v0.max()) if v0.size else 0.0,
+        **{f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe)
+           for p in (0.5, 0.9, 0.99)},
+    }
