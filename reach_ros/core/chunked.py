@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .grid import Grid
-from .tables import ActionUnits, TableFormatError, ValueTable, table_summary
+from .tables import ActionUnits, TableFormatError, ValueTable, stage_index, table_summary
 
 __all__ = [
     "CHUNKED_FORMAT",
@@ -485,13 +485,7 @@ class ChunkedTable:
         return out
 
     def _stage(self, horizon: int, need_action: bool = False) -> int:
-        if isinstance(horizon, bool) or int(horizon) != horizon:
-            raise ValueError(f"horizon must be an integer, got {horizon!r}")
-        h = int(horizon)
-        low = 1 if need_action else 0
-        if not low <= h <= self.horizon:
-            raise ValueError(f"horizon must be in [{low}, {self.horizon}], got {h}")
-        return self.horizon - h
+        return stage_index(horizon, self.horizon, need_action)
 
     def _value_slot(self, horizon: int) -> int:
         k = self._stage(horizon)

@@ -34,6 +34,7 @@ __all__ = [
     "ValueTable",
     "base_metadata",
     "package_version",
+    "stage_index",
     "table_summary",
 ]
 
@@ -201,13 +202,7 @@ class ValueTable:
         return str(self.metadata.get("problem", ""))
 
     def _stage(self, horizon: int, need_action: bool = False) -> int:
-        if isinstance(horizon, bool) or int(horizon) != horizon:
-            raise ValueError(f"horizon must be an integer, got {horizon!r}")
-        h = int(horizon)
-        low = 1 if need_action else 0
-        if not low <= h <= self.horizon:
-            raise ValueError(f"horizon must be in [{low}, {self.horizon}], got {h}")
-        return self.horizon - h
+        return stage_index(horizon, self.horizon, need_action)
 
     def values_at(self, horizon: int) -> np.ndarray:
         """V at ``horizon`` steps remaining, ``values[N - horizon]``."""
@@ -330,3 +325,29 @@ def table_summary(problem: str, horizon: int, v0: np.ndarray, safe: np.ndarray,
         **{f"frac_safe_V0_ge_{p}": float(((v0 >= p) & safe).sum() / n_safe)
            for p in (0.5, 0.9, 0.99)},
     }
+
+
+def stage_index(horizon: int, n: int, need_action: bool = False) -> int:
+    """The stage k = N - h of ``horizon`` h (steps remaining), checked against N.
+
+    Parameters
+    ----------
+    horizon : int
+        Steps remaining, 0..N (1..N where an action is asked for).
+    n : int
+        The table's horizon N.
+    need_action : bool
+        Whether the stage must have a policy (h >= 1).
+
+    Returns
+    -------
+    int
+        The stage index into ``values`` (and, for h >= 1, ``policy``).
+    """
+    if isinstance(horizon, bool) or int(horizon) != horizon:
+        raise ValueError(f"horizon must be an integer, got {horizon!r}")
+    h = int(horizon)
+    low = 1 if need_action else 0
+    if not low <= h <= n:
+        raise ValueError(f"horizon must be in [{low}, {n}], got {h}")
+    return n - h
