@@ -23,6 +23,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!--
     highspy (the HiGHS LP solver's Python bindings) has no rosdep key: it is a pip dependency,
     declared in setup.py's install_requires and pinned in requirements.txt

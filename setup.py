@@ -65,6 +65,7 @@ setup(
         "scipy>=1.11,<2",
         "highspy>=1.7,<2",
         "PyYAML>=6.0,<7",
+        "numba>=0.60,<1",
     ],
     extras_require={
         "plot": ["matplotlib>=3.8,<4"],

@@ -224,3 +224,28 @@ def test_stage_wise_and_joint_lps_match_the_dp_on_a_small_heading_grid():
         lp = solve(model, "reach_avoid_max", method=method)
         assert np.abs(lp.values - dp.values).max() < 1e-7
         assert np.array_equal(lp.policy, dp.policy)
+
+
+@pytest.mark.parametrize("path", ["landing", "swept"])
+def test_heading_expectation_of_a_small_support_is_the_csr_operator_with_exact_zeros(path):
+    # the compiled expectation computes only the box within reach of v's support and its live
+    # rows: it must still equal the per-action CSR operator, with exact zeros elsewhere
+    grid = heading_grid(Grid((0.0, 0.0), (0.25, 0.25), (14, 11)), 8)
+    trav = np.ones(grid.planar().shape, bool)
+    trav[3:9, 6] = False
+    kernel = heading_stencil_kernel(Unicycle(), grid, 300, 2, path,
+                                    trav if path == "swept" else None, substeps=4)
+    rng = np.random.default_rng(5)
+    for corner in ((0, 0), (9, 12), (4, 2)):
+        v = np.zeros(grid.shape)
+        v[:, corner[0] : corner[0] + 2, corner[1] : corner[1] + 2] = rng.uniform(
+            size=(8, 2, 2))[:, : 11 - corner[0], : 14 - corner[1]]
+        q = kernel.expectation(v)
+        q_csr = np.stack([(m @ v.reshape(-1)).reshape(grid.shape) for m in kernel.matrices()])
+        assert np.allclose(q, q_csr, atol=1e-13)
+        assert np.all(q[q_csr == 0] == 0)
+        far = np.ones(grid.planar().shape, bool)
+        far[max(corner[0] - kernel.reach, 0) : corner[0] + 2 + kernel.reach,
+            max(corner[1] - kernel.reach, 0) : corner[1] + 2 + kernel.reach] = False
+        assert np.all(q[:, :, far] == 0)
+    assert np.all(kernel.expectation(np.zeros(grid.shape)) == 0)

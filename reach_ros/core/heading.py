@@ -7,12 +7,11 @@ offsets per action and per yaw bin, shared by every (x, y) cell of that bin (doc
 common random numbers across the cells of a bin, each draw starting uniformly in its cell
 (``start = 'cell'``, the cell average of the transition probability) or at its centre.
 
-Applying it: for every (x, y) offset u of any stencil, the yaw slices of ``v`` shifted by u are
-stacked, and one sparse matrix W (rows (action, yaw bin), columns (u, yaw bin of the
-landing), periodic in yaw) maps the stack to all actions' expectations; the plane is processed
-in bands of rows, and bands whose input is identically zero are skipped (their expectation is
-exactly zero). Mass that leaves the (x, y) grid is lost (zero padding), never wrapped; yaw
-wraps.
+Applying it: each (action, yaw bin) plane of Q is a sum of shifted rows of the yaw slices of
+``v``, one per stencil entry, in a compiled loop over planes on every CPU
+(:func:`reach_ros.core.compiled.stencil_planes`); only the (x, y) box within reach of the
+support of ``v`` and its rows with a nonzero source are computed (elsewhere Q is exactly 0).
+Mass that leaves the (x, y) grid is lost (zero padding), never wrapped; yaw wraps.
 
 Swept semantics (``path = 'swept'``, docs/design.md, "Path semantics"): the obstacles live on
 the (x, y) projection, so a draw's motion (``system.path`` with ``substeps`` exact points of
@@ -26,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import maximum_filter, maximum_filter1d
 
 from .grid import Grid
 from .kernel import (
@@ -43,11 +42,6 @@ from .motion import path_offsets
 from .systems import System
 
 __all__ = ["HeadingStencilKernel", "heading_stencil_kernel", "planar_mask"]
-
-#: plane rows per band of :meth:`HeadingStencilKernel.expectation` (4 measured 1.34x faster
-#: than 16 at 0.25 m x 72 bins: docs/benchmarks.md, issue 10)
-_BAND_ROWS = 4
-
 
 def planar_mask(mask: np.ndarray, grid: Grid) -> np.ndarray:
     """The (x, y) mask of a mask over an (x, y, yaw) grid that does not depend on yaw.
@@ -111,7 +105,6 @@ class HeadingStencilKernel(Kernel):
         self.weights = [np.asarray(w, float).reshape(-1) for w in weights]
         self.method = "heading_stencil"
         self.info = dict(info)
-        self._stacked = None
         self._matrices = None
         self.path = "landing" if traversable is None else "swept"
         self.traversable = None if traversable is None else planar_mask(traversable, grid)
@@ -121,23 +114,27 @@ class HeadingStencilKernel(Kernel):
         self._build_operator()
 
     def _build_operator(self) -> None:
+        """Sort the stencil entries by plane (action, yaw bin) and compress the correction's
+        rows, the layout of :func:`reach_ros.core.compiled.stencil_planes`."""
         n_yaw = self.grid.counts[2]
-        allo = np.concatenate(self.offsets) if self.offsets else np.zeros((0, 3), np.int64)
-        xy = allo[:, :2] if len(allo) else np.zeros((1, 2), np.int64)
-        self._shifts, which = np.unique(xy, axis=0, return_inverse=True)
-        which = which.reshape(-1)
-        self._reach = int(np.abs(self._shifts).max(initial=0))
-        rows, cols, data, first = [], [], [], 0
-        for a, (b, off, w) in enumerate(zip(self.bins, self.offsets, self.weights)):
-            u = which[first : first + len(w)]
-            first += len(w)
-            rows.append(a * n_yaw + b)
-            cols.append(u * n_yaw + np.mod(b + off[:, 2], n_yaw))
-            data.append(w)
-        shape = (self.n_actions * n_yaw, len(self._shifts) * n_yaw)
-        self._operator = sp.csr_matrix(
-            (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=shape)
-        self._operator.sum_duplicates()
+        n_xy = self.grid.n_cells // n_yaw
+        empty = np.zeros(0, np.int64)
+        planes = np.concatenate([a * n_yaw + b for a, b in enumerate(self.bins)] or [empty])
+        order = np.argsort(planes, kind="stable")
+        allo = np.concatenate(self.offsets or [np.zeros((0, 3), np.int64)])[order]
+        bins = np.concatenate(self.bins or [empty])[order]
+        self._plane_ptr = np.searchsorted(planes[order], np.arange(self.n_actions * n_yaw + 1))
+        self._entry_bin = np.mod(bins + allo[:, 2], n_yaw)
+        self._entry_dy = np.ascontiguousarray(allo[:, 1])
+        self._entry_dx = np.ascontiguousarray(allo[:, 0])
+        self._entry_w = np.concatenate(self.weights or [np.zeros(0)])[order]
+        self._reach = int(np.abs(allo[:, :2]).max(initial=0))
+        rows = np.flatnonzero(np.diff(self._correction.indptr))
+        compressed = self._correction[rows]
+        self._corr_ptr = np.searchsorted(rows // n_xy, np.arange(self.n_actions * n_yaw + 1))
+        self._corr_cell = rows % n_xy
+        self._corr_rows = (compressed.indptr.astype(np.int64), compressed.indices.astype(np.int64),
+                           compressed.data.astype(float))
 
     @property
     def reach(self) -> int:
@@ -149,7 +146,8 @@ class HeadingStencilKernel(Kernel):
         (a row holds a subset of its stencil; the swept correction only removes mass)."""
         for a, w in enumerate(self.weights):
             _check_entries(w, f"the stencil of action {a}")
-        sums = np.asarray(self._operator.sum(axis=1)).reshape(-1)
+        planes = np.repeat(np.arange(len(self._plane_ptr) - 1), np.diff(self._plane_ptr))
+        sums = np.bincount(planes, weights=self._entry_w, minlength=len(self._plane_ptr) - 1)
         if sums.size and sums.max() > 1.0 + KERNEL_TOL:
             worst = int(sums.argmax())
             n_yaw = self.grid.counts[2]
@@ -157,38 +155,39 @@ class HeadingStencilKernel(Kernel):
                               f"bin {worst % n_yaw} sums to {sums.max():.6g} > 1")
         _check_entries(self._correction.data, "the swept correction")
 
-    def _landing_expectation(self, v: np.ndarray) -> np.ndarray:
-        n_yaw, ny, nx = self.grid.shape
-        r = self._reach
-        width = nx + 2 * r
-        padded = np.zeros((n_yaw, ny + 2 * r + 1, width))  # one spare row: bands read past
-        padded[:, r : r + ny, r : r + nx] = v
-        flat = padded.reshape(n_yaw, -1)
-        base = r * width + r
-        starts = self._shifts[:, 1] * width + self._shifts[:, 0]
-        out = np.zeros((self.n_actions * n_yaw, ny * width))
-        for y0 in range(0, ny, _BAND_ROWS):
-            lo, hi = y0 * width, min(ny, y0 + _BAND_ROWS) * width
-            stack = np.stack([flat[:, base + s + lo : base + s + hi] for s in starts])
-            if not stack.any():
-                continue
-            out[:, lo:hi] = self._operator @ stack.reshape(len(starts) * n_yaw, hi - lo)
-        return out.reshape(self.n_actions, n_yaw, ny, width)[..., :nx]
-
     def expectation(self, values: np.ndarray) -> np.ndarray:
         """``Q[a] = 1_trav (S_a (1_trav v) - C_a (1_trav v))``, shaped ``(m, n_yaw, n_y, n_x)``
-        (no trav factors and no correction under landing semantics)."""
+        (no trav factors and no correction under landing semantics).
+
+        Computed only in the box of (x, y) cells within :attr:`reach` of the support of v and
+        only on rows with a nonzero source within reach: elsewhere every term is exactly 0.
+        """
+        from . import compiled
+
+        n_yaw, ny, nx = self.grid.shape
         v = np.asarray(values, float).reshape(self.grid.shape)
-        if self.traversable is None:
-            return self._landing_expectation(v)
-        trav = self.traversable[None].astype(float)
-        v = v * trav
-        q = self._landing_expectation(v)
-        if self._correction.nnz:
-            q -= (self._correction @ v.reshape(-1)).reshape(q.shape)
-        q *= trav[None]
-        q[q < ROUNDOFF_FLOOR] = 0.0  # cancellation round-off of the correction
-        return q
+        if self.traversable is not None:
+            trav = self.traversable.astype(float)
+            v = v * trav[None]
+        else:
+            trav = np.zeros((0, 0))
+        planes = self.n_actions * n_yaw
+        out = np.zeros((planes, ny, nx))
+        rows, cols = v.any(axis=(0, 2)), v.any(axis=(0, 1))
+        if not rows.any():
+            return out.reshape(self.n_actions, n_yaw, ny, nx)
+        reach, r = self.reach, self._reach
+        ys, xs = np.flatnonzero(rows), np.flatnonzero(cols)
+        box = np.array([max(ys[0] - reach, 0), min(ys[-1] + reach + 1, ny),
+                        max(xs[0] - reach, 0), min(xs[-1] + reach + 1, nx)], np.int64)
+        live = maximum_filter1d(rows.astype(np.uint8), 2 * r + 1, mode="constant") > 0
+        padded = np.zeros((n_yaw, ny + 2 * r, nx + 2 * r))
+        padded[:, r : r + ny, r : r + nx] = v
+        compiled.run_split(compiled.stencil_planes, planes, padded, r, self._plane_ptr,
+                           self._entry_bin, self._entry_dy, self._entry_dx, self._entry_w, live,
+                           box, self._corr_ptr, self._corr_cell, *self._corr_rows,
+                           v.reshape(-1), trav, ROUNDOFF_FLOOR, out)
+        return out.reshape(self.n_actions, n_yaw, ny, nx)
 
     def matrices(self) -> list[sp.csr_matrix]:
         """One CSR matrix per action over all cells (for the LP and checks: small grids)."""
@@ -219,8 +218,9 @@ class HeadingStencilKernel(Kernel):
         return mats
 
     def to_dict(self) -> dict:
-        out = {**super().to_dict(), "stencil_nonzeros": int(self._operator.nnz),
-               "xy_shifts": int(len(self._shifts))}
+        shifts = np.unique(np.stack([self._entry_dx, self._entry_dy], axis=1), axis=0)
+        out = {**super().to_dict(), "stencil_nonzeros": int(self._entry_w.size),
+               "xy_shifts": int(len(shifts))}
         if self.path == "swept":
             out.update(path="swept", correction_nonzeros=int(self._correction.nnz))
         return out
@@ -249,7 +249,20 @@ def _draws(system: System, grid: Grid, a: int, samples: int, rng: np.random.Gene
 
 
 def _group(keys: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
-    uniq, counts = np.unique(keys, axis=0, return_counts=True)
+    """The distinct rows of the integer ``keys`` (sorted) and ``weight`` times their counts.
+
+    Each row is packed into one int64 by mixed radix over the columns' ranges (a 1-D sort,
+    about 10x faster than ``np.unique(axis=0)``); rows too wide to pack use the row sort.
+    """
+    keys = np.asarray(keys, np.int64)
+    lo = keys.min(axis=0, initial=0)
+    span = keys.max(axis=0, initial=0) - lo + 1
+    if len(keys) == 0 or np.sum(np.log2(span.astype(float))) >= 62:
+        uniq, counts = np.unique(keys, axis=0, return_counts=True)
+        return uniq, counts * weight
+    radix = np.concatenate([np.cumprod(span[::-1])[::-1][1:], [1]])
+    packed, counts = np.unique((keys - lo) @ radix, return_counts=True)
+    uniq = (packed[:, None] // radix[None]) % span[None] + lo[None]
     return uniq, counts * weight
 
 
@@ -326,30 +339,41 @@ def heading_stencil_kernel(
 def _swept_correction(grid: Grid, motions: list, trav: np.ndarray, share: float,
                       n_actions: int) -> tuple[sp.csr_matrix, int]:
     """The mass, per (action, cell, landing cell), of the draws from traversable cells near
-    untraversable ones whose arc crosses an untraversable (x, y) cell (or leaves the grid)."""
+    untraversable ones whose arc crosses an untraversable (x, y) cell (or leaves the grid).
+
+    A draw's crossed cells (other than its start and landing cells) are a set of offsets in the
+    window of half-width ``reach`` around its start; each set is kept as a row of packed bits
+    over that window, so that draws are grouped by a 1-D sort of 64-bit row hashes.
+    """
     nx, ny, n_yaw = grid.counts
     n, n_xy = grid.n_cells, nx * ny
+    res = np.asarray(grid.resolution[:2])
     planar = Grid((0.0, 0.0), grid.resolution[:2], (nx, ny))
-    rows_a, rows_b, lands, crossed, valid = [], [], [], [], []
+    # every crossed cell lies in the floor-box of its chord's end points
+    reach = int(max(max(np.abs(land[:, :2]).max(initial=0),
+                        np.abs(np.floor(states[..., :2] / res)).max(initial=0))
+                    for _, _, land, states in motions))
+    side = 2 * reach + 1
+    centre = reach * side + reach
+    acts, bins_, lands, packed = [], [], [], []
     for a, b, landing, states in motions:
         offs, ok = path_offsets(planar, np.zeros((len(b), 2), np.int64), states[..., :2])
-        rows_a.append(np.full(len(b), a))
-        rows_b.append(b)
+        keys = (offs[..., 1] + reach) * side + offs[..., 0] + reach
+        land_key = (landing[:, 1] + reach) * side + landing[:, 0] + reach
+        row, col = np.nonzero(ok & (keys != centre) & (keys != land_key[:, None]))
+        occupied = np.zeros((len(b), side * side), bool)
+        occupied[row, keys[row, col]] = True
+        acts.append(np.full(len(b), a))
+        bins_.append(b)
         lands.append(landing)
-        crossed.append(offs)
-        valid.append(ok)
-    width = max(c.shape[1] for c in crossed)
-    crossed = np.concatenate([np.pad(c, ((0, 0), (0, width - c.shape[1]), (0, 0)))
-                              for c in crossed])
-    valid = np.concatenate([np.pad(v, ((0, 0), (0, width - v.shape[1]))) for v in valid])
-    act, b, land = np.concatenate(rows_a), np.concatenate(rows_b), np.concatenate(lands)
-    reach = int(max(np.abs(land[:, :2]).max(initial=0), np.abs(crossed[valid]).max(initial=0)))
-    base = 2 * reach + 1
-    keys = (crossed[..., 0] + reach) + (crossed[..., 1] + reach) * base
-    land_key = (land[:, 0] + reach) + (land[:, 1] + reach) * base
-    between = valid & (keys != reach + reach * base) & (keys != land_key[:, None])
-    set_rows = np.sort(np.where(between, keys, -1), axis=1)
-    sets, set_id = _unique_rows(set_rows)
+        packed.append(np.packbits(occupied, axis=1))
+    act, b, land = np.concatenate(acts), np.concatenate(bins_), np.concatenate(lands)
+    packed = np.concatenate(packed)
+    words = -(-packed.shape[1] // 8)
+    packed = np.pad(packed, ((0, 0), (0, 8 * words - packed.shape[1])))
+    sets, set_id = _unique_rows(np.ascontiguousarray(packed).view(np.uint64))
+    # occupancy[s, j]: set s holds window cell j = (dy + reach) * side + dx + reach
+    occupancy = np.unpackbits(np.ascontiguousarray(sets).view(np.uint8), axis=1)[:, : side * side]
     # candidates: traversable cells within reach of an untraversable one (off the grid counts)
     r = max(reach, 1)
     padded = np.pad(trav, r, constant_values=False)
@@ -362,15 +386,10 @@ def _swept_correction(grid: Grid, motions: list, trav: np.ndarray, share: float,
     pflat = (cand // nx + r) * pw + cand % nx + r
     ptrav = padded.reshape(-1)
     # blocked[s, i]: set s from candidate i meets an untraversable cell
-    set_cells = [row[row >= 0] for row in sets]
-    sizes = np.array([len(c) for c in set_cells])
-    flat_keys = np.concatenate(set_cells) if sizes.sum() else np.zeros(0, np.int64)
-    shift = (flat_keys // base - reach) * pw + flat_keys % base - reach
-    uniq_shift, which = np.unique(shift, return_inverse=True)
-    hits = sp.csr_matrix(~ptrav[pflat[None, :] + uniq_shift[:, None]], dtype=float)
-    incidence = sp.csr_matrix((np.ones(len(shift)), (np.repeat(np.arange(len(sets)), sizes),
-                                                     which.reshape(-1))),
-                              shape=(len(sets), len(uniq_shift)))
+    used = np.flatnonzero(occupancy.any(axis=0))
+    shift = (used // side - reach) * pw + used % side - reach
+    hits = sp.csr_matrix(~ptrav[pflat[None, :] + shift[:, None]], dtype=float)
+    incidence = sp.csr_matrix(occupancy[:, used], dtype=float)
     blocked = sp.csr_matrix(incidence @ hits)
     blocked.data[:] = 1.0
     # groups of draws (action, bin, landing, set) with their probabilities

@@ -38,9 +38,21 @@ def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     tuple of numpy.ndarray
-        ``(max over actions, min over actions)``, each shaped like the grid.
+        ``(max over actions, min over actions)``, each shaped like the grid (one compiled
+        pass, :func:`reach_ros.core.compiled.spread_cells`).
     """
-    return q.max(axis=0), q.min(axis=0)
+    from . import compiled
+
+    flat = _cells(q)
+    qmax, qmin = np.empty(flat.shape[1]), np.empty(flat.shape[1])
+    compiled.run_split(compiled.spread_cells, flat.shape[1], flat, qmax, qmin)
+    return qmax.reshape(q.shape[1:]), qmin.reshape(q.shape[1:])
+
+
+def _cells(q: np.ndarray) -> np.ndarray:
+    """``q`` as a C-contiguous float64 ``(m, n_cells)`` array (a view where it already is)."""
+    q = np.asarray(q, float)
+    return np.ascontiguousarray(q).reshape(q.shape[0], -1)
 
 
 def select_policy(
@@ -54,6 +66,9 @@ def select_policy(
     stats_further: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The policy of one stage from its Q-function and its neighbours in time.
+
+    The rule of the module docstring, cell by cell in one compiled pass
+    (:func:`reach_ros.core.compiled.policy_cells`).
 
     Parameters
     ----------
@@ -77,40 +92,19 @@ def select_policy(
     numpy.ndarray
         Action indices (int16, grid-shaped), -1 where no action matters (module docstring).
     """
+    from . import compiled
+
     qmax, qmin = stats if stats is not None else q_spread(q)
     fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
-    m = q.shape[0]
-    flat_cont = np.asarray(cont).reshape(-1)
-    indifferent = ((qmax - qmin <= tie_tol) & (fmax - fmin <= tie_tol)).reshape(-1) & flat_cont
-    if q_sooner is not None and indifferent.any():
-        # only cells tied at both neighbours need the (full-width) sooner spread
-        cells = np.flatnonzero(indifferent)
-        block = q_sooner.reshape(m, -1)[:, cells]
-        indifferent[cells] = block.max(axis=0) - block.min(axis=0) <= tie_tol
-    policy = np.full(q.shape[1:], -1, np.int16)
-    live = np.flatnonzero(flat_cont & ~indifferent)
-    if live.size == 0:
-        return policy
-    sign = 1.0 if maximise else -1.0
-
-    def rows(arr: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        # (n, m), contiguous along actions: argmax over the last axis is fast
-        return np.ascontiguousarray(sign * arr.reshape(m, -1)[:, cells].T)
-
-    score = rows(q, live)
-    best = score.argmax(axis=1)
-    tied = score >= score.max(axis=1, keepdims=True) - tie_tol
-    multi = np.flatnonzero(tied.sum(axis=1) > 1)
-    if multi.size:
-        cells = live[multi]
-        tied_m = tied[multi]
-        if q_sooner is not None:
-            sooner = np.where(tied_m, rows(q_sooner, cells), -np.inf)
-            tied_m &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
-        further = np.where(tied_m, rows(q_further, cells), -np.inf)
-        best[multi] = further.argmax(axis=1)
-    policy.reshape(-1)[live] = best
-    return policy
+    flat_q, flat_f = _cells(q), _cells(q_further)
+    flat_s = flat_q if q_sooner is None else _cells(q_sooner)
+    flat_cont = np.ascontiguousarray(cont, bool).reshape(-1)
+    policy = np.full(flat_cont.shape, -1, np.int16)
+    spreads = [np.ascontiguousarray(s, float).reshape(-1) for s in (qmax, qmin, fmax, fmin)]
+    compiled.run_split(compiled.policy_cells, flat_cont.size, flat_q, flat_f, flat_s,
+                       q_sooner is not None, *spreads, flat_cont, 1.0 if maximise else -1.0,
+                       float(tie_tol), policy)
+    return policy.reshape(np.shape(cont))
 
 
 class PolicyPass:
