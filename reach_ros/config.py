@@ -235,6 +235,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Policy that get_plan follows: nominal (the table's optimal policy, for its estimate V) "
        "or robust (the policy the certified V_low is for; needs bounds.mode lower or both).",
        read_only=False, choices=("nominal", "robust")),
+    _p("marker_yaw", "double", 0.0,
+       "Unicycle: the heading (REP 103 yaw, radians; it wraps) whose yaw bin policy_markers "
+       "draws; ignored by (x, y) tables.",
+       read_only=False, minimum=-2 * math.pi, maximum=2 * math.pi),
 )
 
 PARAMETERS += (
@@ -280,8 +284,8 @@ BOUNDED_BY = {"default_horizon": "horizon"}
 #: parameters that do not change the tables (excluded from the cache key)
 RUNTIME_ONLY = frozenset(
     {"frame_id", "default_horizon", "threshold", "cache_dir", "diagnostics_period", "problems",
-     "plan.step_period", "plan.policy", "service_queue_depth", "max_cells", "cache_max_mb",
-     "compute.engine", "compute.scheduler", "compute.block", "table.chunk"}
+     "plan.step_period", "plan.policy", "marker_yaw", "service_queue_depth", "max_cells",
+     "cache_max_mb", "compute.engine", "compute.scheduler", "compute.block", "table.chunk"}
 )
 
 

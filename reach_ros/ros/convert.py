@@ -126,29 +126,36 @@ def empty_grid(frame_id: str) -> OccupancyGrid:
     return msg
 
 
-def values_msg(values: np.ndarray, horizon: int) -> Float32MultiArray:
-    """V at one horizon: layout ``horizon=<h>`` (size 1) x ``y`` (rows) x ``x`` (cols)."""
+def values_msg(values: np.ndarray, horizon: int,
+               labels: Sequence[str] = ("y", "x")) -> Float32MultiArray:
+    """V at one horizon: layout ``horizon=<h>`` (size 1) x one dimension per array axis,
+    labelled ``labels`` (``y`` (rows) x ``x`` (cols); ``yaw`` x ``y`` x ``x`` on a heading
+    table), strides of the C-order array."""
     v = np.ascontiguousarray(values, np.float32)
-    rows, cols = v.shape
+    if len(labels) != v.ndim:
+        raise ValueError(f"{len(labels)} labels for a {v.ndim}-D values array")
     msg = Float32MultiArray()
-    msg.layout.dim = [
-        MultiArrayDimension(label=f"{HORIZON_LABEL}{int(horizon)}", size=1, stride=rows * cols),
-        MultiArrayDimension(label="y", size=rows, stride=rows * cols),
-        MultiArrayDimension(label="x", size=cols, stride=cols),
-    ]
+    dims = [MultiArrayDimension(label=f"{HORIZON_LABEL}{int(horizon)}", size=1, stride=v.size)]
+    for axis, label in enumerate(labels):
+        dims.append(MultiArrayDimension(label=label, size=v.shape[axis],
+                                        stride=int(np.prod(v.shape[axis:]))))
+    msg.layout.dim = dims
     msg.layout.data_offset = 0
     msg.data = array.array("f", v.tobytes())
     return msg
 
 
 def values_from_msg(msg: Float32MultiArray) -> tuple[np.ndarray, int]:
-    """Inverse of :func:`values_msg`: the (rows, cols) array and its horizon."""
+    """Inverse of :func:`values_msg`: the array (rows, cols), or (yaw, rows, cols), and its
+    horizon."""
     dims = msg.layout.dim
-    if len(dims) != 3 or not dims[0].label.startswith(HORIZON_LABEL):
-        raise ValueError("not a reach_ros values message (expected horizon x y x x layout)")
+    if len(dims) not in (3, 4) or not dims[0].label.startswith(HORIZON_LABEL):
+        raise ValueError("not a reach_ros values message (expected horizon x [yaw x] y x x "
+                         "layout)")
     horizon = int(dims[0].label[len(HORIZON_LABEL):])
+    shape = tuple(int(d.size) for d in dims[1:])
     data = np.asarray(msg.data, np.float32)[msg.layout.data_offset:]
-    return data[: dims[1].size * dims[2].size].reshape(dims[1].size, dims[2].size), horizon
+    return data[: int(np.prod(shape))].reshape(shape), horizon
 
 
 def path_msg(
@@ -186,12 +193,15 @@ def policy_markers(
     stamp: Time,
     namespace: str,
     max_markers: int = 1024,
+    lengths: np.ndarray | None = None,
 ) -> MarkerArray:
     """Arrows of the optimal yaw at cell centres (a DELETEALL first clears old arrows).
 
     ``policy`` holds action indices (rows, cols) (-1: no arrow), or None for no arrows at all;
-    arrows are coloured from red (V = 0) to green (V = 1); at most ``max_markers`` cells are
-    drawn (an even stride over rows and columns on larger grids).
+    ``yaws`` is each action's arrow direction; arrows are coloured from red (V = 0) to green
+    (V = 1); at most ``max_markers`` cells are drawn (an even stride over rows and columns on
+    larger grids). Arrows are 0.8 cells long, or with ``lengths`` (metres per action) that
+    long, at least 0.2 cells (an action that does not move still shows).
     """
     clear = Marker()
     clear.header.frame_id = frame_id
@@ -222,6 +232,9 @@ def policy_markers(
                 setattr(m, name, value)
             m.id = int(ii[k] * sub.shape[1] + jj[k])
             m.pose = _pose(float(xs[k]), float(ys[k]), yaw_quaternion(float(yaws[acts[k]])))
+            if lengths is not None:
+                m.scale = Vector3(x=max(float(lengths[acts[k]]), 0.2 * res), y=scale.y,
+                                  z=scale.z)
             m.color = ColorRGBA(r=float(1.0 - vals[k]), g=float(vals[k]), b=0.0, a=1.0)
             markers.append(m)
     out = MarkerArray()

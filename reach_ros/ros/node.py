@@ -9,7 +9,9 @@ background :class:`~reach_ros.ros.worker.Worker` while the executors keep answer
 first tables exist every query answers "not ready" (empty map or plan, LoadMap code 255) with a
 logged reason. Topics per problem ``~/<problem>/{risk_map, safe_set, values, policy_markers}``
 (transient_local, reliable, depth 1) are republished after every recompute and after a run-time
-change of ``threshold`` or ``default_horizon``; with sound bounds (``bounds.mode`` lower or
+change of ``threshold`` or ``default_horizon``; on (x, y, yaw) tables (``system.type:
+unicycle``) the maps are ``{risk_map, safe_set}_{best, worst}_heading`` instead
+(:mod:`reach_ros.ros.headings`); with sound bounds (``bounds.mode`` lower or
 both, docs/bounds.md) also ``~/<problem>/{certified_risk_map, certified_safe_set}``, made of
 V_low. ``/diagnostics`` reports status, table age and, with bounds, the gap between them.
 Node-wide services: ``~/recompute`` (std_srvs/Trigger) and ``~/set_map`` (nav_msgs/SetMap);
@@ -47,6 +49,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
+from ..core.grid import axis_description
 from ..core.problems import Problem
 from ..core.tables import ActionUnits
 from ..limits import check_grid
@@ -55,6 +58,7 @@ from ..model import build_grid, build_regions, resolve_path
 from . import entry
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, shorten
+from .headings import HEADINGS, heading_markers, is_heading_grid
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
@@ -79,6 +83,10 @@ TOPICS = (
     ("values", Float32MultiArray),
     ("policy_markers", MarkerArray),
 )
+#: the maps of an (x, y, yaw) table instead of risk_map and safe_set: topic -> (layer, heading)
+HEADING_TOPICS = {f"{name}_{h}_heading": (layer, h)
+                  for name, layer in (("risk_map", "risk"), ("safe_set", "safe_set"))
+                  for h in HEADINGS}
 #: the layers of the certified lower bound V_low (only where ``bounds.mode`` is not none):
 #: topic -> layer of :mod:`reach_ros.ros.layers`
 CERTIFIED_TOPICS = {"certified_risk_map": "risk", "certified_safe_set": "safe_set"}
@@ -88,7 +96,7 @@ _DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); se
 
 def _settings(cfg: ReachConfig) -> Settings:
     return Settings(cfg["frame_id"], cfg["default_horizon"], cfg["threshold"],
-                    cfg["plan.step_period"], cfg["plan.policy"])
+                    cfg["plan.step_period"], cfg["plan.policy"], cfg["marker_yaw"])
 
 
 def marker_layers(table, horizon: int, plan_policy: str
@@ -169,14 +177,6 @@ class ReachServing:
         """Validate the parameters, load the map, create publishers and the worker, and start
         computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
-        if cfg["system.type"] == "unicycle":
-            # (x, y, yaw) tables are computed by the core and the CLI; serving them (maps per
-            # heading, plans from the pose's yaw) is not built: refuse rather than serve 2-D
-            # answers of a 3-D table (docs/node.md, "Robots with a heading")
-            raise ConfigError(cfg.source, "system.type",
-                              "heading_robot or double_integrator for reach_node (unicycle "
-                              "(x, y, yaw) tables are computed with 'reach-ros compute'; the "
-                              "node does not serve them yet)", "unicycle")
         check_grid(cfg)
         self._grid = build_grid(cfg)
         occupancy = load_map_file(cfg)
@@ -191,6 +191,8 @@ class ReachServing:
         else:
             self.state.settings = _settings(cfg)
         topics = list(TOPICS)
+        if cfg["system.type"] == "unicycle":
+            topics = [(name, OccupancyGrid) for name in HEADING_TOPICS] + topics[2:]
         if cfg["bounds.mode"] != "none":
             topics += [(name, OccupancyGrid) for name in CERTIFIED_TOPICS]
         self._pubs = {
@@ -373,7 +375,12 @@ class ReachServing:
             h = state.settings.default_horizon
             for problem, pubs in self._pubs.items():
                 table = served.snapshot.tables[problem]
-                if maps:
+                heading = is_heading_grid(table.grid)
+                if maps and heading:
+                    for name, (layer, best) in HEADING_TOPICS.items():
+                        pubs[name].publish(state.map_msg(
+                            served, problem, state.default_query(layer, heading=best)))
+                elif maps:
                     pubs["risk_map"].publish(state.map_msg(served, problem,
                                                            state.default_query("risk")))
                     pubs["safe_set"].publish(state.map_msg(served, problem,
@@ -383,8 +390,15 @@ class ReachServing:
                             pubs[name].publish(state.map_msg(
                                 served, problem, state.default_query(layer, "lower")))
                 if values:
-                    pubs["values"].publish(values_msg(table.values_at(h), h))
-                if markers:
+                    labels = [a["name"] for a in reversed(axis_description(table.grid))]
+                    pubs["values"].publish(values_msg(table.values_at(h), h, labels))
+                if markers and heading:
+                    policy, shade, yaws, lengths = heading_markers(
+                        table, served.snapshot.model.system, h, state.settings.marker_yaw)
+                    pubs["policy_markers"].publish(policy_markers(
+                        policy, yaws, shade, table.grid.planar(), served.snapshot.frame_id,
+                        served.stamp, problem, lengths=lengths))
+                elif markers:
                     policy, shade = marker_layers(table, h, state.settings.plan_policy)
                     pubs["policy_markers"].publish(policy_markers(
                         policy, table.actions[:, 0], shade, table.grid,
@@ -508,9 +522,12 @@ class ReachServing:
                                                  self._diagnostics)
         horizon_changed = new.default_horizon != old.default_horizon
         policy_changed = new.plan_policy != old.plan_policy
-        if self.state.served is not None and policy_changed and not horizon_changed:
+        yaw_changed = new.marker_yaw != old.marker_yaw
+        if self.state.served is not None and (policy_changed or yaw_changed) and \
+                not horizon_changed:
             self._publish(maps=False, values=False, markers=True)
-            self._info(f"republished policy_markers for plan.policy {new.plan_policy}")
+            self._info(f"republished policy_markers for plan.policy {new.plan_policy}, "
+                       f"marker_yaw {new.marker_yaw:g}")
         if self.state.served is not None and (horizon_changed or new.threshold != old.threshold):
             self._publish(maps=True, values=horizon_changed, markers=horizon_changed)
             self._info(f"republished maps for default_horizon {new.default_horizon}, "

@@ -12,6 +12,11 @@ case and :meth:`Planner.plan_with_reason` returns which one ended a plan. Each p
 the yaw of the action applied there; the last point carries the yaw it was reached with, and a
 point where no action is applied and that was not reached by one carries None.
 
+On an (x, y, yaw) table (a unicycle, issue 10) the state is the pose: the start's yaw picks its
+yaw bin (yaw wraps; bin k covers [-pi + k d, -pi + (k + 1) d)), each step moves along the exact
+arc of the chosen (speed, turn rate) with noise zero (``system.next_state``), and every point
+carries the robot's yaw (the start's own, then the arc's end), not an action's.
+
 Coordinates may be any float: the cell lookup compares the scaled offset with the grid's
 extent before converting it to an integer, so huge, infinite or NaN coordinates are simply off
 the grid (``math.floor`` of an infinite offset would raise OverflowError).
@@ -55,11 +60,15 @@ class Planner:
         """``robust``: follow ``table.policy_robust`` (the policy the certified V_low is for,
         docs/bounds.md) instead of the nominal ``table.policy``."""
         grid = table.grid
-        if grid.ndim != 2:
-            raise ValueError(f"plans need a 2-D grid, got {grid.ndim}-D")
-        self._ox, self._oy = grid.origin
-        self._rx, self._ry = grid.resolution
-        self._nx, self._ny = grid.counts
+        self.heading = grid.ndim == 3 and grid.periodic == (False, False, True)
+        if grid.ndim != 2 and not self.heading:
+            raise ValueError(f"plans need an (x, y) or (x, y, yaw) grid, got {grid.ndim}-D")
+        self._ox, self._oy = grid.origin[:2]
+        self._rx, self._ry = grid.resolution[:2]
+        self._nx, self._ny = grid.counts[:2]
+        if self.heading:
+            self._oyaw, self._ryaw, self._nyaw = grid.origin[2], grid.resolution[2], \
+                grid.counts[2]
         self._n = table.horizon
         self._safe = table.safe_mask.ravel().tolist()
         cont = Problem(table.problem).sets(table.safe_mask, table.target_mask)[2]
@@ -87,46 +96,68 @@ class Planner:
         safety = table.metadata.get("safety", {})
         self._swept = safety.get("path") == "swept"
         self._substeps = int(safety.get("substeps", 1))
-        self._grid = grid
+        # swept checks run on the (x, y) plane: a cell is traversable where it is safe at
+        # every yaw (obstacles are planar, so the same in every bin)
+        self._grid = grid.planar()
+        self._planar_safe = (table.safe_mask.all(axis=0) if self.heading
+                             else table.safe_mask).ravel().tolist()
 
     @property
     def horizon(self) -> int:
         return self._n
 
-    def cell(self, x: float, y: float) -> int:
-        """Flat cell index of (x, y), -1 off the grid (or not finite)."""
+    def cell(self, x: float, y: float, yaw: float | None = None) -> int:
+        """Flat cell index of (x, y) (and, on a heading table, of the finite ``yaw``'s bin),
+        -1 off the grid (or not finite)."""
         fx = (x - self._ox) / self._rx
         fy = (y - self._oy) / self._ry
         # compared as floats first: NaN fails both tests, and no infinity reaches int()
         if 0.0 <= fx < self._nx and 0.0 <= fy < self._ny:
-            return min(int(fy), self._ny - 1) * self._nx + min(int(fx), self._nx - 1)
+            c = min(int(fy), self._ny - 1) * self._nx + min(int(fx), self._nx - 1)
+            if self.heading:
+                c += self.yaw_bin(yaw) * self._nx * self._ny
+            return c
         return -1
 
-    def _step(self, x: float, y: float, a: int) -> tuple[float, float]:
+    def yaw_bin(self, yaw: float) -> int:
+        """The bin of a finite yaw (radians, wrapped) on a heading table."""
+        k = math.floor((yaw - self._oyaw) / self._ryaw) % self._nyaw
+        return min(int(k), self._nyaw - 1)
+
+    def _step(self, x: float, y: float, yaw: float | None, a: int
+              ) -> tuple[float, float, float | None]:
         if self._disp is not None:
             dx, dy = self._disp[a]
-            return x + dx, y + dy
+            return x + dx, y + dy, yaw
         system = self._system
-        nxt = system.next_state(np.array([[x, y]]), system.actions[a : a + 1],
+        state = [x, y] if yaw is None else [x, y, yaw]
+        nxt = system.next_state(np.array([state]), system.actions[a : a + 1],
                                 np.zeros((1, system.noise_dim)))
-        return float(nxt[0, 0]), float(nxt[0, 1])
+        return float(nxt[0, 0]), float(nxt[0, 1]), None if yaw is None else float(nxt[0, 2])
 
-    def _motion_clear(self, x: float, y: float, a: int, nx: float, ny: float) -> bool:
+    def _motion_clear(self, x: float, y: float, yaw: float | None, a: int, nx: float,
+                      ny: float) -> bool:
         """Swept semantics: the nominal motion from (x, y) under action a meets only safe
-        cells (the exact segment for straight motions, else ``system.path``'s polyline)."""
+        cells (the exact segment for straight motions, else ``system.path``'s polyline; on a
+        heading table its (x, y) trace)."""
         if self._system.straight_motion:
             cells = segment_cells_2d(self._grid, x, y, nx, ny)
-            return all(c >= 0 and self._safe[c] for c in cells)
+            return all(c >= 0 and self._planar_safe[c] for c in cells)
         system = self._system
-        states = system.path(np.array([[x, y]]), system.actions[a : a + 1],
+        state = [x, y] if yaw is None else [x, y, yaw]
+        states = system.path(np.array([state]), system.actions[a : a + 1],
                              np.zeros((1, system.noise_dim)), self._substeps)
-        return bool(path_clear(self._grid, np.reshape(self._safe, self._grid.shape), states)[0])
+        safe = np.reshape(self._planar_safe, self._grid.shape)
+        return bool(path_clear(self._grid, safe, states[..., :2])[0])
 
-    def check_start(self, x: float, y: float) -> int:
-        """The start's cell, or :class:`PlanError` if it is not finite, off the grid or unsafe."""
+    def check_start(self, x: float, y: float, yaw: float | None = None) -> int:
+        """The start's cell, or :class:`PlanError` if it is not finite, off the grid or unsafe
+        (a heading table needs the start's finite ``yaw``)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             raise PlanError(f"start ({x}, {y}) is not finite")
-        c = self.cell(x, y)
+        if self.heading and (yaw is None or not math.isfinite(yaw)):
+            raise PlanError(f"start yaw {yaw} is not finite (an (x, y, yaw) table needs one)")
+        c = self.cell(x, y, yaw)
         if c < 0:
             raise PlanError(
                 f"start ({x:g}, {y:g}) is off the grid [{self._ox:g}, "
@@ -137,17 +168,21 @@ class Planner:
             raise PlanError(f"start ({x:g}, {y:g}) is inside a wall (outside the safe set)")
         return c
 
-    def plan(self, x: float, y: float, horizon: int) -> list[PlanPoint]:
-        """The nominal plan from (x, y) with ``horizon`` steps remaining (module docstring)."""
-        return self.plan_with_reason(x, y, horizon)[0]
+    def plan(self, x: float, y: float, horizon: int,
+             yaw: float | None = None) -> list[PlanPoint]:
+        """The nominal plan from (x, y) (and ``yaw`` on a heading table) with ``horizon``
+        steps remaining (module docstring)."""
+        return self.plan_with_reason(x, y, horizon, yaw)[0]
 
-    def plan_with_reason(self, x: float, y: float,
-                         horizon: int) -> tuple[list[PlanPoint], str]:
+    def plan_with_reason(self, x: float, y: float, horizon: int,
+                         yaw: float | None = None) -> tuple[list[PlanPoint], str]:
         """The plan and why it ended: a key of :data:`STOP_REASONS`."""
         if not 0 <= horizon <= self._n:
             raise PlanError(f"horizon must be in [0, {self._n}], got {horizon}")
-        c = self.check_start(x, y)
-        points: list[list] = [[x, y, None]]
+        c = self.check_start(x, y, yaw)
+        if not self.heading:
+            yaw = None
+        points: list[list] = [[x, y, yaw]]
         h = horizon
         reason = "horizon"
         while h > 0:
@@ -158,16 +193,16 @@ class Planner:
             if a < 0:
                 reason = "no_action"
                 break
-            yaw = self._yaw[a] if self._yaw is not None else None
-            points[-1][2] = yaw
-            nx, ny = self._step(x, y, a)
-            if self._swept and not self._motion_clear(x, y, a, nx, ny):
+            if self._yaw is not None:
+                points[-1][2] = self._yaw[a]
+            nx, ny, nyaw = self._step(x, y, yaw, a)
+            if self._swept and not self._motion_clear(x, y, yaw, a, nx, ny):
                 reason = "blocked"
                 break
-            x, y = nx, ny
-            points.append([x, y, yaw])
+            x, y, yaw = nx, ny, nyaw
+            points.append([x, y, self._yaw[a] if self._yaw is not None else yaw])
             h -= 1
-            c = self.cell(x, y)
+            c = self.cell(x, y, yaw)
             if c < 0:
                 reason = "off_grid"
                 break

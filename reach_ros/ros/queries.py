@@ -11,6 +11,11 @@ node answers those with LoadMap's
 does not have (``bounds.mode`` none, or ``upper`` with ``lower``) is checked by the server
 against the table, and answered ``RESULT_MAP_DOES_NOT_EXIST`` (the map does not exist there).
 
+On an (x, y, yaw) table (``heading_table``; docs/node.md, "Robots with a heading") both layers
+also take ``yaw`` (radians, REP 103, any finite value: it wraps; the slice of its yaw bin) or
+``heading`` (``best``, the default, or ``worst``: the reduction over yaw of
+:mod:`reach_ros.ros.headings`), not both; a 2-D table refuses them (``bad_argument``).
+
 Numbers are plain ASCII: ``int()`` and ``float()`` would also take other scripts' digits
 (``'١٠'``) and underscores (``'1_0'``), which no other ROS tool reads as numbers.
 """
@@ -21,6 +26,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from .headings import HEADINGS
 from .layers import BOUNDS, LAYERS
 
 
@@ -35,12 +41,15 @@ class QueryError(ValueError):
 
 @dataclass(frozen=True)
 class MapQuery:
-    """A parsed query: canonical layer name, horizon, threshold and which bound."""
+    """A parsed query: canonical layer name, horizon, threshold and which bound; on a heading
+    table either a ``yaw`` (radians) or a ``heading`` reduction (``best`` / ``worst``)."""
 
     layer: str
     horizon: int
     p: float
     bound: str = "nominal"
+    yaw: float | None = None
+    heading: str | None = None
 
 
 _INTEGER = re.compile(r"[+-]?[0-9]+\Z", re.ASCII)
@@ -76,8 +85,19 @@ def parse_p(text: str) -> float:
     return p
 
 
-def parse_map_url(url: str, default_horizon: int, default_p: float, max_horizon: int) -> MapQuery:
-    """Parse a ``map_url`` (see the module docstring)."""
+def parse_yaw(text: str) -> float:
+    """A finite yaw in radians from text, else :class:`QueryError`."""
+    t = text.strip()
+    if not _NUMBER.match(t) or len(t) > 64 or not math.isfinite(float(t)):
+        raise QueryError("bad_argument",
+                         f"yaw must be a finite number of radians (ASCII), got {_shown(text)}")
+    return float(t)
+
+
+def parse_map_url(url: str, default_horizon: int, default_p: float, max_horizon: int,
+                  heading_table: bool = False) -> MapQuery:
+    """Parse a ``map_url`` (see the module docstring); ``heading_table``: the table has a yaw
+    axis (``yaw`` / ``heading`` allowed, ``heading`` defaulting to ``best``)."""
     layer_text, _, query = url.strip().partition("?")
     layer = LAYERS.get(layer_text.strip())
     if layer is None:
@@ -94,16 +114,32 @@ def parse_map_url(url: str, default_horizon: int, default_p: float, max_horizon:
             raise QueryError("bad_argument", f"argument {_shown(key)} given twice")
         args[key] = value
     allowed = {"horizon", "p", "bound"} if layer == "safe_set" else {"horizon", "bound"}
+    if heading_table:
+        allowed |= {"yaw", "heading"}
     extra = sorted(set(args) - allowed)
     if extra:
+        why = ("; yaw and heading need an (x, y, yaw) table" if extra[0] in ("yaw", "heading")
+               else "")
         raise QueryError(
             "bad_argument",
-            f"layer {layer!r} takes {', '.join(sorted(allowed))}, not {_shown(extra[0])}",
+            f"layer {layer!r} takes {', '.join(sorted(allowed))}, not {_shown(extra[0])}{why}",
         )
+    yaw = heading = None
+    if heading_table:
+        if "yaw" in args and "heading" in args:
+            raise QueryError("bad_argument", "give yaw (a slice) or heading (best / worst), "
+                             "not both")
+        if "yaw" in args:
+            yaw = parse_yaw(args["yaw"])
+        else:
+            heading = args.get("heading", "best").strip()
+            if heading not in HEADINGS:
+                raise QueryError("bad_argument", f"heading must be one of "
+                                 f"{', '.join(HEADINGS)}, got {_shown(args['heading'])}")
     bound = args.get("bound", "nominal").strip()
     if bound not in BOUNDS:
         raise QueryError("bad_argument", f"bound must be one of {', '.join(BOUNDS)}, got "
                          f"{_shown(args['bound'])}")
     horizon = parse_horizon(args["horizon"], max_horizon) if "horizon" in args else default_horizon
     p = parse_p(args["p"]) if "p" in args else default_p
-    return MapQuery(layer, horizon, p, bound)
+    return MapQuery(layer, horizon, p, bound, yaw, heading)

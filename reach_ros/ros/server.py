@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..core.tables import ActionUnits
 from .convert import empty_grid, occupancy_grid, path_msg
 from .guard import Faults, WarningLimiter, clip, guarded
+from .headings import heading_view, is_heading_grid, pose_yaw, yaw_bin
 from .layers import BOUNDS, LAYERS, bound_values, layer_data
 from .plan import STOP_REASONS, PlanError, Planner
 from .queries import MapQuery, QueryError, parse_map_url
@@ -66,6 +67,7 @@ class Settings:
     threshold: float
     step_period: float
     plan_policy: str = "nominal"  # get_plan follows the nominal or the robust policy
+    marker_yaw: float = 0.0  # heading tables: the yaw whose bin policy_markers draws
 
 
 @dataclass(frozen=True)
@@ -105,29 +107,40 @@ class ServingState:
 
     def map_msg(self, served: Served, problem: str, query: MapQuery) -> OccupancyGrid:
         """The OccupancyGrid of a layer (cached per generation, problem, layer, horizon, p,
-        bound); ``query.bound`` must be one the table has (:meth:`has_bound`)."""
+        bound and, on a heading table, yaw bin or heading reduction); ``query.bound`` must be
+        one the table has (:meth:`has_bound`)."""
         p = query.p if query.layer == "safe_set" else math.nan
-        key = (served.snapshot.generation, problem, query.layer, query.horizon, p, query.bound)
+        table = served.snapshot.tables[problem]
+        grid = table.grid
+        view = None
+        if is_heading_grid(grid):
+            view = yaw_bin(grid, query.yaw) if query.yaw is not None else query.heading
+        key = (served.snapshot.generation, problem, query.layer, query.horizon, p, query.bound,
+               view)
         with self._lock:
             msg = self._maps.get(key)
             if msg is not None:
                 self._maps.move_to_end(key)
                 return msg
-        table = served.snapshot.tables[problem]
         values = bound_values(table, query.bound, query.horizon)
         if values is None:
             raise ValueError(f"table {problem!r} has no {query.bound} bound")
+        if view is not None:
+            values = heading_view(values, grid, problem, query.yaw, query.heading)
         data = layer_data(query.layer, values, query.p)
-        msg = occupancy_grid(data, table.grid, served.snapshot.frame_id, served.stamp)
+        msg = occupancy_grid(data, grid.planar(), served.snapshot.frame_id, served.stamp)
         with self._lock:
             self._maps[key] = msg
             while len(self._maps) > self._max_maps:
                 self._maps.popitem(last=False)
         return msg
 
-    def default_query(self, layer: str, bound: str = "nominal") -> MapQuery:
+    def default_query(self, layer: str, bound: str = "nominal",
+                      heading: str | None = None) -> MapQuery:
+        """The layer at ``default_horizon`` and ``threshold`` (on a heading table the
+        ``heading`` reduction, ``best`` where None)."""
         s = self.settings
-        return MapQuery(layer, s.default_horizon, s.threshold, bound)
+        return MapQuery(layer, s.default_horizon, s.threshold, bound, None, heading or "best")
 
 
 def has_bound(served: Served, problem: str, bound: str) -> bool:
@@ -280,9 +293,10 @@ class QueryServer:
                 response.result = NOT_READY_CODE
                 return response
             s = self.state.settings
-            n = served.snapshot.tables[problem].horizon
+            table = served.snapshot.tables[problem]
             try:
-                query = parse_map_url(request.map_url, s.default_horizon, s.threshold, n)
+                query = parse_map_url(request.map_url, s.default_horizon, s.threshold,
+                                      table.horizon, is_heading_grid(table.grid))
             except QueryError as exc:
                 self._bad(service, f"map_url {clip(request.map_url)}: {exc.reason}")
                 response.result = QUERY_CODES[exc.kind]
@@ -347,13 +361,15 @@ class QueryServer:
                                     f"frame {frame!r}")
                 horizon = plan_horizon(request, settings, planner.horizon)
                 pos = start.pose.position
-                points, reason = planner.plan_with_reason(pos.x, pos.y, horizon)
+                yaw = pose_yaw(start.pose.orientation) if planner.heading else None
+                points, reason = planner.plan_with_reason(pos.x, pos.y, horizon, yaw)
             except PlanError as exc:
                 self._bad(service, str(exc))
                 return response
             if log.is_enabled_for(LoggingSeverity.DEBUG):
-                log.debug(f"{service}: {len(points)} poses from ({pos.x:g}, {pos.y:g}), horizon "
-                          f"{horizon}: stopped: {STOP_REASONS[reason]}")
+                at = f", yaw {yaw:g} (bin {planner.yaw_bin(yaw)})" if yaw is not None else ""
+                log.debug(f"{service}: {len(points)} poses from ({pos.x:g}, {pos.y:g}{at}), "
+                          f"horizon {horizon}: stopped: {STOP_REASONS[reason]}")
             step_ns = int(round(settings.step_period * 1e9))
             response.plan = path_msg(points, frame, _stamp_ns(start.header.stamp), step_ns)
             return response
