@@ -160,7 +160,8 @@ def _start(tmp_path, params: dict, name: str = "bad") -> subprocess.CompletedPro
     ({"target": {"boxes": [0, 1, 2]}}, "target.boxes"),
     ({"obstacles": {"boxes": [5, 5, 1, 1]}}, "obstacles.boxes"),
     ({"map": {"yaml_file": "missing_map.yaml"}}, "missing_map.yaml"),
-    ({"system": {"type": "unicycle"}}, "parameter 'system.type'"),  # (x, y, yaw): not served
+    # (x, y, yaw) tables are served, their sound bounds are not computed
+    ({"system": {"type": "unicycle"}, "bounds": {"mode": "lower"}}, "parameter 'bounds.mode'"),
 ])
 def test_bad_parameters_file_fails_start_up_naming_the_field(tmp_path, change, field):
     params = small_params(tmp_path)
