@@ -11,6 +11,9 @@
     default_horizon: 100
     threshold: 0.9
     method: dp
+    # get_plan stamps one pose per system step
+    plan:
+      step_period: 0.5
     grid:
       origin: [0.0, 0.0]
       size: [50.0, 50.0]

@@ -41,6 +41,7 @@ from .ros.convert import (
     grid_from_info,
     map_info,
     quaternion_yaw,
+    yaw_quaternion,
     time_msg,
     time_seconds,
     values_from_msg,
@@ -170,13 +171,16 @@ class ReachClient:
         idx = int(grid.cell_index(np.array([[x, y]]))[0])
         return float(values.reshape(-1)[idx]) if idx >= 0 else 0.0
 
-    def plan(self, x: float, y: float, horizon: int | None = None) -> Plan:
+    def plan(self, x: float, y: float, horizon: int | None = None,
+             yaw: float | None = None) -> Plan:
         """The nominal closed-loop plan from (x, y) with ``horizon`` steps remaining
-        (default: the node's ``default_horizon``)."""
+        (default: the node's ``default_horizon``), facing ``yaw`` (radians, REP 103; default
+        0: the identity orientation), which an (x, y, yaw) table plans from and an (x, y)
+        table ignores."""
         request = GetPlan.Request()
         request.start.pose.position.x = float(x)
         request.start.pose.position.y = float(y)
-        request.start.pose.orientation.w = 1.0
+        request.start.pose.orientation = yaw_quaternion(0.0 if yaw is None else float(yaw))
         if horizon is not None:
             # the node reads the horizon off the deadline: goal stamp - start stamp, in steps
             if horizon < 0:

@@ -4,7 +4,7 @@ The ``ros2`` command line is not on PyPI, so a project venv has no ``ros2 servic
 these subcommands do what the docs' ``ros2`` examples do, through
 :class:`reach_ros.client.ReachClient` (docs/node.md lists both side by side)::
 
-    reach-ros plan 25.5 10.5 [--horizon 20]          # ~/<problem>/get_plan
+    reach-ros plan 25.5 10.5 [--horizon 20] [--yaw 1.57]   # ~/<problem>/get_plan
     reach-ros query 'safe_set?p=0.99&horizon=20' [--out omega.yaml]   # ~/<problem>/query_map
     reach-ros set-map config/paper_room_map.yaml     # ~/set_map from a map_server YAML + PGM
     reach-ros recompute                              # ~/recompute
@@ -36,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("x", type=float)
     p.add_argument("y", type=float)
     p.add_argument("--horizon", type=int, help="steps remaining (default: default_horizon)")
+    p.add_argument("--yaw", type=float,
+                   help="start heading, rad (REP 103): (x, y, yaw) tables plan from it")
     _common(p)
     p.set_defaults(func=run_plan)
 
@@ -76,11 +78,14 @@ def run_plan(args: argparse.Namespace) -> int:
 
     try:
         with _client(args) as reach:
-            plan = reach.plan(args.x, args.y, args.horizon)
+            plan = reach.plan(args.x, args.y, args.horizon, args.yaw)
     except (ReachClientError, ValueError) as exc:
         return _fail(exc)
     action = plan.action
-    if action is None:
+    if args.yaw is not None:
+        print(f"start yaw    {args.yaw:.4f} rad (an (x, y, yaw) table: every pose's yaw is the "
+              "robot's; an (x, y) table ignores it and gives the action's)")
+    elif action is None:
         print("action       none: no action matters here (one-pose plan)")
     else:
         print(f"action       yaw {action:.4f} rad ({math.degrees(action):.1f} deg)")
