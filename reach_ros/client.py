@@ -41,10 +41,10 @@ from .ros.convert import (
     grid_from_info,
     map_info,
     quaternion_yaw,
-    yaw_quaternion,
     time_msg,
     time_seconds,
     values_from_msg,
+    yaw_quaternion,
 )
 from .ros.spinner import SpinningNode
 

@@ -181,6 +181,16 @@ def test_plan_uses_the_yaw_bin_of_the_quaternion_across_the_wrap_at_pi(ros, mode
     assert not _same_pose(upper[1] - upper[0], lower[1] - lower[0])
 
 
+def test_client_plans_from_the_start_yaw_it_is_given(ros, node):
+    from reach_ros.client import ReachClient
+
+    with ReachClient(problem="reach_avoid_max", node_name=NODE) as reach:
+        plan = reach.plan(1.5, 1.5, yaw=-1.4)
+    served = _poses(_plan(ros, 1.5, 1.5, yaw_quaternion(-1.4)))
+    assert np.allclose(plan.points, served[:, :2]) and np.allclose(plan.yaws, served[:, 2])
+    assert plan.yaws[0] == pytest.approx(-1.4)
+
+
 def test_bad_start_orientations_are_refused_and_the_node_keeps_serving(ros, node):
     proc = node[0]
     for q, words in ((Quaternion(x=0.0, y=0.0, z=0.0, w=2.0), "not a unit quaternion"),
