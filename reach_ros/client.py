@@ -35,7 +35,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
 
-from .core.grid import Grid
+from .core.grid import Grid, heading_grid
 from .mapio import OccupancyMap
 from .ros.convert import (
     grid_from_info,
@@ -120,7 +120,8 @@ class ReachClient:
         base = f"{self.node_name}/{problem}"
         self._plan = self._node.create_client(GetPlan, f"{base}/get_plan", qos_profile=_SERVICE)
         self._query = self._node.create_client(LoadMap, f"{base}/query_map", qos_profile=_SERVICE)
-        for name, kind in (("values", Float32MultiArray), ("risk_map", OccupancyGrid)):
+        for name, kind in (("values", Float32MultiArray), ("risk_map", OccupancyGrid),
+                           ("risk_map_best_heading", OccupancyGrid)):
             self._node.create_subscription(kind, f"{base}/{name}",
                                            lambda msg, n=name: self._on_msg(n, msg), _LATCHED)
 
@@ -155,8 +156,10 @@ class ReachClient:
         return parameter_value_to_python(response.values[0])
 
     # -- queries --------------------------------------------------------------------------
-    def probability(self, x: float, y: float, horizon: int | None = None) -> float:
-        """V(x, y) from the ``values`` topic (published at the node's ``default_horizon``).
+    def probability(self, x: float, y: float, horizon: int | None = None,
+                    yaw: float | None = None) -> float:
+        """V(x, y) from the ``values`` topic (published at the node's ``default_horizon``), or
+        V(x, y, yaw) on an (x, y, yaw) table (``yaw`` in radians, REP 103, required there).
 
         ``horizon``, if given, must be the published one (else :class:`ValueError`: use
         :meth:`safe_set` for other horizons). Off the grid the value is 0.
@@ -167,8 +170,14 @@ class ReachClient:
         if horizon is not None and horizon != published:
             raise ValueError(f"the values topic carries horizon {published}, not {horizon} "
                              "(set the node's default_horizon, or use safe_set)")
-        grid = grid_from_info(self._message("risk_map").info)
-        idx = int(grid.cell_index(np.array([[x, y]]))[0])
+        if values.ndim == 3:
+            if yaw is None or not math.isfinite(yaw):
+                raise ValueError(f"an (x, y, yaw) table needs a finite yaw, got {yaw}")
+            planar = grid_from_info(self._message("risk_map_best_heading").info)
+            grid, point = heading_grid(planar, values.shape[0]), [x, y, yaw]
+        else:
+            grid, point = grid_from_info(self._message("risk_map").info), [x, y]
+        idx = int(grid.cell_index(np.array([point]))[0])
         return float(values.reshape(-1)[idx]) if idx >= 0 else 0.0
 
     def plan(self, x: float, y: float, horizon: int | None = None,

@@ -181,11 +181,19 @@ def test_plan_uses_the_yaw_bin_of_the_quaternion_across_the_wrap_at_pi(ros, mode
     assert not _same_pose(upper[1] - upper[0], lower[1] - lower[0])
 
 
-def test_client_plans_from_the_start_yaw_it_is_given(ros, node):
+def test_client_plans_and_reads_values_at_the_start_yaw_it_is_given(ros, tables):
     from reach_ros.client import ReachClient
+
+    table = tables["reach_avoid_max"]
 
     with ReachClient(problem="reach_avoid_max", node_name=NODE) as reach:
         plan = reach.plan(1.5, 1.5, yaw=-1.4)
+        v = table.values_at(H)
+        assert v[7, 3, 2] != v[0, 3, 2]
+        assert reach.probability(2.5, 3.5, yaw=3.0) == pytest.approx(v[7, 3, 2], abs=1e-6)
+        assert reach.probability(2.5, 3.5, yaw=-3.0) == pytest.approx(v[0, 3, 2], abs=1e-6)
+        with pytest.raises(ValueError, match="yaw"):
+            reach.probability(2.5, 3.5)
     served = _poses(_plan(ros, 1.5, 1.5, yaw_quaternion(-1.4)))
     assert np.allclose(plan.points, served[:, :2]) and np.allclose(plan.yaws, served[:, 2])
     assert plan.yaws[0] == pytest.approx(-1.4)

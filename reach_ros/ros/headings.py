@@ -28,6 +28,7 @@ from geometry_msgs.msg import Quaternion
 from ..core.grid import Grid
 from ..core.problems import Problem
 from ..core.systems import System
+from ..core.tables import ValueTable
 from .plan import PlanError
 
 __all__ = ["HEADINGS", "TILT_TOL", "arc_arrows", "heading_markers", "heading_view",
@@ -105,7 +106,7 @@ def arc_arrows(system: System, grid: Grid, yaw: float) -> tuple[np.ndarray, np.n
     return np.where(length > 1e-9, moved, end[:, 2]), length
 
 
-def heading_markers(table, system: System, horizon: int, yaw: float
+def heading_markers(table: ValueTable, system: System, horizon: int, yaw: float
                     ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
     """What ``policy_markers`` draws for a heading table at the bin of ``yaw``: the policy's
     action indices and the values of that slice (no policy at horizon 0: None), and per action
