@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.grid import Grid
 from ..core.tables import ActionUnits
 from .convert import empty_grid, occupancy_grid, path_msg
 from .guard import Faults, WarningLimiter, clip, guarded
@@ -79,6 +80,9 @@ class Served:
     stamp: Time
     #: planners under the robust policy, for the tables that have one (bounds.mode)
     robust: dict[str, Planner] = field(default_factory=dict)
+    #: the (x, y, yaw) grid of each heading table (no entry for (x, y) tables), made once:
+    #: ``table.grid`` parses the metadata on every call
+    heading_grids: dict[str, Grid] = field(default_factory=dict)
 
 
 class ServingState:
@@ -99,7 +103,9 @@ class ServingState:
         planners = {p: Planner(t, system, yaw) for p, t in snapshot.tables.items()}
         robust = {p: Planner(t, system, yaw, robust=True) for p, t in snapshot.tables.items()
                   if t.policy_robust is not None}
-        served = Served(snapshot, planners, stamp, robust)
+        grids = {p: t.grid for p, t in snapshot.tables.items()}
+        headings = {p: g for p, g in grids.items() if is_heading_grid(g)}
+        served = Served(snapshot, planners, stamp, robust, headings)
         self.served = served
         with self._lock:
             self._maps.clear()
@@ -110,10 +116,9 @@ class ServingState:
         bound and, on a heading table, yaw bin or heading reduction); ``query.bound`` must be
         one the table has (:meth:`has_bound`)."""
         p = query.p if query.layer == "safe_set" else math.nan
-        table = served.snapshot.tables[problem]
-        grid = table.grid
+        grid = served.heading_grids.get(problem)
         view = None
-        if is_heading_grid(grid):
+        if grid is not None:
             view = yaw_bin(grid, query.yaw) if query.yaw is not None else query.heading
         key = (served.snapshot.generation, problem, query.layer, query.horizon, p, query.bound,
                view)
@@ -122,13 +127,14 @@ class ServingState:
             if msg is not None:
                 self._maps.move_to_end(key)
                 return msg
+        table = served.snapshot.tables[problem]
         values = bound_values(table, query.bound, query.horizon)
         if values is None:
             raise ValueError(f"table {problem!r} has no {query.bound} bound")
-        if view is not None:
+        if grid is not None:
             values = heading_view(values, grid, problem, query.yaw, query.heading)
         data = layer_data(query.layer, values, query.p)
-        msg = occupancy_grid(data, grid.planar(), served.snapshot.frame_id, served.stamp)
+        msg = occupancy_grid(data, table.grid.planar(), served.snapshot.frame_id, served.stamp)
         with self._lock:
             self._maps[key] = msg
             while len(self._maps) > self._max_maps:
@@ -296,7 +302,7 @@ class QueryServer:
             table = served.snapshot.tables[problem]
             try:
                 query = parse_map_url(request.map_url, s.default_horizon, s.threshold,
-                                      table.horizon, is_heading_grid(table.grid))
+                                      table.horizon, problem in served.heading_grids)
             except QueryError as exc:
                 self._bad(service, f"map_url {clip(request.map_url)}: {exc.reason}")
                 response.result = QUERY_CODES[exc.kind]
