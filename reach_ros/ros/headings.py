@@ -29,7 +29,7 @@ from ..core.grid import Grid
 from ..core.problems import Problem
 from ..core.systems import System
 from ..core.tables import ValueTable
-from .plan import PlanError
+from .plan import PlanError, bin_of
 
 __all__ = ["HEADINGS", "TILT_TOL", "arc_arrows", "heading_markers", "heading_view",
            "is_heading_grid", "pose_yaw", "yaw_bin"]
@@ -75,9 +75,7 @@ def _shown(q: Quaternion) -> str:
 
 def yaw_bin(grid: Grid, yaw: float) -> int:
     """The yaw bin of a finite ``yaw`` (radians, any value: it wraps) on an (x, y, yaw) grid."""
-    n = grid.counts[2]
-    k = math.floor((yaw - grid.origin[2]) / grid.resolution[2]) % n
-    return min(int(k), n - 1)
+    return bin_of(yaw, grid.origin[2], grid.resolution[2], grid.counts[2])
 
 
 def heading_view(values: np.ndarray, grid: Grid, problem: str, yaw: float | None,

@@ -48,6 +48,12 @@ STOP_REASONS = {
 }
 
 
+def bin_of(yaw: float, origin: float, width: float, n: int) -> int:
+    """The bin of a finite ``yaw`` on a periodic axis of ``n`` bins of ``width`` from
+    ``origin`` (any value wraps; an integer floor, so no round-off can give bin n)."""
+    return math.floor((yaw - origin) / width) % n
+
+
 class PlanError(ValueError):
     """The start cannot be planned from (off the grid, in a wall, bad horizon); says why."""
 
@@ -121,8 +127,7 @@ class Planner:
 
     def yaw_bin(self, yaw: float) -> int:
         """The bin of a finite yaw (radians, wrapped) on a heading table."""
-        k = math.floor((yaw - self._oyaw) / self._ryaw) % self._nyaw
-        return min(int(k), self._nyaw - 1)
+        return bin_of(yaw, self._oyaw, self._ryaw, self._nyaw)
 
     def _step(self, x: float, y: float, yaw: float | None, a: int
               ) -> tuple[float, float, float | None]:
