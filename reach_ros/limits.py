@@ -115,8 +115,8 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
 
 
 def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
-    """The engine of a configuration: ``blocked`` only for ``method: dp`` and, under ``auto``,
-    only without sound bounds (``bounds.mode``: they are computed in memory).
+    """The engine of a configuration: ``blocked`` only for ``method: dp`` on an (x, y) grid and,
+    under ``auto``, only without sound bounds (``bounds.mode``: they are computed in memory).
 
     Parameters
     ----------
@@ -131,8 +131,20 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
     -------
     str
         ``memory`` or ``blocked``.
+
+    Raises
+    ------
+    ConfigError
+        ``compute.engine: blocked`` for a unicycle.
     """
     engine = cfg["compute.engine"]
+    if cfg["system.type"] == "unicycle":
+        # the blocked DP and chunked tables are (x, y) only: (x, y, yaw) tables stay in memory
+        if engine == "blocked":
+            raise ConfigError(cfg.source, "compute.engine",
+                              "auto or memory for system.type unicycle (the blocked DP "
+                              "computes (x, y) tables only)")
+        return "memory"
     if cfg["method"] != "dp" or (engine == "auto" and cfg["bounds.mode"] != "none"):
         return "memory"
     return choose_engine(engine, cells, cfg["horizon"], _actions(cfg), memory)

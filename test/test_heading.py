@@ -249,3 +249,13 @@ def test_heading_expectation_of_a_small_support_is_the_csr_operator_with_exact_z
             max(corner[1] - kernel.reach, 0) : corner[1] + 2 + kernel.reach] = False
         assert np.all(q[:, :, far] == 0)
     assert np.all(kernel.expectation(np.zeros(grid.shape)) == 0)
+
+
+def test_heading_tables_are_computed_in_memory_and_the_blocked_engine_is_refused(small_room):
+    from reach_ros.limits import configured_engine
+
+    # auto keeps a heading table in memory even when memory looks short (the blocked DP is
+    # (x, y) only); asking for blocked names the parameter
+    assert configured_engine(small_room, 10**9, memory=10**6) == "memory"
+    with pytest.raises(ConfigError, match="compute.engine"):
+        configured_engine(small_room.replace(**{"compute.engine": "blocked"}), 10**4)

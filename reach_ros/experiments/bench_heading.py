@@ -3,7 +3,8 @@
 The default unicycle room (config/unicycle_room.yaml: the paper's 50 m room, 15 actions,
 swept arcs, N = 100) at 0.5 m and 0.25 m cells with 36 and 72 yaw bins. Each case runs in a
 fresh process (so that its peak resident memory, ``ru_maxrss``, is its own): the heading
-stencil kernel's build, the DP of ``reach_avoid_max`` with policies, and, where its matrices
+stencil kernel's build, the DP of ``reach_avoid_max`` with policies (the compiled stencil
+planes and policy rule on ``threads`` CPUs, :mod:`reach_ros.core.compiled`), and, where its matrices
 fit in memory (:data:`BASELINE_MAX_STATES`), the same DP on a plain stacked CSR kernel (one
 scipy sparse matrix per action, ``P @ v``: the kernel's own :meth:`matrices`), timed in the same
 process, with the largest difference between the two value tables. Ratios are taken within a
@@ -46,7 +47,10 @@ def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dic
     table = solve_dp("reach_avoid_max", model.kernel, model.safe_mask, model.target_mask,
                      horizon)
     t_dp = time.perf_counter() - t0
+    from ..core.compiled import threads
+
     out = {"states": model.grid.n_cells, "kernel_s": t_kernel, "dp_s": t_dp,
+           "threads": threads(),
            "stencil_nonzeros": model.kernel.to_dict()["stencil_nonzeros"],
            "v0_max": float(table.values[0].max())}
     if baseline:
