@@ -42,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"reach-ros: error: unknown suite {unknown[0]!r}; expected {SUITES}",
               file=sys.stderr)
         return 2
+    from ..core.compiled import warm_up
+
+    warm_up()  # compiled loops load once here, not inside the first timed solve
     rows: list[Row] = []
     for suite in suites:
         print(f"== {suite} ==", file=sys.stderr, flush=True)

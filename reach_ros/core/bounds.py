@@ -55,6 +55,7 @@ and map).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -394,14 +395,14 @@ class HeadingBoundOperator:
             for c in range(n_cols):
                 y0, x0 = r + i0 + oy[c], r + ox[c]
                 patch[c] = ext[sid[c], y0 : y0 + (i1 - i0), x0 : x0 + nx]
-            q = (weights @ patch.reshape(n_cols, -1)).astype(float)
-            if lower:
-                q *= 1.0 - gamma
-                if blocked is not None:
-                    q -= blocked[:, i0 * nx : i1 * nx]
-            else:
-                q *= 1.0 + 2.0 * gamma
-            out[:, i0:i1] = np.clip(q, 0.0, 1.0).reshape(m, i1 - i0, nx)
+            # float64 from here: the margin's scaling, the blocked mass and the clip, in place
+            q = np.multiply(weights @ patch.reshape(n_cols, -1),
+                            1.0 - gamma if lower else 1.0 + 2.0 * gamma, dtype=float)
+            if lower and blocked is not None:
+                np.subtract(q, blocked[:, i0 * nx : i1 * nx], out=q)
+            np.maximum(q, 0.0, out=q)
+            np.minimum(q, 1.0, out=q)
+            out[:, i0:i1] = q.reshape(m, i1 - i0, nx)
         return out
 
     def margin(self) -> float:
@@ -713,9 +714,13 @@ def solve_bounds(
         cand = cq <= cq.min(axis=0, keepdims=True) + tie_tol
         return np.where(_expand(cand, f), q, -np.inf).max(axis=0)
 
+    # V_up's products run on a second thread while V_low's run here (numpy and BLAS release
+    # the GIL: the im2col copies and element-wise passes of the two overlap)
+    pool = ThreadPoolExecutor(max_workers=1) if both else None
     for k in range(horizon - 1, -1, -1):
+        pending = pool.submit(op.q_values, v_up, False) if both else None
         ql = op.q_values(v_low, True, blocked)
-        qu = op.q_values(v_up, False) if both else None
+        qu = pending.result() if both else None
         cq = cell_q(ql if by_lower else qu)
         policies.push(cq)
         if by_lower and prob.maximise:  # V_low under the robust policy, V_up for any policy
@@ -730,6 +735,8 @@ def solve_bounds(
         if both:
             v_up = np.where(ones_u, 1.0, np.where(cont_u, np.clip(best_u, 0.0, 1.0), 0.0))
             up[k] = block_reduce(v_up, f, np.max)
+    if pool is not None:
+        pool.shutdown()
     further = None
     if horizon:
         further = cell_q(op.q_values(v_low, True, blocked) if by_lower

@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit
 
-__all__ = ["policy_cells", "run_split", "spread_cells", "stencil_planes", "threads"]
+__all__ = ["policy_cells", "run_split", "spread_cells", "stencil_planes", "threads", "warm_up"]
 
 _POOL: ThreadPoolExecutor | None = None
 
@@ -233,3 +233,17 @@ def policy_cells(lo, hi, q, further, sooner, has_sooner, qmax, qmin, fmax, fmin,
                         ftop = s
                         best = a
         policy[c] = best
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every loop of this module on tiny inputs, so that
+    a timing that follows measures the loops and not their first-call compilation."""
+    q = np.zeros((2, 3))
+    spread = np.zeros(3), np.zeros(3)
+    spread_cells(0, 3, q, *spread)
+    policy_cells(0, 3, q, q, q, True, *spread, *spread, np.ones(3, np.bool_), 1.0, 1e-12,
+                 np.full(3, -1, np.int16))
+    ints, none = np.zeros(2, np.int64), np.zeros(0, np.int64)
+    stencil_planes(0, 1, np.zeros((1, 1, 1)), 0, ints, none, none, none, np.zeros(0),
+                   np.ones(1, np.bool_), np.array([0, 1, 0, 1], np.int64), ints, none, ints,
+                   none, np.zeros(0), np.zeros(1), np.zeros((0, 0)), 0.0, np.zeros((1, 1, 1)))

@@ -24,6 +24,9 @@ def bench_bounds(quick: bool = False, subboxes: int = 2, intervals: int = 720,
                  config: ReachConfig | None = None) -> list[Row]:
     """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratio to
     the nominal DP of the same run, and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
+    from ..core.compiled import warm_up
+
+    warm_up()  # the nominal DP is timed first: its compiled loops must not load inside it
     horizon = 20 if quick else 100
     cfg = (config or paper_config()).replace(**{"grid.resolution": 0.5, "horizon": horizon,
                                                 "default_horizon": horizon})

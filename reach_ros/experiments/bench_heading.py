@@ -33,9 +33,12 @@ QUICK_CASES = ((0.5, 36), (0.5, 72))
 
 def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dict:
     """One case in this process: seconds of kernel build, DP and baseline DP, peak RSS."""
+    from ..core.compiled import warm_up
     from ..core.dp import solve_dp
     from ..core.kernel import SparseKernel
     from ..model import build_model
+
+    warm_up()  # the compiled loops' first-call load is not part of either DP's time
 
     cfg = load_params_file(paper_params_file("unicycle_room.yaml")).replace(
         **{"grid.resolution": resolution, "grid.yaw_bins": yaw_bins, "horizon": horizon,
