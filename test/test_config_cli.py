@@ -91,6 +91,32 @@ def test_cli_compute_prints_a_summary_and_writes_a_table(repo_root, tmp_path, ca
     assert "reach_avoid_max" in capsys.readouterr().out
 
 
+def test_cli_info_describes_a_chunked_table_and_names_a_corrupt_chunk(tmp_path, capsys):
+    from reach_ros.core.chunked import write_chunked
+    from reach_ros.experiments.common import paper_config
+    from reach_ros.model import solve
+
+    model = build_model(paper_config().replace(**{
+        "grid.resolution": 2.0, "horizon": 8, "default_horizon": 8, "kernel.samples": 200}))
+    table = solve(model, "reach_avoid_max")
+    path = write_chunked(table, tmp_path / "t.zarr", chunk=8)
+    assert main(["info", str(path), "--verify"]) == 0
+    text = capsys.readouterr().out
+    assert "reach_avoid_max" in text and "chunked, chunk 8 cells" in text
+    assert "every chunk verified" in text
+    summary = table.summary()
+    assert f"{summary['frac_safe_V0_ge_0.9']:.3f}" in text
+    # one flipped byte in a late chunk: the summary (V_0 only) reads fine, --verify does not
+    victim = sorted(f for f in (path / "policy").rglob("*") if f.is_file() and "c" in f.parts)[-1]
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    assert main(["info", str(path)]) == 0
+    capsys.readouterr()
+    assert main(["info", str(path), "--verify"]) == 2
+    assert "policy" in capsys.readouterr().err
+
+
 def test_cli_error_exits_non_zero_naming_the_field(tmp_path):
     path = write(tmp_path, "reach_node:\n  ros__parameters:\n    horizon: -3\n")
     proc = subprocess.run([sys.executable, "-m", "reach_ros.cli", "compute", str(path)],
