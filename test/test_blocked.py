@@ -14,6 +14,7 @@ from reach_ros.core.blocked import (
     solve_blocked,
 )
 from reach_ros.core.dp import solve_dp
+from reach_ros.core.policy import PolicyPass, settle_candidates, stage_candidates
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.experiments.common import paper_config
 from reach_ros.large import solve_chunked
@@ -158,3 +159,38 @@ def test_a_per_pair_kernel_is_refused_by_the_blocked_dp():
         "horizon": 3, "default_horizon": 3}))
     with pytest.raises(ValueError, match="stencil kernel"):
         kernel_halo(model.kernel)
+
+
+@pytest.mark.parametrize("maximise", [True, False])
+@pytest.mark.parametrize("tie_tol", [0.0, 1e-12])
+def test_the_two_halves_of_the_tie_rule_equal_policy_pass_on_ties(maximise, tie_tol):
+    """The blocked DP's reduction (candidates as soon as Q_k is known, settled with Q_{k-1};
+    the later stages' sum left None while every Q is 0) against :class:`PolicyPass`, on Q
+    made of few levels, offsets of about the tolerance and all-zero stages: many ties."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        m, n = int(rng.integers(1, 6)), 8
+        shape = (6, 5)
+        cont = rng.random(shape) < 0.8
+        qs = []  # Q_{N-1}, ..., Q_0, Q_{-1}
+        for k in range(n + 1):
+            if k < 3 and rng.random() < 0.7:
+                qs.append(np.zeros((m, *shape)))  # V not reached yet
+                continue
+            q = rng.integers(0, 3, (m, *shape)) / 2.0
+            q += rng.choice([0.0, 5e-13, 1e-12, 2e-12], q.shape) * (rng.random(q.shape) < 0.4)
+            qs.append(q)
+        ref = PolicyPass(n, cont, maximise, tie_tol)
+        for q in qs[:-1]:
+            ref.push(q)
+        ref_policy = ref.finish(qs[-1])
+        cands, total = None, None
+        for j, q in enumerate(qs):
+            k = n - 1 - j
+            if cands is not None:
+                got = settle_candidates(cands, q if q.any() else None)
+                np.testing.assert_array_equal(got, ref_policy[k + 1])
+            if k >= 0:
+                cands = stage_candidates(q, cont, maximise, tie_tol, total)
+                if total is not None or q.any():
+                    total = q.copy() if total is None else total + q

@@ -10,16 +10,21 @@ the grown block (:func:`block_kernel`; outside the grid V is 0 and nothing is tr
 for the global kernel), built once and kept on the workers.
 
 The policy (:mod:`reach_ros.core.policy`, the one rule of every solver) needs per stage Q_k,
-Q_{k-1} and the sum of the later stages' Q: each block's task keeps Q_k and that sum on its
-worker until the next step settles mu_k, exactly as :class:`reach_ros.core.policy.PolicyPass`
-streams them, so values and policies equal the in-memory DP's (the same float64 arithmetic per
-cell; only an FFT's round-off, which depends on the tiling, differs at 1e-16, and can pick
-another of two actions that tie exactly).
+Q_{k-1} and the sum of the later stages' Q. A block's task never keeps Q_k past its step: it
+settles mu_{k+1} with it, applies the rule's first two steps to it at once
+(:func:`reach_ros.core.policy.stage_candidates`: the actions within the tolerance of the
+optimum, narrowed by the later stages' sum) and folds it into that sum; the next step settles
+mu_k from those candidates and Q_{k-1} (:func:`reach_ros.core.policy.settle_candidates`),
+bit for bit :func:`reach_ros.core.policy.select_policy`'s answer. Values and policies
+therefore equal the in-memory DP's (the same float64 arithmetic per cell; only an FFT's
+round-off, which depends on the tiling, differs at 1e-16, and can pick another of two actions
+that tie exactly).
 
 Per step, the driver pads V_{k+1} by r, scatters the grown blocks, and gathers V_k and
 mu_{k+1}, which it hands to a writer (:class:`reach_ros.core.chunked.ChunkedTableWriter`):
-memory O(grid) in the driver and 2 (actions x grid) float64 on the workers, never
-O(N x grid).
+memory O(grid) in the driver; on the workers the later stages' sum (m float64 per cell, only
+on blocks that V has reached), a few bytes of candidates per cell, and the Q of the blocks in
+flight; never O(N x grid).
 """
 
 from __future__ import annotations
@@ -34,7 +39,13 @@ import numpy as np
 from .dp import ProgressFn, bellman_value
 from .grid import Grid
 from .kernel import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
-from .policy import select_policy
+from .policy import (
+    ALL_TIED,
+    Candidates,
+    q_spread,
+    settle_candidates,
+    stage_candidates,
+)
 from .problems import Problem, as_problem, check_horizon, problem_sets
 
 __all__ = [
@@ -206,12 +217,21 @@ def block_step(
     ones: np.ndarray,
     cont: np.ndarray,
     v_grown: np.ndarray,
-    pending: tuple[np.ndarray, np.ndarray | None] | None,
+    pending: tuple[Candidates, np.ndarray | None] | None,
     halo: int,
     maximise: bool,
     tie_tol: float,
-) -> tuple[np.ndarray, np.ndarray | None, tuple[np.ndarray, np.ndarray | None]]:
+    more: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, tuple[Candidates, np.ndarray | None] | None]:
     """One Bellman step on a block and the policy of the stage before it, a pure function.
+
+    Q_k lives only inside the call: the step folds it into what the tie rule
+    (:mod:`reach_ros.core.policy`) still needs of it, the candidates of stage k
+    (:func:`reach_ros.core.policy.stage_candidates`, a few bytes per cell) and the running
+    sum sum_{i>=k} Q_i (m floats per cell, exact, so the rule's comparisons are unchanged).
+    The sum stays None while every Q so far is 0 on the block (V_{k+1} = 0 on the grown
+    block: the expectation of a zero V is exactly 0): a sum of zeros ties everywhere, as no
+    sum does, for any ``tie_tol >= 0``. Such a step skips the expectation.
 
     Parameters
     ----------
@@ -222,33 +242,53 @@ def block_step(
     v_grown : numpy.ndarray
         V_{k+1} on the grown block.
     pending : tuple or None
-        From the previous step on this block: ``(Q_{k+1}, sum_{i>k+1} Q_i or None)``; None
-        at the first step.
+        From the previous step on this block: ``(candidates of stage k+1,
+        sum_{i>k} Q_i or None)``; None at the first step.
     halo : int
         The halo width.
     maximise : bool
         True for the max-problems.
     tie_tol : float
-        Tie tolerance of the policy rule.
+        Tie tolerance of the policy rule (>= 0).
+    more : bool
+        Whether a stage k's policy is still to come (False at the step of Q_{-1} = E[V_0],
+        which only settles mu_0).
 
     Returns
     -------
     tuple
-        ``(V_k, mu_{k+1} or None, (Q_k, sum_{i>k} Q_i or None))`` on the block, with
-        ``Q_k = E[V_{k+1}]`` per action (:func:`reach_ros.core.dp.dp_step`) and mu by
-        :func:`reach_ros.core.policy.select_policy`, exactly as
-        :class:`reach_ros.core.policy.PolicyPass` streams them.
+        ``(V_k, mu_{k+1} or None, (candidates of stage k, sum_{i>=k} Q_i or None) or None)``
+        on the block, with ``Q_k = E[V_{k+1}]`` per action
+        (:func:`reach_ros.core.dp.dp_step`, eqs. (3)-(6)) and mu equal to
+        :func:`reach_ros.core.policy.select_policy`'s, as :class:`PolicyPass` streams it.
     """
+    sooner = None if pending is None else pending[1]
+    if sooner is None and not v_grown.any():
+        return _zero_step(ones, cont, pending, kernel.n_actions, maximise, tie_tol, more)
     inner = (slice(None), slice(halo, -halo), slice(halo, -halo))
     q = kernel.expectation(v_grown)[inner]  # a view: a copy would cost more than the halo
-    best = q.max(axis=0) if maximise else q.min(axis=0)
-    v = bellman_value(best, ones, cont)
-    if pending is None:
-        return v, None, (q, None)
-    q_next, sooner = pending
-    mu = select_policy(q_next, q, cont, maximise, tie_tol, sooner)
-    sooner = q_next if sooner is None else np.add(sooner, q_next, out=sooner)
-    return v, mu, (q, sooner)
+    stats = q_spread(q)
+    v = bellman_value(stats[0] if maximise else stats[1], ones, cont)
+    mu = None if pending is None else settle_candidates(pending[0], q, stats)
+    if not more:
+        return v, mu, None
+    cands = stage_candidates(q, cont, maximise, tie_tol, sooner, stats)
+    sooner = np.array(q) if sooner is None else np.add(sooner, q, out=sooner)
+    return v, mu, (cands, sooner)
+
+
+def _zero_step(ones: np.ndarray, cont: np.ndarray, pending: tuple | None, m: int,
+               maximise: bool, tie_tol: float, more: bool):
+    # Q_k = 0 and no running sum: every action ties at stage k (rules 1 and 2 keep all)
+    v = bellman_value(np.zeros(cont.shape), ones, cont)
+    mu = None if pending is None else settle_candidates(pending[0], None)
+    if not more:
+        return v, mu, None
+    cont = np.asarray(cont, bool)
+    choice = np.full(cont.shape, ALL_TIED if m > 1 else 0, np.int16)
+    cands = Candidates(maximise, tie_tol, cont, cont.copy(), choice, np.zeros(0, np.int64),
+                       np.zeros((0, m), bool))
+    return v, mu, (cands, None)
 
 
 class ThreadRunner:
@@ -443,7 +483,7 @@ def solve_blocked(
     block : int
         Block side in cells; 0: :func:`auto_block`.
     tie_tol : float
-        Tie tolerance of the policy rule.
+        Tie tolerance of the policy rule (>= 0).
     progress : callable or None
         ``progress(done, total)`` after each stage.
 
@@ -452,6 +492,8 @@ def solve_blocked(
     dict
         ``{"blocks": count, "halo": cells, "block": side}``.
     """
+    if not tie_tol >= 0:
+        raise ValueError(f"tie_tol must be >= 0, got {tie_tol!r}")
     prob = as_problem(problem)
     n = check_horizon(horizon)
     validate_kernel(kernel)
@@ -473,7 +515,7 @@ def solve_blocked(
         v_fs = runner.put([vpad[b.grown(halo)] for b in blocks])
         del vpad
         firsts, new_pending = runner.step([
-            (statics[i], v_fs[i], pending[i], halo, prob.maximise, tie_tol)
+            (statics[i], v_fs[i], pending[i], halo, prob.maximise, tie_tol, k >= 0)
             for i in range(len(blocks))])
         del v_fs
         v_k = np.empty(shape)
@@ -482,7 +524,7 @@ def solve_blocked(
             v_k[b.rows, b.cols] = v_b
             if mu is not None:
                 mu[b.rows, b.cols] = mu_b
-        pending = new_pending if k >= 0 else [None] * len(blocks)
+        pending = new_pending
         settling = True
         if mu is not None:
             writer("policy", k + 1, mu)
@@ -496,6 +538,6 @@ def solve_blocked(
 
 
 def _block_task(static: tuple, v_grown: np.ndarray, pending: tuple | None, halo: int,
-                maximise: bool, tie_tol: float):
+                maximise: bool, tie_tol: float, more: bool):
     kernel, ones, cont = static
-    return block_step(kernel, ones, cont, v_grown, pending, halo, maximise, tie_tol)
+    return block_step(kernel, ones, cont, v_grown, pending, halo, maximise, tie_tol, more)

@@ -16,15 +16,24 @@ mu_0..mu_{N-1} by one deterministic rule (docs/design.md, "Policy tie-breaking")
 The policy is -1 where no action matters: outside the continue set (the value is fixed there)
 and where all actions tie at all three stages. The pass streams: it holds two stages' Q and the
 running sum, never all N.
+
+The same rule in two halves, for solvers that cannot keep Q_k until Q_{k-1} exists (the
+blocked DP, :mod:`reach_ros.core.blocked`): :func:`stage_candidates` applies rules 1 and 2 as
+soon as Q_k and the running sum are known and keeps only the candidate set (:class:`Candidates`,
+a few bytes per cell instead of m floats); :func:`settle_candidates` applies rule 3 and the
+-1 rule with Q_{k-1}. ``settle_candidates(stage_candidates(Q_k, ...), Q_{k-1})`` equals
+:func:`select_policy` bit for bit (the same comparisons in the same floating-point order).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PolicyPass", "extract_policies", "q_spread", "select_policy"]
+__all__ = ["Candidates", "PolicyPass", "extract_policies", "q_spread", "select_policy",
+           "settle_candidates", "stage_candidates"]
 
 
 def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +119,160 @@ def select_policy(
         further = np.where(tied_m, rows(q_further, cells), -np.inf)
         best[multi] = further.argmax(axis=1)
     policy.reshape(-1)[live] = best
+    return policy
+
+
+#: :attr:`Candidates.choice` of a cell where every action is a candidate
+ALL_TIED = -1
+#: :attr:`Candidates.choice` of a cell whose candidates are a row of :attr:`Candidates.mask`
+SOME_TIED = -2
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Rules 1 and 2 of the tie rule settled for one stage k (module docstring).
+
+    Attributes
+    ----------
+    maximise : bool
+        True for the max-problems.
+    tie_tol : float
+        The tie tolerance.
+    cont : numpy.ndarray
+        Boolean continue set, grid-shaped.
+    flag : numpy.ndarray
+        Boolean, grid-shaped: in the continue set, all actions tie at Q_k and (where a
+        running sum exists) at sum_{i>k} Q_i; where Q_{k-1} ties too no action matters.
+    choice : numpy.ndarray
+        int16, grid-shaped: the one candidate, or :data:`ALL_TIED`, or :data:`SOME_TIED`.
+    cells : numpy.ndarray
+        Flat indices of the :data:`SOME_TIED` cells.
+    mask : numpy.ndarray
+        Boolean ``(len(cells), m)``: their candidates.
+    """
+
+    maximise: bool
+    tie_tol: float
+    cont: np.ndarray
+    flag: np.ndarray
+    choice: np.ndarray
+    cells: np.ndarray
+    mask: np.ndarray
+
+
+def stage_candidates(
+    q: np.ndarray,
+    cont: np.ndarray,
+    maximise: bool,
+    tie_tol: float,
+    q_sooner: np.ndarray | None = None,
+    stats: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Candidates:
+    """Rules 1 and 2 of :func:`select_policy` for stage k, before Q_{k-1} is known.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        Q_k, shape ``(m, *grid.shape)``.
+    cont : numpy.ndarray
+        Boolean continue set, grid-shaped.
+    maximise : bool
+        True for the max-problems.
+    tie_tol : float
+        Actions within this of the best count as tied.
+    q_sooner : numpy.ndarray or None
+        sum_{i>k} Q_i; None at k = N-1.
+    stats : tuple of numpy.ndarray or None
+        Precomputed :func:`q_spread` of ``q``.
+
+    Returns
+    -------
+    Candidates
+        The candidates after rules 1 and 2, for :func:`settle_candidates`.
+    """
+    qmax, qmin = stats if stats is not None else q_spread(q)
+    m = q.shape[0]
+    cont = np.asarray(cont, bool)
+    flat_cont = cont.reshape(-1)
+    flag = ((qmax - qmin <= tie_tol).reshape(-1) & flat_cont)
+    q2 = q.reshape(m, -1)
+    if q_sooner is not None and flag.any():
+        cells = np.flatnonzero(flag)
+        block = q_sooner.reshape(m, -1)[:, cells]
+        flag[cells] = block.max(axis=0) - block.min(axis=0) <= tie_tol
+    # rule 1 as select_policy's score >= max(score) - tol, score = sign * q (negation is
+    # exact: for the min-problems -q >= -min(q) - tol, i.e. q <= -(-min(q) - tol))
+    if maximise:
+        tied = q2 >= (qmax.reshape(-1) - tie_tol)
+    else:
+        tied = q2 <= -((-qmin.reshape(-1)) - tie_tol)
+    count = tied.sum(axis=0)
+    choice = tied.argmax(axis=0).astype(np.int16)
+    multi = np.flatnonzero((count > 1) & flat_cont)
+    tied_m = tied[:, multi].T
+    del tied
+    if q_sooner is not None and multi.size:
+        sign = 1.0 if maximise else -1.0
+        sooner = np.where(tied_m, sign * q_sooner.reshape(m, -1)[:, multi].T, -np.inf)
+        tied_m &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
+    left = tied_m.sum(axis=1)
+    choice[multi] = np.where(left == 1, tied_m.argmax(axis=1),
+                             np.where(left == m, ALL_TIED, SOME_TIED))
+    some = left < m
+    some &= left > 1
+    return Candidates(maximise, tie_tol, cont, flag.reshape(cont.shape), choice.reshape(
+        cont.shape), multi[some], tied_m[some])
+
+
+def settle_candidates(
+    cands: Candidates,
+    q_further: np.ndarray | None,
+    stats_further: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Rule 3 and the -1 rule of :func:`select_policy`: the policy of stage k.
+
+    Parameters
+    ----------
+    cands : Candidates
+        :func:`stage_candidates` of Q_k.
+    q_further : numpy.ndarray or None
+        Q_{k-1} (against V_k), shape ``(m, *grid.shape)``; None where it is 0 everywhere.
+    stats_further : tuple of numpy.ndarray or None
+        Precomputed :func:`q_spread` of ``q_further``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Action indices (int16, grid-shaped), -1 where no action matters; equal to
+        ``select_policy(Q_k, Q_{k-1}, ...)``.
+    """
+    shape = cands.cont.shape
+    policy = np.full(shape, -1, np.int16)
+    flat_cont = cands.cont.reshape(-1)
+    if q_further is None:
+        indifferent = cands.flag.reshape(-1)  # a spread of 0 is within any tie_tol >= 0
+    else:
+        fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)
+        indifferent = cands.flag.reshape(-1) & (fmax - fmin <= cands.tie_tol).reshape(-1)
+    live = flat_cont & ~indifferent
+    choice = cands.choice.reshape(-1)
+    flat = policy.reshape(-1)
+    flat[live] = choice[live]
+    every = np.flatnonzero(live & (choice == ALL_TIED))
+    some_live = live[cands.cells]
+    some, mask = cands.cells[some_live], cands.mask[some_live]
+    if q_further is None:
+        # argmax over the candidates of an all-zero Q_{k-1}: the lowest candidate
+        flat[every] = 0
+        flat[some] = mask.argmax(axis=1)
+        return policy
+    f2 = q_further.reshape(q_further.shape[0], -1)
+    if every.size:
+        rows = f2[:, every]
+        flat[every] = rows.argmax(axis=0) if cands.maximise else rows.argmin(axis=0)
+    if some.size:
+        sign = 1.0 if cands.maximise else -1.0
+        flat[some] = np.where(mask, sign * f2[:, some].T, -np.inf).argmax(axis=1)
     return policy
 
 
