@@ -515,7 +515,10 @@ class SweptStencilKernel(Kernel):
         self._stacked = None
         self._matrices = None
         self._trav_flat = self.traversable.reshape(-1).astype(float)
-        self._correction = self._build_correction()
+        # C's rows that hold mass (a few near untraversable cells) and C on those rows only:
+        # a CSR matrix of all m x n rows would hold an index per row (4 to 8 B per cell and
+        # action, more than the rest of the kernel on a large site)
+        self._corr_rows, self._corr = self._build_correction()
 
     def with_traversable(self, traversable: np.ndarray) -> SweptStencilKernel:
         """The same motions on another map (self where the mask is unchanged)."""
@@ -524,9 +527,17 @@ class SweptStencilKernel(Kernel):
             return self
         return SweptStencilKernel(self.landing, self.motion, mask)
 
-    def _build_correction(self) -> sp.csr_matrix:
+    @property
+    def correction(self) -> sp.csr_matrix:
+        """C as an (m n) x n CSR matrix (row ``a n + c``: action a from cell c)."""
+        n = self.grid.n_cells
+        coo = self._corr.tocoo()
+        return sp.csr_matrix((coo.data, (self._corr_rows[coo.row], coo.col)),
+                             shape=(self.n_actions * n, n))
+
+    def _build_correction(self) -> tuple[np.ndarray, sp.csr_matrix]:
         grid, motion = self.grid, self.motion
-        n, m, d = grid.n_cells, self.n_actions, grid.ndim
+        n, d = grid.n_cells, grid.ndim
         counts = np.asarray(grid.counts)
         r = max(motion.reach, 1)
         # traversable mask padded by r untraversable cells on every side (off the grid)
@@ -541,7 +552,7 @@ class SweptStencilKernel(Kernel):
         cand = np.flatnonzero((near & self.traversable).reshape(-1))
         shape = self.grid.shape
         if cand.size == 0:
-            return sp.csr_matrix((m * n, n))
+            return np.zeros(0, np.int64), sp.csr_matrix((0, n))
         axes = np.stack(np.unravel_index(cand, shape)[::-1], axis=1)  # state-axis order
         pflat = (axes + r) @ pstrides
         trav_flat = padded.reshape(-1)
@@ -586,20 +597,22 @@ class SweptStencilKernel(Kernel):
             cols.append(src + land_flat[pi])
             data.append(mass[pi, ci])
         if not rows:
-            return sp.csr_matrix((m * n, n))
-        return sp.csr_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(m * n, n))
+            return np.zeros(0, np.int64), sp.csr_matrix((0, n))
+        used, row = np.unique(np.concatenate(rows), return_inverse=True)
+        return used, sp.csr_matrix((np.concatenate(data), (row.reshape(-1),
+                                                           np.concatenate(cols))),
+                                   shape=(len(used), n))
 
     def validate(self) -> None:
         """The landing stencil's check; the correction only removes landing mass."""
         self.landing.validate()
-        _check_entries(self._correction.data, "the swept correction")
+        _check_entries(self._corr.data, "the swept correction")
 
     def expectation(self, values: np.ndarray) -> np.ndarray:
         v = np.asarray(values, float).reshape(-1) * self._trav_flat
         q = self.landing.expectation(v.reshape(self.grid.shape))
-        if self._correction.nnz:
-            q -= (self._correction @ v).reshape(q.shape)
+        if self._corr.nnz:
+            q.reshape(-1)[self._corr_rows] -= self._corr @ v
         q *= self._trav_flat.reshape(self.grid.shape)
         q[q < ROUNDOFF_FLOOR] = 0.0  # cancellation round-off, as the FFT path flushes it
         return q
@@ -609,9 +622,10 @@ class SweptStencilKernel(Kernel):
             return self._matrices
         n = self.grid.n_cells
         mask = sp.diags(self._trav_flat)
+        correction = self.correction
         mats = []
         for a, full in enumerate(self.landing.matrices()):
-            mat = sp.csr_matrix(mask @ (full - self._correction[a * n : (a + 1) * n]) @ mask)
+            mat = sp.csr_matrix(mask @ (full - correction[a * n : (a + 1) * n]) @ mask)
             mat.data[mat.data < ROUNDOFF_FLOOR] = 0.0
             mat.eliminate_zeros()
             mats.append(mat)
@@ -621,7 +635,7 @@ class SweptStencilKernel(Kernel):
     def to_dict(self) -> dict:
         return {**self.landing.to_dict(), "path": "swept",
                 "motion_sets": len(self.motion.sets),
-                "correction_nonzeros": int(self._correction.nnz)}
+                "correction_nonzeros": int(self._corr.nnz)}
 
 
 def _offsets_from_displacement(disp: np.ndarray, grid: Grid) -> np.ndarray:
