@@ -138,6 +138,13 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
     return choose_engine(engine, cells, cfg["horizon"], _actions(cfg), memory)
 
 
+#: bytes per cell the blocked DP holds besides the later stages' sum (measured, see below)
+BLOCKED_CELL_BYTES = 80
+#: bytes the blocked DP holds whatever the grid: the blocks in flight (Q of a block of the
+#: default side and its temporaries, per thread), the kernel build and the interpreter
+BLOCKED_FIXED_BYTES = 2**30
+
+
 def blocked_bytes(cells: int, n_actions: int) -> int:
     """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
 
@@ -151,11 +158,12 @@ def blocked_bytes(cells: int, n_actions: int) -> int:
     Returns
     -------
     int
-        5 (m x cells) float64 arrays: Q and the later stages' sum kept per block, the
-        previous Q still referenced during a step, and the blocks in flight; measured 720 B
-        per cell at m = 18 on 1e7 cells (docs/benchmarks.md, "Large sites").
+        The later stages' sum of the tie rule, m float64 per cell (the worst case: every
+        block reached by V), plus :data:`BLOCKED_CELL_BYTES` per cell (the driver's V_{k+1},
+        its padded copy, V_k and mu; the candidates; the masks and the blocks' kernels) and
+        :data:`BLOCKED_FIXED_BYTES`; docs/benchmarks.md, "Large sites", has the measurements.
     """
-    return int(cells) * 8 * 5 * n_actions
+    return int(cells) * (8 * n_actions + BLOCKED_CELL_BYTES) + BLOCKED_FIXED_BYTES
 
 
 def check_grid(cfg: ReachConfig, memory: int | None = None) -> int:

@@ -18,7 +18,7 @@ from reach_ros.core.policy import PolicyPass, settle_candidates, stage_candidate
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.experiments.common import paper_config
 from reach_ros.large import solve_chunked
-from reach_ros.limits import choose_engine
+from reach_ros.limits import check_grid, choose_engine
 from reach_ros.model import build_model, solve
 
 
@@ -151,6 +151,16 @@ def test_the_in_memory_dp_is_chosen_when_the_table_fits():
     assert choose_engine("blocked", 10, 1, 1, memory=1) == "blocked"
     with pytest.raises(ValueError, match="compute.engine"):
         choose_engine("gpu", 10, 1, 1)
+
+
+def test_the_size_check_accepts_a_4e7_cell_blocked_site_on_24_gib():
+    from reach_ros.config import ConfigError
+    from reach_ros.experiments.bench_large import site_config
+
+    cfg = site_config(40_000_000, 100, engine="blocked")
+    assert check_grid(cfg, memory=24 * 2**30) == 6324 ** 2
+    with pytest.raises(ConfigError, match="grid.resolution"):
+        check_grid(cfg, memory=8 * 2**30)
 
 
 def test_a_per_pair_kernel_is_refused_by_the_blocked_dp():

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Candidates", "PolicyPass", "extract_policies", "q_spread", "select_policy",
-           "settle_candidates", "stage_candidates"]
+__all__ = ["ALL_TIED", "Candidates", "PolicyPass", "SOME_TIED", "extract_policies", "q_spread",
+           "select_policy", "settle_candidates", "stage_candidates"]
 
 
 def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
