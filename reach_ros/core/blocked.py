@@ -266,14 +266,15 @@ def block_step(
     if sooner is None and not v_grown.any():
         return _zero_step(ones, cont, pending, kernel.n_actions, maximise, tie_tol, more)
     inner = (slice(None), slice(halo, -halo), slice(halo, -halo))
-    q = kernel.expectation(v_grown)[inner]  # a view: a copy would cost more than the halo
+    # contiguous (the tie rule reads Q per cell as (m, cells)); the grown array goes at once
+    q = np.ascontiguousarray(kernel.expectation(v_grown)[inner])
     stats = q_spread(q)
     v = bellman_value(stats[0] if maximise else stats[1], ones, cont)
     mu = None if pending is None else settle_candidates(pending[0], q, stats)
     if not more:
         return v, mu, None
     cands = stage_candidates(q, cont, maximise, tie_tol, sooner, stats)
-    sooner = np.array(q) if sooner is None else np.add(sooner, q, out=sooner)
+    sooner = q if sooner is None else np.add(sooner, q, out=sooner)  # Q_k is not read again
     return v, mu, (cands, sooner)
 
 

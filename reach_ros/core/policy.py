@@ -196,32 +196,45 @@ def stage_candidates(
     flat_cont = cont.reshape(-1)
     flag = ((qmax - qmin <= tie_tol).reshape(-1) & flat_cont)
     q2 = q.reshape(m, -1)
-    if q_sooner is not None and flag.any():
-        cells = np.flatnonzero(flag)
-        block = q_sooner.reshape(m, -1)[:, cells]
-        flag[cells] = block.max(axis=0) - block.min(axis=0) <= tie_tol
     # rule 1 as select_policy's score >= max(score) - tol, score = sign * q (negation is
     # exact: for the min-problems -q >= -min(q) - tol, i.e. q <= -(-min(q) - tol))
     if maximise:
         tied = q2 >= (qmax.reshape(-1) - tie_tol)
     else:
         tied = q2 <= -((-qmin.reshape(-1)) - tie_tol)
-    count = tied.sum(axis=0)
-    choice = tied.argmax(axis=0).astype(np.int16)
-    multi = np.flatnonzero((count > 1) & flat_cont)
-    tied_m = tied[:, multi].T
-    del tied
-    if q_sooner is not None and multi.size:
+    if q_sooner is not None:
+        # one action at a time, so that nothing but the tie set is m x cells; max and min
+        # are exact, and rule 2 leaves a cell with one candidate as it is
+        s2 = q_sooner.reshape(m, -1)
+        smax, smin = s2[0].copy(), s2[0].copy()
+        for a in range(1, m):
+            np.maximum(smax, s2[a], out=smax)
+            np.minimum(smin, s2[a], out=smin)
+        flag &= smax - smin <= tie_tol
         sign = 1.0 if maximise else -1.0
-        sooner = np.where(tied_m, sign * q_sooner.reshape(m, -1)[:, multi].T, -np.inf)
-        tied_m &= sooner >= sooner.max(axis=1, keepdims=True) - tie_tol
-    left = tied_m.sum(axis=1)
-    choice[multi] = np.where(left == 1, tied_m.argmax(axis=1),
-                             np.where(left == m, ALL_TIED, SOME_TIED))
-    some = left < m
-    some &= left > 1
-    return Candidates(maximise, tie_tol, cont, flag.reshape(cont.shape), choice.reshape(
-        cont.shape), multi[some], tied_m[some])
+        best = np.full(smax.shape, -np.inf)
+        for a in range(m):
+            np.maximum(best, np.where(tied[a], sign * s2[a], -np.inf), out=best)
+        best -= tie_tol
+        for a in range(m):
+            tied[a] &= sign * s2[a] >= best
+    count = tied.sum(axis=0)
+    choice = np.where(count == 1, tied.argmax(axis=0),
+                      np.where(count == m, ALL_TIED, SOME_TIED)).astype(np.int16)
+    some = np.flatnonzero((count > 1) & (count < m) & flat_cont)
+    return Candidates(maximise, tie_tol, cont, flag.reshape(cont.shape),
+                      choice.reshape(cont.shape), some, tied[:, some].T)
+
+
+def _first_best(rows: np.ndarray, maximise: bool) -> np.ndarray:
+    # argmax (argmin) over axis 0, the first on ties, without numpy's contiguous copy of the
+    # transposed (m x cells) array
+    best, index = rows[0].copy(), np.zeros(rows.shape[1], np.int64)
+    for a in range(1, rows.shape[0]):
+        better = rows[a] > best if maximise else rows[a] < best
+        index[better] = a
+        np.copyto(best, rows[a], where=better)
+    return index
 
 
 def settle_candidates(
@@ -268,8 +281,7 @@ def settle_candidates(
         return policy
     f2 = q_further.reshape(q_further.shape[0], -1)
     if every.size:
-        rows = f2[:, every]
-        flat[every] = rows.argmax(axis=0) if cands.maximise else rows.argmin(axis=0)
+        flat[every] = _first_best(f2, cands.maximise)[every]
     if some.size:
         sign = 1.0 if cands.maximise else -1.0
         flat[some] = np.where(mask, sign * f2[:, some].T, -np.inf).argmax(axis=1)
