@@ -139,7 +139,7 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
 
 
 #: bytes per cell the blocked DP holds besides the later stages' sum (measured, see below)
-BLOCKED_CELL_BYTES = 80
+BLOCKED_CELL_BYTES = 170
 #: bytes the blocked DP holds whatever the grid: the blocks in flight (Q of a block of the
 #: default side and its temporaries, per thread), the kernel build and the interpreter
 BLOCKED_FIXED_BYTES = 2**30
@@ -161,7 +161,9 @@ def blocked_bytes(cells: int, n_actions: int) -> int:
         The later stages' sum of the tie rule, m float64 per cell (the worst case: every
         block reached by V), plus :data:`BLOCKED_CELL_BYTES` per cell (the driver's V_{k+1},
         its padded copy, V_k and mu; the candidates; the masks and the blocks' kernels) and
-        :data:`BLOCKED_FIXED_BYTES`; docs/benchmarks.md, "Large sites", has the measurements.
+        :data:`BLOCKED_FIXED_BYTES`: 4.2 GB at 1e7 cells and m = 18, the peak measured where
+        every block holds the sum (``invariance_max``; a reach-avoid site where V reaches a
+        corner peaked at 2.2 GB); docs/benchmarks.md, "Large sites".
     """
     return int(cells) * (8 * n_actions + BLOCKED_CELL_BYTES) + BLOCKED_FIXED_BYTES
 
