@@ -229,9 +229,10 @@ def block_step(
     (:mod:`reach_ros.core.policy`) still needs of it, the candidates of stage k
     (:func:`reach_ros.core.policy.stage_candidates`, a few bytes per cell) and the running
     sum sum_{i>=k} Q_i (m floats per cell, exact, so the rule's comparisons are unchanged).
-    The sum stays None while every Q so far is 0 on the block (V_{k+1} = 0 on the grown
-    block: the expectation of a zero V is exactly 0): a sum of zeros ties everywhere, as no
-    sum does, for any ``tie_tol >= 0``. Such a step skips the expectation.
+    The sum stays None while V_{k+1} has been 0 on the grown block at every step so far
+    (the expectation of a zero V is exactly 0, so every Q so far is 0 on the block): a sum
+    of zeros ties everywhere, as no sum does, for any ``tie_tol >= 0``. Such a step skips
+    the expectation.
 
     Parameters
     ----------
