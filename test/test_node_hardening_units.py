@@ -199,9 +199,12 @@ def test_a_parameters_file_with_tiny_cells_is_refused_with_the_estimate():
     with pytest.raises(ConfigError, match="fit in memory.*compute.engine blocked"):
         check_grid(validate({"grid.resolution": 0.05, "max_cells": 10**7,
                              "compute.engine": "memory"}), memory=2**30)
-    # the blocked engine (auto's choice there) keeps the tables on disk (issue 13)
+    # the blocked engine (auto's choice there) keeps the tables on disk (issue 13): it needs
+    # the later stages' sum and about 170 B per cell plus 1 GiB, not the tables
     assert check_grid(validate({"grid.resolution": 0.05, "max_cells": 10**7}),
-                      memory=2**30) == 10**6
+                      memory=2**32) == 10**6
+    with pytest.raises(ConfigError, match="fit in memory.*1.3 GiB"):
+        check_grid(validate({"grid.resolution": 0.05, "max_cells": 10**7}), memory=2**30)
     with pytest.raises(ConfigError, match="fit in memory"):
         check_grid(validate({"grid.resolution": 0.05, "max_cells": 10**7}), memory=2**28)
     assert table_bytes(100, 10, 4, 1) == 100 * (11 * 8 + 10 * 2) + 100 * 8 * 6
