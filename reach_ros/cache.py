@@ -164,27 +164,13 @@ class TableCache:
         """The cached table, or None on a miss or a defective file (reason logged; an
         unreadable or implausible file is moved aside)."""
         path = self.path(problem, key)
-        if not path.exists():
-            return None
         grid_shape = None if safe_mask is None else tuple(np.shape(safe_mask))
-        try:
+
+        def open_table() -> ValueTable:
             check_members(path, grid_shape, horizon, n_actions)
-            table = ValueTable.load(path)
-        except (KeyboardInterrupt, SystemExit):
-            raise
-        except BaseException as exc:  # noqa: BLE001 - any defect of a file is a miss
-            detail = str(exc).replace(f"{path}: ", "")
-            if len(detail) > 300:
-                detail = detail[:300] + "..."
-            self._log(f"cache: ignoring defective file {path} ({type(exc).__name__}: "
-                      f"{detail}); {self._move_aside(path)}; recomputing")
-            return None
-        reason = _mismatch(table, problem, key, safe_mask, target_mask)
-        if reason is not None:
-            self._log(f"cache: ignoring {path}: {reason}; recomputing")
-            return None
-        self._touch(path)
-        return table
+            return ValueTable.load(path)
+
+        return self._read(path, "file", open_table, problem, key, safe_mask, target_mask)
 
     def load_chunked(
         self,
@@ -198,21 +184,35 @@ class TableCache:
         """The cached chunked table, or None on a miss or a defective store (reason logged;
         an incomplete, inconsistent or corrupt store is moved aside)."""
         path = self.chunked_path(problem, key)
-        if not path.exists():
-            return None
-        try:
+
+        def open_table() -> ChunkedTable:
             table = ChunkedTable(path)
             if horizon is not None and table.horizon != horizon:
                 raise TableFormatError(f"horizon {table.horizon}, expected {horizon}")
             if n_actions is not None and len(table.actions) != n_actions:
                 raise TableFormatError(f"{len(table.actions)} actions, expected {n_actions}")
             table.verify()
+            return table
+
+        return self._read(path, "chunked table", open_table, problem, key, safe_mask,
+                          target_mask)
+
+    def _read(self, path: Path, what: str, open_table, problem: str, key: str,
+              safe_mask: np.ndarray | None, target_mask: np.ndarray | None):
+        """``open_table()`` of a cached ``path``: None on a miss, on any defect (logged, the
+        file moved aside) or on a table that does not match the request (logged)."""
+        if not path.exists():
+            return None
+        try:
+            table = open_table()
         except (KeyboardInterrupt, SystemExit):
             raise
-        except BaseException as exc:  # noqa: BLE001 - any defect of a store is a miss
-            self._log(f"cache: ignoring defective chunked table {path} "
-                      f"({type(exc).__name__}: {str(exc)[:300]}); {self._move_aside(path)}; "
-                      "recomputing")
+        except BaseException as exc:  # noqa: BLE001 - any defect of a file is a miss
+            detail = str(exc).replace(f"{path}: ", "")
+            if len(detail) > 300:
+                detail = detail[:300] + "..."
+            self._log(f"cache: ignoring defective {what} {path} ({type(exc).__name__}: "
+                      f"{detail}); {self._move_aside(path)}; recomputing")
             return None
         reason = _mismatch(table, problem, key, safe_mask, target_mask)
         if reason is not None:

@@ -716,26 +716,27 @@ def solve_bounds(
 
     # V_up's products run on a second thread while V_low's run here (numpy and BLAS release
     # the GIL: the im2col copies and element-wise passes of the two overlap)
-    pool = ThreadPoolExecutor(max_workers=1) if both else None
-    for k in range(horizon - 1, -1, -1):
-        pending = pool.submit(op.q_values, v_up, False) if both else None
-        ql = op.q_values(v_low, True, blocked)
-        qu = pending.result() if both else None
-        cq = cell_q(ql if by_lower else qu)
-        policies.push(cq)
-        if by_lower and prob.maximise:  # V_low under the robust policy, V_up for any policy
-            best_l = under_policy(ql, cq)
-            best_u = qu.max(axis=0) if both else None
-        elif by_lower:  # min problem, lower only: V_low bounds every policy
-            best_l, best_u = ql.min(axis=0), None
-        else:  # min problem, both: V_up under the robust policy, V_low for any policy
-            best_l, best_u = ql.min(axis=0), under_policy(qu, cq)
-        v_low = np.where(ones_l, 1.0, np.where(cont_l, np.clip(best_l, 0.0, 1.0), 0.0))
-        low[k] = block_reduce(v_low, f, np.min)
-        if both:
-            v_up = np.where(ones_u, 1.0, np.where(cont_u, np.clip(best_u, 0.0, 1.0), 0.0))
-            up[k] = block_reduce(v_up, f, np.max)
-    if pool is not None:
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
+        for k in range(horizon - 1, -1, -1):
+            pending = pool.submit(op.q_values, v_up, False) if both else None
+            ql = op.q_values(v_low, True, blocked)
+            qu = pending.result() if both else None
+            cq = cell_q(ql if by_lower else qu)
+            policies.push(cq)
+            if by_lower and prob.maximise:  # V_low under the robust policy, V_up for any policy
+                best_l = under_policy(ql, cq)
+                best_u = qu.max(axis=0) if both else None
+            elif by_lower:  # min problem, lower only: V_low bounds every policy
+                best_l, best_u = ql.min(axis=0), None
+            else:  # min problem, both: V_up under the robust policy, V_low for any policy
+                best_l, best_u = ql.min(axis=0), under_policy(qu, cq)
+            v_low = np.where(ones_l, 1.0, np.where(cont_l, np.clip(best_l, 0.0, 1.0), 0.0))
+            low[k] = block_reduce(v_low, f, np.min)
+            if both:
+                v_up = np.where(ones_u, 1.0, np.where(cont_u, np.clip(best_u, 0.0, 1.0), 0.0))
+                up[k] = block_reduce(v_up, f, np.max)
+    finally:
         pool.shutdown()
     further = None
     if horizon:

@@ -61,8 +61,8 @@ def run_split(fn: Callable, total: int, *args) -> None:
     if n == 1:
         fn(0, total, *args)
         return
-    if _POOL is None or _POOL._max_workers < n:
-        _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="reach_ros_dp")
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="reach_ros_dp")
     bounds = np.linspace(0, total, n + 1).astype(np.int64)
     futures = [_POOL.submit(fn, int(lo), int(hi), *args) for lo, hi in zip(bounds[:-1],
                                                                            bounds[1:])]

@@ -37,6 +37,7 @@ from .kernel import (
     KernelError,
     _check_entries,
     _unique_rows,
+    swept_matrix,
 )
 from .motion import path_offsets
 from .systems import System
@@ -198,7 +199,8 @@ class HeadingStencilKernel(Kernel):
         n = grid.n_cells
         jx, iy = np.meshgrid(np.arange(nx), np.arange(ny))
         jx, iy = jx.reshape(-1), iy.reshape(-1)
-        trav = None if self.traversable is None else self.traversable.reshape(-1)
+        mask = (None if self.traversable is None
+                else sp.diags(np.tile(self.traversable.reshape(-1), n_yaw).astype(float)))
         mats = []
         for a, (bins, off, w) in enumerate(zip(self.bins, self.offsets, self.weights)):
             dx, dy = jx[None] + off[:, :1], iy[None] + off[:, 1:2]
@@ -208,11 +210,8 @@ class HeadingStencilKernel(Kernel):
             dst = np.mod(bins[k] + off[k, 2], n_yaw) * nx * ny + dy[k, cell] * nx + dx[k, cell]
             mat = sp.csr_matrix((w[k], (src, dst)), shape=(n, n))
             mat.sum_duplicates()
-            if trav is not None:
-                mask = sp.diags(np.tile(trav, n_yaw).astype(float))
-                mat = sp.csr_matrix(mask @ (mat - self._correction[a * n : (a + 1) * n]) @ mask)
-                mat.data[mat.data < ROUNDOFF_FLOOR] = 0.0
-                mat.eliminate_zeros()
+            if mask is not None:
+                mat = swept_matrix(mat, self._correction[a * n : (a + 1) * n], mask)
             mats.append(mat)
         self._matrices = mats
         return mats

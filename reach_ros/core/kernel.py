@@ -56,6 +56,7 @@ __all__ = [
     "monte_carlo_kernel",
     "quadrature_kernel",
     "stencil_kernel",
+    "swept_matrix",
     "validate_kernel",
 ]
 
@@ -494,6 +495,31 @@ def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uniq, inverse.reshape(-1)
 
 
+def swept_matrix(landing: sp.csr_matrix, correction: sp.csr_matrix, mask: sp.dia_matrix
+                 ) -> sp.csr_matrix:
+    """One action's swept kernel as a matrix: ``1_trav (S_a - C_a) 1_trav``, the round-off of
+    the difference flushed to exact zeros (docs/design.md, "Path semantics").
+
+    Parameters
+    ----------
+    landing : scipy.sparse.csr_matrix
+        The landing stencil S_a over all cells.
+    correction : scipy.sparse.csr_matrix
+        The swept correction C_a (the mass of motions that cross an untraversable cell).
+    mask : scipy.sparse.dia_matrix
+        ``diag(1_trav)`` over all cells.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+        The kernel matrix of the action.
+    """
+    mat = sp.csr_matrix(mask @ (landing - correction) @ mask)
+    mat.data[mat.data < ROUNDOFF_FLOOR] = 0.0
+    mat.eliminate_zeros()
+    return mat
+
+
 class SweptStencilKernel(Kernel):
     """Swept-path kernel of translation-invariant dynamics on a map (module docstring).
 
@@ -623,14 +649,9 @@ class SweptStencilKernel(Kernel):
         n = self.grid.n_cells
         mask = sp.diags(self._trav_flat)
         correction = self.correction
-        mats = []
-        for a, full in enumerate(self.landing.matrices()):
-            mat = sp.csr_matrix(mask @ (full - correction[a * n : (a + 1) * n]) @ mask)
-            mat.data[mat.data < ROUNDOFF_FLOOR] = 0.0
-            mat.eliminate_zeros()
-            mats.append(mat)
-        self._matrices = mats
-        return mats
+        self._matrices = [swept_matrix(full, correction[a * n : (a + 1) * n], mask)
+                          for a, full in enumerate(self.landing.matrices())]
+        return self._matrices
 
     def to_dict(self) -> dict:
         return {**self.landing.to_dict(), "path": "swept",
