@@ -176,12 +176,17 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Sound bounds on the continuous robot's probability (docs/bounds.md): none, lower "
        "(certified V_low and the robust policy) or both (also V_up). Heading robot only.",
        choices=("none", "lower", "both")),
-    _p("bounds.subboxes", "int", 2,
+    _p("bounds.subboxes", "int", 4,
        "Sound bounds: each cell is split into subboxes x subboxes sub-boxes, the lattice "
-       "the bounds are computed on (finer: tighter and slower).",
+       "the bound the robust policy follows is computed on (finer: tighter and slower); an "
+       "even value also puts the other bound (bounds.mode both) on the half lattice.",
        minimum=1, maximum=16),
-    _p("bounds.intervals", "int", 720,
+    _p("bounds.intervals", "int", 2880,
        "Sound bounds: equal heading-noise intervals of [0, 2 pi).", minimum=8, maximum=8192),
+    _p("bounds.candidates", "int", 1,
+       "Sound bounds: actions per cell computed on the lattice after every action is "
+       "bounded on the half lattice (even bounds.subboxes); 0: every action on the lattice.",
+       minimum=0, maximum=64),
     _p("robot.radius", "double", 0.0,
        "Robot footprint radius, metres: obstacles (boxes, polygons, maps) grow and the safe "
        "set shrinks by it before gridding, as Nav2 inflates lethal cells.", minimum=0.0),

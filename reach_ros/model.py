@@ -362,7 +362,8 @@ def _bounds_request(model: Model, horizon: int):
         return None
     from .core.bounds import BoundError, BoundSettings, check_bounds
 
-    settings = BoundSettings(cfg["bounds.subboxes"], cfg["bounds.intervals"])
+    settings = BoundSettings(cfg["bounds.subboxes"], cfg["bounds.intervals"],
+                             cfg["bounds.candidates"])
     try:
         check_bounds(model.system, model.grid, horizon, settings, cfg["safety.path"],
                      cfg["bounds.mode"])

@@ -97,16 +97,22 @@ def test_interval_masses_bracket_the_normal_and_sum_to_about_one():
 
 @pytest.mark.parametrize("path", ["landing", "swept"])
 @pytest.mark.parametrize("start", ["centre", "cell"])
-def test_lower_bound_below_nominal_below_upper_bound_for_all_six_problems(path, start):
-    # the target on cell edges, so that the nominal's centre rule classifies it exactly;
-    # 1e-4: the nominal's own error (its cell-start rule is a 3 x 3 midpoint rule)
+@pytest.mark.parametrize("settings", [BoundSettings(3, 360), BoundSettings(4, 360, 1)],
+                         ids=["one-lattice", "screened"])
+def test_lower_bound_below_nominal_below_upper_bound_for_all_six_problems(path, start,
+                                                                          settings):
+    # walls and target on cell edges, so that the nominal's centre rule classifies them
+    # exactly: with an edge inside a cell the lattice certifies sub-boxes the nominal's cells
+    # cannot see, and a sound V_low exceeds the nominal estimate (0.02 at 4 sub-boxes next to
+    # a target edge at half a cell); 1e-4: the nominal's own error (its cell-start rule is a
+    # 3 x 3 midpoint rule)
     grid = Grid((0, 0), (1.0, 1.0), (16, 16))
-    safe, target = room(16.0)
+    safe = Box((0, 0), (16, 16)) - Box((6, 0), (7, 9))
+    target = Box((0, 12), (4, 16))
     trav = safe.mask(grid) if path == "swept" else None
     kernel = quadrature_kernel(ROBOT, grid, path, trav, start=start, start_points=3)
     for problem in PROBLEMS:
-        bt = solve_bounds(problem, ROBOT, grid, safe, target, 6, path=path,
-                          settings=BoundSettings(3, 360))
+        bt = solve_bounds(problem, ROBOT, grid, safe, target, 6, path=path, settings=settings)
         nom = solve_dp(problem, kernel, safe.mask(grid), target.mask(grid), 6).values
         assert np.all(bt.values_lower <= nom + 1e-4), problem
         assert np.all(nom <= bt.values_upper + 1e-4), problem

@@ -26,21 +26,35 @@ per sub-box it can move it only inside a sub-box (0.81 / 0.89 with s = 2).
 * **Policy and ties**: u* is read by :class:`reach_ros.core.policy.PolicyPass` from the cell's
   worst sub-box; the sub-box values are the worst over every action within the tie tolerance
   (the rule's candidates), so they hold whichever of them the rule picks.
+* **Screening** (``BoundSettings.candidates`` k > 0, even s): every action is first bounded on
+  the half lattice (s / 2 sub-boxes per cell and axis, V_{k+1}'s extremes over each of its
+  boxes: a bound for every point of the box), and only each cell's k best actions by that
+  screening bound (ties to the one best at the step before) are computed on the lattice, each
+  tightened by its screening bound. The policy rule chooses among them only (every other
+  action is given a cell value below the worst candidate's), so no other action's bound is
+  ever needed: the certificate is the same, only the choice of the robust policy is narrowed.
+  k = 1 keeps the tightness of every action (docs/benchmarks.md) at a fraction of the cost.
+* **Two lattices**: with ``mode: both`` the bound the robust policy follows (V_low for max
+  problems, V_up for min problems) runs on the lattice; the other one, which holds for any
+  policy (the optimum over every action), runs on the half lattice for an even s. Each is a
+  sound bound on its own lattice; the companion is only coarser, so the gap is wider.
 * **Swept semantics**: the motion from x in B with theta in I lies in B + hull({0} u arc(I)),
   cut into pieces of one sub-box length. Where a piece's box meets a sub-box that is not
   certainly safe (or leaves the grid), the lower bound charges the interval 0. It does so as
   ``landing part - blocked mass``: since ell <= 1, ``sum_I p_I ell_I clear_I >= sum_I p_I
   ell_I - sum_I p_I (1 - clear_I)``, and intervals whose landing window meets a sub-box with
   V = 0 at every stage (outside ones u continue, or off the grid) are not charged twice. The
-  blocked mass is map dependent but stage independent, so it is computed once per solve. The
-  upper bound ignores blocking (blocking only removes mass).
+  blocked mass is map dependent but stage independent, so it is computed once per solve
+  (:meth:`HeadingBoundOperator.blocked_mass`: bit sets of the intervals per offset, OR-ed over
+  the unsafe set's border, and prefix sums of the masses rounded up). The upper bound ignores
+  blocking (blocking only removes mass).
 * **Translation invariance**: on the lattice the operator is one stencil per action over the
-  window-min arrays ``Vmin_shape`` (``Vmin_shape[b] = min of V over the window anchored at
-  b``), applied as one matrix product of the stencil weights with the shifted window-min
-  arrays (im2col), chunked over rows. The product runs in float32; every term is
-  non-negative, so its round-off is at most gamma_{k+2} relative (k terms, each input rounded
-  once), and the lower bound is scaled down and the upper bound up by that much
-  (:meth:`HeadingBoundOperator.margin`, about 1e-5 per step for the paper's robot).
+  window-extreme arrays ``Vmin_shape`` (``Vmin_shape[b] = min of V over the window anchored at
+  b``), applied by a compiled loop over rows (:func:`reach_ros.core.compiled.bound_rows`;
+  :func:`reach_ros.core.compiled.candidate_rows` for the screened candidates). The sum runs in
+  float32; every term is non-negative, so its round-off is at most gamma_{k+2} relative (k
+  terms, each input rounded once), and the lower bound is scaled down and the upper bound up
+  by that much (:meth:`HeadingBoundOperator.margin`, about 2e-5 per step at 4 sub-boxes).
 * **Classification**: the lower bound uses sub-boxes wholly in the safe set / target
   (:func:`reach_ros.core.regions.cell_classes` ``inner`` on the lattice), the upper bound
   sub-boxes that may meet them (``outer``); the problem's (final, ones, continue) sets are
@@ -55,7 +69,6 @@ and map).
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,6 +76,14 @@ from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
 from .bounds_linear import LinearBoundOperator, noise_boxes
+from .compiled import (
+    blocked_cells,
+    bound_rows,
+    candidate_rows,
+    rank_candidates,
+    run_split,
+    screened_cells,
+)
 from .grid import Grid
 from .lp import available_memory
 from .policy import PolicyPass
@@ -93,10 +114,6 @@ ROUND_REL = 8 * np.finfo(float).eps
 PRODUCT_MARGIN = 1e-11
 #: absolute margin on each interval's normal mass (ndtr is accurate to ~1e-16)
 MASS_MARGIN = 1e-14
-#: pieces of the swept motion per cell length (finer pieces hug a diagonal motion closer)
-PIECES_PER_CELL = 1
-#: cells per chunk of the stencil product (bounds the im2col buffer)
-_CHUNK_BYTES = 64 << 20
 
 
 class BoundError(ValueError):
@@ -106,16 +123,20 @@ class BoundError(ValueError):
 @dataclass(frozen=True)
 class BoundSettings:
     """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
-    computed on) and ``intervals`` n_I (of the heading)."""
+    computed on), ``intervals`` n_I (of the heading) and ``candidates`` k (the actions per
+    cell computed on the lattice after screening on the cells; 0: every action)."""
 
-    subboxes: int = 2
-    intervals: int = 720
+    subboxes: int = 4
+    intervals: int = 2880
+    candidates: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("subboxes", "intervals"):
+        for name in ("subboxes", "intervals", "candidates"):
             v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 1:
-                raise ValueError(f"bounds.{name} must be a positive integer, got {v!r}")
+            low = 0 if name == "candidates" else 1
+            if isinstance(v, bool) or int(v) != v or v < low:
+                kind = "non-negative" if low == 0 else "positive"
+                raise ValueError(f"bounds.{name} must be a {kind} integer, got {v!r}")
 
     def lattice(self, grid: Grid) -> Grid:
         """The sub-box lattice of ``grid``: same origin, ``subboxes`` times finer per axis."""
@@ -310,62 +331,102 @@ class HeadingBoundOperator:
     def blocked_mass(self, safe_low: np.ndarray, live: np.ndarray) -> np.ndarray:
         """``(m, n_lattice_cells)``: per action, the lower-rounded mass of the intervals
         whose swept box meets a lattice cell outside ``safe_low`` (or the grid) while their
-        landing window lies in ``live`` (cells whose value may be nonzero) - the mass the
-        lower bound charges 0 (module docstring).
+        landing window holds no cell outside ``live`` (cells whose value may be nonzero;
+        where it does, the window minimum is 0 already) - the mass the lower bound charges 0
+        (module docstring).
 
-        Vectorised: per window width, the unsafe mask dilated by that window is one
-        summed-area pass; a window at each cell is then one gather of it. An interval is
-        blocked where any of its pieces is, and intervals with the same windows are summed
-        before one matrix product."""
+        Only cells within reach of an unsafe cell can be blocked, and only cells in ``live``
+        are filled (elsewhere the mass is 0: the value there is 0 whatever Q). The footprint of an
+        interval (the union of its pieces' windows) is 4-connected and holds its own cell, so
+        from a safe cell it meets the unsafe set exactly where it meets the unsafe cells with
+        a safe 4-neighbour: per cell, the intervals whose footprint holds such a cell's offset
+        are OR-ed as bit sets (:func:`reach_ros.core.compiled.blocked_cells`); from an unsafe
+        cell every interval is blocked."""
         grid, r = self.grid, self.reach
-        ny, nx = grid.shape
         m = self.n_actions
         out = np.zeros((m, grid.n_cells))
-        unsafe = ~np.asarray(safe_low, bool)
-        bad = np.pad(unsafe, r, constant_values=True)
-        near = maximum_filter(bad.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
-        cells = np.flatnonzero(near.reshape(-1))
+        unsafe = np.pad(~np.asarray(safe_low, bool), r, constant_values=True)
+        near = maximum_filter(unsafe.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r]
+        # a cell outside live keeps V = 0 whatever its Q: its blocked mass is never used
+        cells = np.flatnonzero((near.astype(bool) & np.asarray(live, bool)).reshape(-1))
         if cells.size == 0:
             return out
-        pieces = np.concatenate(self.sector, axis=2)  # (n_I, K, 4)
-        landing = np.concatenate(self.landing, axis=1)  # (n_I, 4)
-        piece_keys, piece_id = np.unique(pieces.reshape(-1, 4), axis=0, return_inverse=True)
-        piece_id = piece_id.reshape(len(landing), -1)
-        land_keys, land_id = np.unique(landing, axis=0, return_inverse=True)
-        groups, inv = np.unique(np.concatenate([piece_id, land_id.reshape(-1, 1)], axis=1),
-                                axis=0, return_inverse=True)
-        group_p = np.zeros((len(groups), m))
-        np.add.at(group_p, inv.reshape(-1), self.p_low)
-        unsafe_at = _Dilations(unsafe, r, piece_keys[:, 2:])
-        dead_at = _Dilations(~np.asarray(live, bool), r, land_keys[:, 2:])
-        per_cell = len(piece_keys) + len(land_keys) + groups.size
-        step = max(1, _CHUNK_BYTES // per_cell)
-        for c0 in range(0, cells.size, step):
-            chunk = cells[c0 : c0 + step]
-            ii, jj = chunk // nx + r, chunk % nx + r
-            piece_hit = unsafe_at.windows(piece_keys, ii, jj)  # (n_piece_keys, chunk)
-            land_dead = dead_at.windows(land_keys, ii, jj)
-            blocked = piece_hit[groups[:, :-1]].any(axis=1) & ~land_dead[groups[:, -1]]
-            out[:, chunk] = group_p.T @ blocked
+        safe_nb = np.zeros_like(unsafe)
+        safe = ~unsafe
+        safe_nb[1:] |= safe[:-1]
+        safe_nb[:-1] |= safe[1:]
+        safe_nb[:, 1:] |= safe[:, :-1]
+        safe_nb[:, :-1] |= safe[:, 1:]
+        ys, xs = np.nonzero(unsafe & safe_nb)  # the border, row by row, x ascending
+        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))])
+        dead = np.pad(~np.asarray(live, bool), r, constant_values=True)
+        dead_sum = np.pad(dead.astype(np.int32), [(1, 0), (1, 0)]).cumsum(0).cumsum(1)
+        (ax, ay), (wx, wy) = self.landing[0].T, self.landing[1].T
+        cum_p = np.concatenate([np.zeros((1, m)), np.cumsum(self.p_low, axis=0)])
+        # each prefix sum is within n_I eps of the exact one (all terms >= 0, total <= 1)
+        run_margin = (2 * len(self.p_low) + 2) * float(np.finfo(float).eps)
+        bits = self._offset_bits()
+        nonzero = bits != 0
+        any_set = nonzero.any(axis=2)
+        span = np.stack([np.where(any_set, nonzero.argmax(axis=2), 0),
+                         np.where(any_set, bits.shape[2] - nonzero[..., ::-1].argmax(axis=2), 0)],
+                        axis=2).astype(np.int64)
+        run_split(blocked_cells, cells.size, cells, unsafe, row_ptr.astype(np.int64),
+                  xs.astype(np.int64), r, bits, span,
+                  *(np.ascontiguousarray(a) for a in (ax, ay, wx, wy)), dead_sum, cum_p,
+                  run_margin, out)
         return out * (1.0 + PRODUCT_MARGIN)
+
+    def _offset_bits(self) -> np.ndarray:
+        """``(2R + 1, 2R + 1, n_words)`` uint64: bit I set at ``[dy + R, dx + R]`` where
+        the footprint of interval I (the union of its pieces' windows) holds (dx, dy)."""
+        if "_bits" in self.__dict__:
+            return self.__dict__["_bits"]
+        r = self.reach
+        d = np.arange(-r, r + 1)
+        anchors, widths = self.sector  # (n_I, K, 2) each
+        foot = np.zeros((len(anchors), 2 * r + 1, 2 * r + 1), bool)
+        for k in range(anchors.shape[1]):
+            (px, py), (qx, qy) = anchors[:, k].T, widths[:, k].T
+            in_x = (px[:, None] <= d) & (d < (px + qx)[:, None])
+            in_y = (py[:, None] <= d) & (d < (py + qy)[:, None])
+            foot |= in_y[:, :, None] & in_x[:, None, :]
+        packed = np.packbits(foot, axis=0, bitorder="little")  # (bytes, side, side)
+        n_bytes = -(-packed.shape[0] // 8) * 8
+        packed = np.pad(packed, [(0, n_bytes - packed.shape[0]), (0, 0), (0, 0)])
+        bits = np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8").astype(np.uint64)
+        self.__dict__["_bits"] = bits
+        return bits
 
     # -- the one-step operator ------------------------------------------------------------
     def window_extremes(self, v: np.ndarray, lower: bool) -> np.ndarray:
         """``(n_shapes, ny + 2R, nx + 2R)`` float32: per window shape, the min (``lower``)
         or max of v over the window anchored at each lattice cell, the lattice padded by
-        R = reach zeros (off the grid, V = 0)."""
-        r = self.reach
-        vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape), r)
+        R = reach zeros (off the grid, V = 0). Separable: the extremes over wx columns are
+        taken once per width, then over wy rows per shape."""
+        vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape), self.reach)
         op = np.minimum if lower else np.maximum
-        out = np.zeros((len(self.shapes), *vp.shape), np.float32)
+
+        def grow(a: np.ndarray, axis: int) -> np.ndarray:
+            """The extreme of ``a`` and its next entry along ``axis`` (0 beyond the end)."""
+            out = a.copy()
+            head = [slice(None)] * 2
+            tail = [slice(None)] * 2
+            head[axis], tail[axis] = slice(0, -1), slice(1, None)
+            op(a[tuple(head)], a[tuple(tail)], out=out[tuple(head)])
+            last = [slice(None)] * 2
+            last[axis] = slice(-1, None)
+            op(a[tuple(last)], 0.0, out=out[tuple(last)])
+            return out
+
+        by_width = {1: vp}
+        for w in range(2, max(wx for wx, _ in self.shapes) + 1):
+            by_width[w] = grow(by_width[w - 1], 1)
+        out = np.empty((len(self.shapes), *vp.shape), np.float32)
         for k, (wx, wy) in enumerate(self.shapes):
-            acc = vp.copy()
-            for dy in range(wy):
-                for dx in range(wx):
-                    if dx or dy:
-                        shifted = np.zeros_like(vp)
-                        shifted[: vp.shape[0] - dy, : vp.shape[1] - dx] = vp[dy:, dx:]
-                        acc = op(acc, shifted)
+            acc = by_width[wx]
+            for _ in range(1, wy):
+                acc = grow(acc, 0)
             out[k] = acc
         return out
 
@@ -374,36 +435,68 @@ class HeadingBoundOperator:
         """Q_low (``lower``: rounded down, minus the blocked mass) or Q_up (rounded up) of
         each lattice cell against V_{k+1} = ``v`` on the lattice, shaped ``(m, *shape)``.
 
-        The stencil product runs in float32 (im2col over row chunks, then one matrix product
-        per chunk). It stays sound by the classic error bound for sums of non-negative terms:
-        with unit round-off u and k terms, each input rounded once to float32, the computed
-        sum lies within a relative gamma_{k+2} = (k + 2) u / (1 - (k + 2) u) of the exact one
-        whatever the summation order; the lower bound is scaled down by that much and the
-        upper bound up by twice that (:meth:`margin`)."""
-        r = self.reach
-        ny, nx = self.grid.shape
-        m, n_cols = self.n_actions, len(self.columns)
-        ext = self.window_extremes(v, lower)
-        weights = self._weights32(lower)
-        gamma = self.margin()
-        rows = max(1, _CHUNK_BYTES // (4 * nx * (n_cols + m)))
-        out = np.empty((m, ny, nx))
-        sid, ox, oy = self.columns[:, 0], self.columns[:, 1], self.columns[:, 2]
-        for i0 in range(0, ny, rows):
-            i1 = min(ny, i0 + rows)
-            patch = np.empty((n_cols, i1 - i0, nx), np.float32)
-            for c in range(n_cols):
-                y0, x0 = r + i0 + oy[c], r + ox[c]
-                patch[c] = ext[sid[c], y0 : y0 + (i1 - i0), x0 : x0 + nx]
-            # float64 from here: the margin's scaling, the blocked mass and the clip, in place
-            q = np.multiply(weights @ patch.reshape(n_cols, -1),
-                            1.0 - gamma if lower else 1.0 + 2.0 * gamma, dtype=float)
-            if lower and blocked is not None:
-                np.subtract(q, blocked[:, i0 * nx : i1 * nx], out=q)
-            np.maximum(q, 0.0, out=q)
-            np.minimum(q, 1.0, out=q)
-            out[:, i0:i1] = q.reshape(m, i1 - i0, nx)
+        The stencil product is a compiled loop over rows (:func:`reach_ros.core.compiled.
+        bound_rows`) in float32, rows whose window extremes within reach are all 0 skipped.
+        It stays sound by the classic error bound for sums of non-negative terms: with unit
+        round-off u and k terms, each input rounded once to float32, the computed sum lies
+        within a relative gamma_{k+2} = (k + 2) u / (1 - (k + 2) u) of the exact one whatever
+        the summation order; the lower bound is scaled down by that much and the upper bound
+        up by twice that (:meth:`margin`)."""
+        ext, live, scale, extra = self._product_inputs(v, lower, blocked)
+        out = np.empty((self.n_actions, *self.grid.shape))
+        run_split(bound_rows, self.grid.shape[0], ext, *self._columns(), self._weights32(lower),
+                  self.reach, live, scale, extra, out)
         return out
+
+    def candidate_values(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None,
+                         cand: np.ndarray, screen: np.ndarray, g: int) -> np.ndarray:
+        """:meth:`q_values` for each cell's candidate actions only, each tightened by the
+        cell's screening bound (:func:`reach_ros.core.compiled.candidate_rows`).
+
+        Parameters
+        ----------
+        v : numpy.ndarray
+            V_{k+1} on the lattice.
+        lower : bool
+            Lower (else upper) bound.
+        blocked : numpy.ndarray or None
+            The blocked mass on the lattice (lower bound, swept semantics).
+        cand : numpy.ndarray
+            ``(k, *cells)`` int64 distinct candidate actions per cell of the table's grid.
+        screen : numpy.ndarray
+            ``(m, *screening lattice)`` the screening boxes' bounds per action.
+        g : int
+            Lattice cells per screening box and axis.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(k, *lattice)``: the j-th candidate's bound on each lattice cell.
+        """
+        ext, live, scale, extra = self._product_inputs(v, lower, blocked)
+        out = np.empty((cand.shape[0], *self.grid.shape))
+        run_split(candidate_rows, self.grid.shape[0], ext, *self._columns(),
+                  self._weights32(lower), self.reach, live, cand, self.settings.subboxes, g,
+                  scale, extra, screen, lower, out)
+        return out
+
+    def _product_inputs(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """The window extremes, the live rows (some extreme within reach is nonzero), the
+        margin's scale and the blocked mass to subtract (``(0, 0)`` for none)."""
+        r = self.reach
+        ext = self.window_extremes(v, lower)
+        oy = self.columns[:, 2]
+        nonzero = np.concatenate([[0], np.cumsum(ext.any(axis=(0, 2)))])
+        first = r + np.arange(self.grid.shape[0]) + oy.min()
+        live = nonzero[first + (oy.max() - oy.min()) + 1] > nonzero[first]
+        gamma = self.margin()
+        extra = blocked if lower and blocked is not None else np.zeros((0, 0))
+        return ext, live, 1.0 - gamma if lower else 1.0 + 2.0 * gamma, extra
+
+    def _columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stencil columns' shape ids, x and y offsets, contiguous."""
+        return tuple(np.ascontiguousarray(self.columns[:, i]) for i in range(3))
 
     def margin(self) -> float:
         """gamma_{k+2} for the k stencil columns in float32, plus one float64 ulp for the
@@ -419,34 +512,6 @@ class HeadingBoundOperator:
         return self.__dict__[key]
 
 
-class _Dilations:
-    """Per window width (wx, wy), ``mask`` (padded by ``r`` ones: off the grid counts as
-    marked) dilated by the window: ``hit[y, x]`` = the window [x, x + wx) x [y, y + wy) of
-    the padded mask holds a marked cell. One summed-area table, one pass per width."""
-
-    def __init__(self, mask: np.ndarray, r: int, widths: np.ndarray):
-        padded = np.pad(np.asarray(mask, bool), r, constant_values=True)
-        table = np.pad(padded.astype(np.int32), [(1, 0), (1, 0)]).cumsum(0).cumsum(1)
-        h, w = padded.shape
-        self.widths = np.unique(np.asarray(widths).reshape(-1, 2), axis=0)
-        self.hit = []
-        for wx, wy in self.widths:
-            ys, xs = np.arange(h - wy + 1)[:, None], np.arange(w - wx + 1)[None]
-            d = np.zeros((h, w), bool)
-            d[: h - wy + 1, : w - wx + 1] = (table[ys + wy, xs + wx] - table[ys, xs + wx]
-                                             - table[ys + wy, xs] + table[ys, xs]) > 0
-            self.hit.append(d)
-
-    def windows(self, keys: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
-        """``(n_keys, n_cells)``: whether the window (ax, ay, wx, wy) anchored at each padded
-        cell (ii, jj) holds a marked cell."""
-        out = np.empty((len(keys), ii.size), bool)
-        for k, wid in enumerate(self.widths):
-            sel = np.flatnonzero((keys[:, 2] == wid[0]) & (keys[:, 3] == wid[1]))
-            out[sel] = self.hit[k][ii[None] + keys[sel, 1:2], jj[None] + keys[sel, 0:1]]
-        return out
-
-
 def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
     """Reduce the last two axes of ``a`` over ``factor x factor`` blocks (lattice -> cells).
 
@@ -457,7 +522,7 @@ def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
     factor : int
         Lattice cells per table cell and axis.
     reduce : callable
-        ``numpy.min``, ``numpy.max`` or ``numpy.any`` (with an ``axis`` argument).
+        ``numpy.min``, ``numpy.max``, ``numpy.any`` or ``numpy.all``.
 
     Returns
     -------
@@ -466,7 +531,8 @@ def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
     """
     if factor == 1:
         return a
-    pair = {np.min: np.minimum, np.max: np.maximum, np.any: np.logical_or}[reduce]
+    pair = {np.min: np.minimum, np.max: np.maximum, np.any: np.logical_or,
+            np.all: np.logical_and}[reduce]
     out = a[..., ::factor, ::factor].copy()
     for dy in range(factor):
         for dx in range(factor):
@@ -475,17 +541,10 @@ def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
     return out
 
 
-def _expand(a: np.ndarray, factor: int) -> np.ndarray:
-    """Repeat each cell of the last two axes over its ``factor x factor`` lattice cells."""
-    if factor == 1:
-        return a
-    return np.repeat(np.repeat(a, factor, axis=-2), factor, axis=-1)
-
-
 def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,
-                       swept: bool, both: bool = True) -> int:
+                       swept: bool, both: bool = True, reach: int = 0) -> int:
     """Estimated peak bytes of :func:`solve_bounds`: both value tables and the policy, the
-    blocked mass (swept), Q arrays and the chunk buffers.
+    blocked mass (swept), the Q arrays of a step on the lattice and the operators' tables.
 
     Parameters
     ----------
@@ -501,6 +560,8 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
         Whether the blocked mass of swept semantics is stored.
     both : bool
         Whether V_up is computed too.
+    reach : int
+        The stencil's reach in lattice cells (the heading robot's step), 0 where unknown.
 
     Returns
     -------
@@ -511,9 +572,13 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
     n_lattice = settings.subboxes ** 2 * n
     tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
     blocked = n_actions * n_lattice * 8 * (1 if swept else 0)
-    # Q_low, Q_up and the masked copies of the policy step, the lattice values and sets
-    work = 6 * n_actions * n_lattice * 8 + 8 * n_lattice * 8 + 4 * _CHUNK_BYTES
-    ops = 2 * n_actions * settings.intervals * 8  # the stencil weights, at most
+    # every action's Q on the lattice (the last step's tie-break pass; a screened step holds
+    # fewer), the screen's and the companion's Q on the half lattice, the window extremes
+    # (float32, a few shapes) and the lattice values and sets
+    work = 2 * n_actions * n_lattice * 8 + 16 * n_lattice * 8
+    # the stencil weights and the footprint bit sets of the blocked mass (one bit per interval
+    # and offset within reach, and their boolean build array)
+    ops = 2 * n_actions * settings.intervals * 8 + settings.intervals * (2 * reach + 1) ** 2
     return int(tables + blocked + work + ops)
 
 
@@ -584,8 +649,11 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
         raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
     if grid.ndim != 2:
         raise BoundError(f"sound bounds need a 2-D grid, got {grid.ndim} axes")
+    reach = 0
+    if isinstance(robot, HeadingRobot):
+        reach = int(np.ceil(robot.step_length / min(settings.lattice(grid).resolution))) + 2
     need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
-                              mode == "both")
+                              mode == "both", reach)
     if isinstance(robot, LinearGaussian):
         # the two sparse operators: at most one entry per (cell, action, noise box)
         n_z = len(noise_boxes(robot, settings.lattice(grid), settings.intervals)[2])
@@ -596,6 +664,111 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
                          f"70 % of the {avail / 2**20:,.0f} MiB available; use larger cells, "
                          "fewer bounds.subboxes or bounds.mode: none")
     return robot, need
+
+
+def _half_operator(op: HeadingBoundOperator | LinearBoundOperator, grid: Grid,
+                   settings: BoundSettings) -> HeadingBoundOperator | None:
+    """The operator on the half lattice (s / 2 sub-boxes per cell and axis), which carries
+    the companion bound and screens the actions (module docstring, "Two lattices"), or None
+    (both bounds on the lattice, every action computed there) for an odd ``subboxes`` or a
+    linear-Gaussian system."""
+    s = settings.subboxes
+    if not isinstance(op, HeadingBoundOperator) or s % 2:
+        return None
+    return HeadingBoundOperator.build(op.robot, grid,
+                                      BoundSettings(s // 2, settings.intervals, 0))
+
+
+@dataclass
+class _BoundStep:
+    """One bound's DP step on its lattice: V_{k+1} -> the cell Q the policy rule reads and
+    the lattice values of V_k before the problem's sets are applied.
+
+    Without a ``screen`` operator, or for a bound that holds for any policy (the optimum
+    over every action), every action is computed on the lattice (:meth:`HeadingBoundOperator.
+    q_values`, then :func:`reach_ros.core.compiled.screened_cells` with every action a
+    candidate). With one, every action is
+    bounded on the half lattice first (the screen, from V_{k+1}'s extremes over each of its
+    boxes), and only each cell's ``k`` best actions by the worst screening bound over the
+    cell are computed on the lattice, each tightened by its screening bound; the policy rule
+    chooses among them only (:func:`reach_ros.core.compiled.screened_cells`)."""
+
+    op: HeadingBoundOperator | LinearBoundOperator
+    screen: HeadingBoundOperator | None
+    lower: bool
+    blocked: np.ndarray | None
+    screen_blocked: np.ndarray | None
+    f: int
+    k: int
+    maximise: bool
+    tie_tol: float
+    lattice_cont: np.ndarray
+    cont: np.ndarray
+
+    def all_actions(self, v: np.ndarray) -> np.ndarray:
+        """Every action's bound on the lattice against V_{k+1} = ``v``."""
+        return self.op.q_values(v, self.lower, self.blocked)
+
+    def optimum(self, q: np.ndarray) -> np.ndarray:
+        """The lattice value of a bound that holds for any policy: the optimum over actions."""
+        return q.max(axis=0) if self.maximise else q.min(axis=0)
+
+    def __call__(self, v: np.ndarray, policy: bool, robust: bool,
+                 previous: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+        """``(cq, best)``: ``cq`` (m, *cells) the worst bound per action over each cell's
+        continuing lattice cells (None unless ``policy``); ``best`` the lattice value, the
+        worst over the actions the policy rule may pick (``robust``) or the optimum over
+        every action. A screened step ranks the actions by their screening bound, ties broken
+        by ``previous`` (the cell Q of the step before)."""
+        sign = 1.0 if self.maximise else -1.0
+        cells = self.cont.shape
+        cq = np.empty((self.op.n_actions, *cells)) if policy else None
+        if self.screen is None or not robust:
+            q = self.all_actions(v)
+            best = np.empty(q.shape[1:])
+            if policy:  # every action a candidate
+                every = np.broadcast_to(np.arange(len(q))[:, None, None], (len(q), *cells))
+                run_split(screened_cells, cells[0], np.ascontiguousarray(every), q,
+                          self.lattice_cont, self.cont, self.f, sign, self.tie_tol, cq, best)
+            return cq, best if robust else self.optimum(q)
+        g = self.f // self.screen.settings.subboxes
+        screen = self.screen.q_values(block_reduce(v, g, np.min if self.lower else np.max),
+                                      self.lower, self.screen_blocked)
+        cand = np.empty((self.k, *cells), np.int64)
+        run_split(rank_candidates, cells[0], screen, self.f // g, sign,
+                  np.zeros((0, 0, 0)) if previous is None else previous, cand)
+        fine = self.op.candidate_values(v, self.lower, self.blocked, cand, screen, g)
+        best = np.empty(fine.shape[1:])
+        run_split(screened_cells, cells[0], cand, fine, self.lattice_cont, self.cont, self.f,
+                  sign, self.tie_tol, cq, best)
+        return cq, best
+
+
+@dataclass
+class _Bound:
+    """One bound of the robust DP on its lattice (``f`` sub-boxes per cell and axis): its
+    (final, ones, continue) sets there, its lattice values and its table."""
+
+    lower: bool
+    f: int
+    final: np.ndarray
+    ones: np.ndarray
+    cont: np.ndarray
+    table: np.ndarray
+    v: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.v = self.final.astype(float)
+        self.table[-1] = self._cells(self.v)
+
+    def update(self, k: int, best: np.ndarray) -> None:
+        """V_k on the lattice from the step's ``best``, and its cell table row."""
+        self.v = np.where(self.ones, 1.0, np.where(self.cont, np.clip(best, 0.0, 1.0), 0.0))
+        self.table[k] = self._cells(self.v)
+
+    def _cells(self, v: np.ndarray) -> np.ndarray:
+        """The table's cell value: the worst (lower) or best (upper) over its lattice."""
+        return block_reduce(v, self.f, np.min if self.lower else np.max)
 
 
 @dataclass
@@ -631,7 +804,11 @@ def solve_bounds(
     The policy is read by :class:`reach_ros.core.policy.PolicyPass` (the package's one
     tie-breaking rule) from Q_low (max problems) or Q_up (min problems), and the bound the
     policy guarantees is the value of the action it takes, not the optimum within the tie
-    tolerance.
+    tolerance. That bound runs on the lattice, its actions screened on the half lattice
+    (``settings.candidates``); the other bound of ``both`` runs on the half lattice for an
+    even ``settings.subboxes`` (module docstring, "Screening" and "Two lattices"). Every
+    step is sequential; its compiled loops use every CPU (:func:`reach_ros.core.compiled.
+    run_split`).
 
     Parameters
     ----------
@@ -652,7 +829,8 @@ def solve_bounds(
     mode : str
         ``lower`` (V_low only) or ``both``.
     operator : HeadingBoundOperator, optional
-        A prebuilt operator for this robot and grid.
+        A prebuilt operator for this robot, grid and ``settings`` (the half lattice's is
+        built here).
     memory : int, optional
         Bytes available (default: measured).
     tie_tol : float
@@ -680,70 +858,68 @@ def solve_bounds(
         op = HeadingBoundOperator.build(robot, grid, settings)
     else:
         op = LinearBoundOperator.build(robot, grid, settings)
-    f = settings.subboxes
-    lattice = op.grid
-    (final_l, ones_l, cont_l), (final_u, ones_u, cont_u), safe_low = bound_sets(
-        prob, safe_region, target_region, lattice)
-    blocked = op.blocked_mass(safe_low, ones_l | cont_l) if path == "swept" else None
-    low = np.empty((horizon + 1, *grid.shape))
-    up = np.empty((horizon + 1, *grid.shape)) if both else None
-    v_low = final_l.astype(float)
-    v_up = final_u.astype(float) if both else None
-    low[horizon] = block_reduce(v_low, f, np.min)
-    if both:
-        up[horizon] = block_reduce(v_up, f, np.max)
-    # the policy is cell-wise: it is read from the cell's worst lattice cell (max problems:
-    # the min of Q_low over the cell's continuing lattice cells; min problems: the max of Q_up)
+    half = _half_operator(op, grid, settings)
+    k_cand = settings.candidates
+    screen = half if half is not None and 0 < k_cand < op.n_actions else None
+    # the policy is read from the lower bound (max problems, or lower only) or the upper
+    # bound (min problems with both): that bound runs on the lattice, screened where a screen
+    # exists; the companion bound holds for any policy and runs on the screen's half lattice
     by_lower = prob.maximise or not both
-    pol_cont_lattice = cont_l if by_lower else cont_u
-    pol_cont = block_reduce(pol_cont_lattice, f, np.any)
+    robust = prob.maximise == by_lower  # the policy's bound holds under the policy itself
+    f = settings.subboxes
+    comp_op = half if half is not None else op
+    comp_f = half.settings.subboxes if half is not None else f
+    sets: dict[int, tuple] = {}
+
+    def sets_on(factor: int) -> tuple:
+        """:func:`bound_sets` on the lattice of ``factor`` sub-boxes per cell, once."""
+        if factor not in sets:
+            lattice_op = op if factor == f else comp_op
+            sets[factor] = bound_sets(prob, safe_region, target_region, lattice_op.grid)
+        return sets[factor]
+
+    lat = {True: f if by_lower else comp_f, False: comp_f if by_lower else f}
+    low = _Bound(True, lat[True], *sets_on(lat[True])[0], np.empty((horizon + 1, *grid.shape)))
+    up = (_Bound(False, lat[False], *sets_on(lat[False])[1],
+                 np.empty((horizon + 1, *grid.shape))) if both else None)
+    pol = low if by_lower else up
+    pol_cont = np.ascontiguousarray(block_reduce(pol.cont, f, np.any))
     policies = PolicyPass(horizon, pol_cont, prob.maximise, tie_tol)
-    worst = np.inf if prob.maximise else -np.inf
 
-    def cell_q(q: np.ndarray) -> np.ndarray:
-        masked = np.where(pol_cont_lattice[None], q, worst)
-        cq = block_reduce(masked, f, np.min if prob.maximise else np.max)
-        return np.where(pol_cont[None], cq, 0.0)
+    def blocked_on(factor: int) -> np.ndarray | None:
+        """The lower bound's blocked mass on the lattice of ``factor`` (swept semantics)."""
+        if path != "swept":
+            return None
+        (_, ones_s, cont_s), _, safe_s = sets_on(factor)
+        return (op if factor == f else comp_op).blocked_mass(safe_s, ones_s | cont_s)
 
-    def under_policy(q: np.ndarray, cq: np.ndarray) -> np.ndarray:
-        """The lattice value whatever action within tie_tol of the cell's optimum the
-        policy rule picks (:class:`PolicyPass` rule 1): the worst over those candidates."""
-        if prob.maximise:
-            cand = cq >= cq.max(axis=0, keepdims=True) - tie_tol
-            return np.where(_expand(cand, f), q, np.inf).min(axis=0)
-        cand = cq <= cq.min(axis=0, keepdims=True) + tie_tol
-        return np.where(_expand(cand, f), q, -np.inf).max(axis=0)
+    def step(bound: _Bound) -> _BoundStep:
+        fine = bound.f == f
+        screened = fine and screen is not None and robust and bound is pol
+        lower = bound.lower
+        return _BoundStep(op if fine else comp_op, screen if screened else None, lower,
+                          blocked_on(bound.f) if lower else None,
+                          blocked_on(comp_f) if screened and lower else None, bound.f,
+                          settings.candidates,
+                          prob.maximise, tie_tol, np.ascontiguousarray(pol.cont), pol_cont)
 
-    # V_up's products run on a second thread while V_low's run here (numpy and BLAS release
-    # the GIL: the im2col copies and element-wise passes of the two overlap)
-    pool = ThreadPoolExecutor(max_workers=1)
-    try:
-        for k in range(horizon - 1, -1, -1):
-            pending = pool.submit(op.q_values, v_up, False) if both else None
-            ql = op.q_values(v_low, True, blocked)
-            qu = pending.result() if both else None
-            cq = cell_q(ql if by_lower else qu)
-            policies.push(cq)
-            if by_lower and prob.maximise:  # V_low under the robust policy, V_up for any policy
-                best_l = under_policy(ql, cq)
-                best_u = qu.max(axis=0) if both else None
-            elif by_lower:  # min problem, lower only: V_low bounds every policy
-                best_l, best_u = ql.min(axis=0), None
-            else:  # min problem, both: V_up under the robust policy, V_low for any policy
-                best_l, best_u = ql.min(axis=0), under_policy(qu, cq)
-            v_low = np.where(ones_l, 1.0, np.where(cont_l, np.clip(best_l, 0.0, 1.0), 0.0))
-            low[k] = block_reduce(v_low, f, np.min)
-            if both:
-                v_up = np.where(ones_u, 1.0, np.where(cont_u, np.clip(best_u, 0.0, 1.0), 0.0))
-                up[k] = block_reduce(v_up, f, np.max)
-    finally:
-        pool.shutdown()
-    further = None
-    if horizon:
-        further = cell_q(op.q_values(v_low, True, blocked) if by_lower
-                         else op.q_values(v_up, False))
+    low_step = step(low)
+    up_step = step(up) if both else None
+    other, other_step = (up, up_step) if by_lower else (low, low_step)
+    pol_step = low_step if by_lower else up_step
+    previous = None
+    for k in range(horizon - 1, -1, -1):
+        cq, best = pol_step(pol.v, True, robust, previous)
+        policies.push(cq)
+        pol.update(k, best)
+        if both:
+            other.update(k, other_step(other.v, False, False)[1])
+        previous = cq
+    further = pol_step(pol.v, True, False)[0] if horizon else None
     policy = policies.finish(further)
-    info = {"subboxes": settings.subboxes, "intervals": settings.intervals, "path": path,
+    info = {"subboxes": settings.subboxes, "intervals": settings.intervals,
+            "candidates": settings.candidates if screen is not None else 0,
+            "companion_subboxes": comp_f if both else None, "path": path,
             "mode": mode, "memory_estimate_bytes": need, "columns": int(len(op.columns)),
             "shapes": [list(s) for s in op.shapes]}
-    return BoundTables(low, up, policy, info)
+    return BoundTables(low.table, up.table if both else None, policy, info)

@@ -7,6 +7,10 @@ single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
   ``Q_k(u, c) = sum_c' T(c' | c, u) V_{k+1}(c')`` with T a per-(action, yaw bin) stencil of
   (dx, dy, dyaw) offsets), plane by plane, with the swept correction, the traversable factor
   and the round-off flush fused into the same pass;
+* :func:`bound_rows`, :func:`candidate_rows`, :func:`rank_candidates`, :func:`screened_cells`
+  and :func:`blocked_cells`: the sound bounds' stencil product over window extremes (for every
+  action, or for each cell's candidate actions), the choice of the candidates, the robust
+  policy step and the blocked mass (:mod:`reach_ros.core.bounds`);
 * :func:`policy_cells`: the policy rule of :func:`reach_ros.core.policy.select_policy` cell
   by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
@@ -25,9 +29,30 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit
 
-__all__ = ["policy_cells", "run_split", "spread_cells", "stencil_planes", "threads", "warm_up"]
+__all__ = [
+    "blocked_cells",
+    "bound_rows",
+    "candidate_rows",
+    "policy_cells",
+    "rank_candidates",
+    "run_split",
+    "screened_cells",
+    "spread_cells",
+    "stencil_planes",
+    "threads",
+    "warm_up",
+]
 
 _POOL: ThreadPoolExecutor | None = None
+#: the index of a 64-bit word's single set bit b: ``_BIT_INDEX[(b * _DE_BRUIJN) >> 58]``
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_BIT_INDEX = np.zeros(64, np.int64)
+for _i in range(64):
+    _BIT_INDEX[((1 << _i) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _i
+del _i
+#: cells per segment of a row in :func:`candidate_rows` (an action's sum is computed on the
+#: segments where some cell has it as a candidate)
+SEGMENT_CELLS = 32
 
 
 def threads() -> int:
@@ -235,6 +260,437 @@ def policy_cells(lo, hi, q, further, sooner, has_sooner, qmax, qmin, fmax, fmin,
         policy[c] = best
 
 
+@njit(nogil=True, cache=True, fastmath={"contract"})
+def bound_rows(lo, hi, ext, sid, ox, oy, w, reach, live, scale, blocked, out
+               ):  # pragma: no cover - compiled
+    """Rows ``lo..hi-1`` of the bounds' stencil product (:meth:`reach_ros.core.bounds.
+    HeadingBoundOperator.q_values`): ``out[u, y, x] = clip(scale * sum_c w[u, c] ext[sid[c],
+    reach + y + oy[c], reach + x + ox[c]] - blocked[u, y nx + x], 0, 1)``.
+
+    The sum runs in the precision of ``ext`` and ``w`` (float32), eight columns and two
+    actions at a time (:func:`_eight_columns`), products fused into additions where the CPU
+    can (one rounding fewer); every term is non-negative, so whatever the order its round-off
+    stays within the relative gamma that ``scale`` removes. Rows that are not ``live`` (every
+    window extreme within reach is 0) are exactly 0 before the blocked mass.
+
+    Parameters
+    ----------
+    lo, hi : int
+        The rows.
+    ext : numpy.ndarray
+        ``(n_shapes, ny + 2 reach, nx + 2 reach)`` window extremes.
+    sid, ox, oy : numpy.ndarray
+        Per stencil column: the window shape and the x, y offsets.
+    w : numpy.ndarray
+        ``(m, n_cols)`` weights, the dtype of ``ext``.
+    reach : int
+        The padding of ``ext``.
+    live : numpy.ndarray
+        Boolean per row.
+    scale : float
+        The margin factor applied to every sum.
+    blocked : numpy.ndarray
+        ``(m, ny nx)`` mass subtracted after the scaling, or ``(0, 0)`` for none.
+    out : numpy.ndarray
+        ``(m, ny, nx)`` float64 output.
+    """
+    m, ncol = w.shape
+    nx = out.shape[2]
+    has_blocked = blocked.shape[0] > 0
+    acc = np.zeros((m, nx), ext.dtype)
+    whole = ncol - ncol % 8
+    for y in range(lo, hi):
+        acc[:] = 0
+        if live[y]:
+            for c in range(0, whole, 8):
+                _eight_columns(acc, w, c, ext[sid[c], reach + y + oy[c], reach + ox[c]:],
+                               ext[sid[c + 1], reach + y + oy[c + 1], reach + ox[c + 1]:],
+                               ext[sid[c + 2], reach + y + oy[c + 2], reach + ox[c + 2]:],
+                               ext[sid[c + 3], reach + y + oy[c + 3], reach + ox[c + 3]:],
+                               ext[sid[c + 4], reach + y + oy[c + 4], reach + ox[c + 4]:],
+                               ext[sid[c + 5], reach + y + oy[c + 5], reach + ox[c + 5]:],
+                               ext[sid[c + 6], reach + y + oy[c + 6], reach + ox[c + 6]:],
+                               ext[sid[c + 7], reach + y + oy[c + 7], reach + ox[c + 7]:], nx)
+            for c in range(whole, ncol):
+                e = ext[sid[c], reach + y + oy[c], reach + ox[c]:]
+                for u in range(m):
+                    _axpy(acc[u], w[u, c], e, nx)
+        for u in range(m):
+            for x in range(nx):
+                val = scale * acc[u, x]
+                if has_blocked:
+                    val -= blocked[u, y * nx + x]
+                out[u, y, x] = min(1.0, max(0.0, val))
+
+
+@njit(nogil=True, cache=True, fastmath={"contract"})
+def _eight_columns(acc, w, c, e0, e1, e2, e3, e4, e5, e6, e7, nx):  # pragma: no cover
+    """``acc[u, :nx] += sum_{j < 8} w[u, c + j] e_j[:nx]``, two actions per pass over x."""
+    m = acc.shape[0]
+    for u in range(0, m - 1, 2):
+        _segment_pair(acc[u], acc[u + 1], 0, nx, w[u], w[u + 1], c, e0, e1, e2, e3, e4, e5,
+                      e6, e7)
+    if m % 2:
+        _segment(acc[m - 1], 0, nx, w[m - 1], c, e0, e1, e2, e3, e4, e5, e6, e7)
+
+
+@njit(nogil=True, cache=True, fastmath={"contract"})
+def candidate_rows(lo, hi, ext, sid, ox, oy, w, reach, live, cand, f, g, scale, blocked,
+                   screen, lower, out):  # pragma: no cover - compiled
+    """Rows ``lo..hi-1`` of the screened bound product (:func:`reach_ros.core.bounds.
+    solve_bounds`): on the lattice of ``f x f`` lattice cells per cell, ``out[j, y, x]`` is
+    the bound of action ``u = cand[j, y // f, x // f]`` (the cell's j-th candidate), the
+    stencil sum of :func:`bound_rows` for that action, tightened by the screening bound
+    ``screen[u, y // g, x // g]`` of the coarser lattice cell that holds it (a bound for
+    every point of that box, so for each lattice cell inside it too): the larger of the two
+    for a lower bound, the smaller for an upper bound. Runs of cells with the same candidate
+    share one pass over x.
+
+    Parameters
+    ----------
+    lo, hi : int
+        Lattice rows.
+    ext, sid, ox, oy, w, reach, live, scale, blocked
+        As for :func:`bound_rows` (``blocked`` indexed by action).
+    cand : numpy.ndarray
+        ``(k, ny, nx)`` int64 candidate actions per cell, distinct within a cell.
+    f : int
+        Lattice cells per cell and axis.
+    g : int
+        Lattice cells per screening box and axis (``f`` is a multiple of it).
+    screen : numpy.ndarray
+        ``(m, f ny / g, f nx / g)`` the screening boxes' bounds per action (the same bound:
+        lower or upper), or ``(0, 0, 0)`` for none.
+    lower : bool
+        Whether this is the lower bound.
+    out : numpy.ndarray
+        ``(k, f ny, f nx)`` float64 output.
+    """
+    k, _, ncells_x = cand.shape
+    m, ncol = w.shape
+    nx = out.shape[2]
+    has_blocked = blocked.shape[0] > 0
+    tighten = screen.shape[0] > 0
+    acc = np.zeros((m, nx), ext.dtype)
+    whole = ncol - ncol % 8
+    n_seg = (ncells_x + SEGMENT_CELLS - 1) // SEGMENT_CELLS
+    wanted = np.zeros((m, n_seg), np.bool_)  # some cell of the segment has u as a candidate
+    for y in range(lo, hi):
+        cy = y // f
+        wanted[:] = False
+        for j in range(k):
+            for cx in range(ncells_x):
+                wanted[cand[j, cy, cx], cx // SEGMENT_CELLS] = True
+        acc[:] = 0
+        if live[y]:
+            row = reach + y
+            for c in range(0, whole, 8):
+                e0 = ext[sid[c], row + oy[c], reach + ox[c]:]
+                e1 = ext[sid[c + 1], row + oy[c + 1], reach + ox[c + 1]:]
+                e2 = ext[sid[c + 2], row + oy[c + 2], reach + ox[c + 2]:]
+                e3 = ext[sid[c + 3], row + oy[c + 3], reach + ox[c + 3]:]
+                e4 = ext[sid[c + 4], row + oy[c + 4], reach + ox[c + 4]:]
+                e5 = ext[sid[c + 5], row + oy[c + 5], reach + ox[c + 5]:]
+                e6 = ext[sid[c + 6], row + oy[c + 6], reach + ox[c + 6]:]
+                e7 = ext[sid[c + 7], row + oy[c + 7], reach + ox[c + 7]:]
+                for sg in range(n_seg):
+                    x0 = sg * SEGMENT_CELLS * f
+                    n = min(nx - x0, SEGMENT_CELLS * f)
+                    held = -1  # an action waiting for a partner, so two share a pass
+                    for u in range(m):
+                        if not wanted[u, sg]:
+                            continue
+                        if held < 0:
+                            held = u
+                            continue
+                        _segment_pair(acc[held], acc[u], x0, n, w[held], w[u], c,
+                                      e0, e1, e2, e3, e4, e5, e6, e7)
+                        held = -1
+                    if held >= 0:
+                        _segment(acc[held], x0, n, w[held], c, e0, e1, e2, e3, e4, e5, e6, e7)
+            for c in range(whole, ncol):
+                e = ext[sid[c], row + oy[c], reach + ox[c]:]
+                for u in range(m):
+                    a = acc[u]
+                    p0 = w[u, c]
+                    for sg in range(n_seg):
+                        if wanted[u, sg]:
+                            x0 = sg * SEGMENT_CELLS * f
+                            for x in range(x0, min(nx, x0 + SEGMENT_CELLS * f)):
+                                a[x] += p0 * e[x]
+        for j in range(k):
+            for cx in range(ncells_x):
+                u = cand[j, cy, cx]
+                for x in range(cx * f, cx * f + f):
+                    val = scale * acc[u, x]
+                    if has_blocked:
+                        val -= blocked[u, y * nx + x]
+                    val = min(1.0, max(0.0, val))
+                    if tighten:
+                        other = screen[u, y // g, x // g]
+                        val = max(val, other) if lower else min(val, other)
+                    out[j, y, x] = val
+
+
+@njit(nogil=True, cache=True, fastmath={"contract"}, inline="always")
+def _segment(acc, x0, n, wu, c, e0, e1, e2, e3, e4, e5, e6, e7):  # pragma: no cover
+    """``acc[x0:x0+n] += sum_{j < 8} wu[c + j] e_j[x0:x0+n]`` on 0-based views (which the
+    compiler vectorises where an offset loop it does not)."""
+    a = acc[x0:x0 + n]
+    f0, f1, f2, f3 = e0[x0:x0 + n], e1[x0:x0 + n], e2[x0:x0 + n], e3[x0:x0 + n]
+    f4, f5, f6, f7 = e4[x0:x0 + n], e5[x0:x0 + n], e6[x0:x0 + n], e7[x0:x0 + n]
+    p0, p1, p2, p3 = wu[c], wu[c + 1], wu[c + 2], wu[c + 3]
+    p4, p5, p6, p7 = wu[c + 4], wu[c + 5], wu[c + 6], wu[c + 7]
+    for x in range(n):
+        a[x] += ((p0 * f0[x] + p1 * f1[x] + p2 * f2[x] + p3 * f3[x])
+                 + (p4 * f4[x] + p5 * f5[x] + p6 * f6[x] + p7 * f7[x]))
+
+
+@njit(nogil=True, cache=True, fastmath={"contract"}, inline="always")
+def _segment_pair(acc, bcc, x0, n, wu, wv, c, e0, e1, e2, e3, e4, e5, e6, e7
+                  ):  # pragma: no cover - compiled
+    """:func:`_segment` for two actions at once (each input loaded once for both)."""
+    a, b = acc[x0:x0 + n], bcc[x0:x0 + n]
+    f0, f1, f2, f3 = e0[x0:x0 + n], e1[x0:x0 + n], e2[x0:x0 + n], e3[x0:x0 + n]
+    f4, f5, f6, f7 = e4[x0:x0 + n], e5[x0:x0 + n], e6[x0:x0 + n], e7[x0:x0 + n]
+    p0, p1, p2, p3 = wu[c], wu[c + 1], wu[c + 2], wu[c + 3]
+    p4, p5, p6, p7 = wu[c + 4], wu[c + 5], wu[c + 6], wu[c + 7]
+    q0, q1, q2, q3 = wv[c], wv[c + 1], wv[c + 2], wv[c + 3]
+    q4, q5, q6, q7 = wv[c + 4], wv[c + 5], wv[c + 6], wv[c + 7]
+    for x in range(n):
+        g0, g1, g2, g3 = f0[x], f1[x], f2[x], f3[x]
+        g4, g5, g6, g7 = f4[x], f5[x], f6[x], f7[x]
+        a[x] += ((p0 * g0 + p1 * g1 + p2 * g2 + p3 * g3) + (p4 * g4 + p5 * g5 + p6 * g6 + p7 * g7))
+        b[x] += ((q0 * g0 + q1 * g1 + q2 * g2 + q3 * g3) + (q4 * g4 + q5 * g5 + q6 * g6 + q7 * g7))
+
+
+@njit(nogil=True, cache=True)
+def rank_candidates(lo, hi, screen, h, sign, previous, cand):  # pragma: no cover - compiled
+    """Cell rows ``lo..hi-1``: each cell's ``k = cand.shape[0]`` best actions, best first, by
+    their worst ``screen`` value over the cell's ``h x h`` screening boxes (``sign`` 1: the
+    largest is best, -1: the smallest), then by ``previous`` (the same sense), then the lower
+    action.
+
+    Parameters
+    ----------
+    lo, hi : int
+        Rows of cells.
+    screen : numpy.ndarray
+        ``(m, h ny, h nx)`` per action on the screening boxes.
+    h : int
+        Screening boxes per cell and axis.
+    sign : float
+        1 or -1.
+    previous : numpy.ndarray
+        ``(m, ny, nx)`` the tie-break per cell, or ``(0, 0, 0)`` for none.
+    cand : numpy.ndarray
+        ``(k, ny, nx)`` int64 output.
+    """
+    m = screen.shape[0]
+    k, _, nx = cand.shape
+    top = np.empty(k)
+    tie = np.empty(k)
+    has_previous = previous.shape[0] > 0
+    worst = np.empty((m, nx))
+    for cy in range(lo, hi):
+        for u in range(m):  # the worst screening value over each cell of the row, per action
+            for cx in range(nx):
+                worst[u, cx] = np.inf
+            for i in range(cy * h, cy * h + h):
+                row = screen[u, i]
+                for cx in range(nx):
+                    for j in range(cx * h, cx * h + h):
+                        worst[u, cx] = min(worst[u, cx], sign * row[j])
+        for cx in range(nx):
+            n = 0
+            for u in range(m):
+                val = worst[u, cx]
+                sec = sign * previous[u, cy, cx] if has_previous else 0.0
+                pos = n  # insert after every entry at least as good (earlier actions first)
+                while pos > 0 and (top[pos - 1] < val
+                                   or (top[pos - 1] == val and tie[pos - 1] < sec)):
+                    pos -= 1
+                if pos >= k:
+                    continue
+                for q in range(min(n, k - 1), pos, -1):
+                    top[q], tie[q] = top[q - 1], tie[q - 1]
+                    cand[q, cy, cx] = cand[q - 1, cy, cx]
+                top[pos], tie[pos] = val, sec
+                cand[pos, cy, cx] = u
+                n = min(n + 1, k)
+
+
+@njit(nogil=True, cache=True)
+def screened_cells(lo, hi, cand, fine, lattice_cont, cont, f, sign, tie_tol, cq, best
+                   ):  # pragma: no cover - compiled
+    """Cell rows ``lo..hi-1`` of the screened robust DP step (:func:`reach_ros.core.bounds.
+    solve_bounds`), on the lattice of ``f x f`` lattice cells per cell, among each cell's
+    candidate actions only, whose bounds on the lattice are ``fine`` (every action, for a step
+    that screens none). With ``s = sign`` (1 for max problems, -1 for min problems): a
+    candidate's ``cq`` is its worst (``s``-smallest) bound over the cell's lattice cells in
+    ``lattice_cont``, 0 where the cell is not in ``cont``; the picks are the candidates within
+    ``tie_tol`` of the cell's ``s``-best ``cq``; each lattice cell keeps the worst bound over
+    the picks (whichever of them the policy rule chooses, that value holds). Every other
+    action gets a ``cq`` worse than the worst candidate's by 1, so the policy rule never picks
+    it and its bound is never needed.
+
+    Parameters
+    ----------
+    lo, hi : int
+        Rows of cells.
+    cand : numpy.ndarray
+        ``(k, ny, nx)`` int64 candidate actions.
+    fine : numpy.ndarray
+        ``(k, f ny, f nx)`` the candidates' bounds on the lattice (:func:`candidate_rows`).
+    lattice_cont, cont : numpy.ndarray
+        Boolean continue sets on the lattice and on the cells.
+    f : int
+        Lattice cells per cell and axis.
+    sign : float
+        1 or -1.
+    tie_tol : float
+        The policy rule's tie tolerance.
+    cq : numpy.ndarray
+        ``(m, ny, nx)`` output: per candidate the worst (``sign``-smallest) bound over the
+        cell's continuing lattice cells (0 outside ``cont``).
+    best : numpy.ndarray
+        ``(f ny, f nx)`` output: the worst over the candidates within ``tie_tol`` of the
+        cell's best ``cq``.
+    """
+    m = cq.shape[0]
+    k = cand.shape[0]
+    nx = cont.shape[1]
+    worst = np.empty(k)
+    for cy in range(lo, hi):
+        for cx in range(nx):
+            top = -np.inf
+            bottom = np.inf
+            for j in range(k):
+                w = 0.0
+                if cont[cy, cx]:
+                    w = np.inf
+                    for i in range(cy * f, cy * f + f):
+                        for jj in range(cx * f, cx * f + f):
+                            if lattice_cont[i, jj]:
+                                w = min(w, sign * fine[j, i, jj])
+                worst[j] = w
+                top = max(top, w)
+                bottom = min(bottom, w)
+            for u in range(m):
+                cq[u, cy, cx] = sign * (bottom - 1.0)
+            for j in range(k):
+                cq[cand[j, cy, cx], cy, cx] = sign * worst[j]
+            for i in range(cy * f, cy * f + f):
+                for jj in range(cx * f, cx * f + f):
+                    val = np.inf
+                    for j in range(k):
+                        if worst[j] >= top - tie_tol:
+                            val = min(val, sign * fine[j, i, jj])
+                    best[i, jj] = sign * val
+
+
+@njit(nogil=True, cache=True)
+def blocked_cells(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, word_span,
+                  land_ax, land_ay, land_wx, land_wy, dead_sum, cum_p, run_margin, out
+                  ):  # pragma: no cover - compiled
+    """Cells ``cells[lo..hi-1]`` of the bounds' blocked mass (:meth:`reach_ros.core.bounds.
+    HeadingBoundOperator.blocked_mass`): ``out[:, b]`` = the sum of the lower-rounded masses
+    of the heading intervals I whose swept footprint meets an unsafe lattice cell while their
+    landing window holds no dead cell (where it does, its window minimum is 0 already).
+
+    The footprint of I (the union of its pieces' windows) is 4-connected and holds b, so from
+    a safe b it meets the unsafe set exactly where it meets the unsafe cells with a safe
+    4-neighbour (the border, listed per padded row in ``row_ptr``/``row_x``): for each border
+    cell within reach, the intervals whose footprint holds its offset are OR-ed in as a bit
+    set (``offset_bits``). From an unsafe b every interval is blocked. The masses of each run
+    of consecutive counted intervals are one difference of the prefix sums ``cum_p``, plus
+    ``run_margin`` for the round-off of the sums (so the result is never below the exact sum).
+
+    Parameters
+    ----------
+    lo, hi : int
+        The range of ``cells``.
+    cells : numpy.ndarray
+        Flat lattice cells to fill.
+    unsafe : numpy.ndarray
+        ``(ny + 2 reach, nx + 2 reach)`` the padded unsafe mask.
+    row_ptr, row_x : numpy.ndarray
+        The border cells of each padded row y: x positions ``row_x[row_ptr[y]:row_ptr[y+1]]``,
+        ascending.
+    reach : int
+        The padding.
+    offset_bits : numpy.ndarray
+        ``(2 reach + 1, 2 reach + 1, n_words)`` uint64: bit I of ``[dy + reach, dx + reach]``
+        is set where the footprint of interval I holds the offset (dx, dy).
+    word_span : numpy.ndarray
+        ``(2 reach + 1, 2 reach + 1, 2)`` int64: the words of each offset that hold a set bit
+        lie in ``[span[0], span[1])``.
+    land_ax, land_ay, land_wx, land_wy : numpy.ndarray
+        Per interval, the landing window's anchor and widths.
+    dead_sum : numpy.ndarray
+        ``(ny + 2 reach + 1, nx + 2 reach + 1)`` summed-area table of the padded dead mask.
+    cum_p : numpy.ndarray
+        ``(n_I + 1, m)`` prefix sums of the lower-rounded interval masses.
+    run_margin : float
+        Added per run and action.
+    out : numpy.ndarray
+        ``(m, ny nx)`` zeros on entry.
+    """
+    n_words = offset_bits.shape[2]
+    m = cum_p.shape[1]
+    n_int = cum_p.shape[0] - 1
+    nx = unsafe.shape[1] - 2 * reach
+    side = 2 * reach + 1
+    bits = np.zeros(n_words, np.uint64)
+    zero = np.uint64(0)
+    for i in range(lo, hi):
+        b = cells[i]
+        by, bx = b // nx + reach, b % nx + reach
+        if unsafe[by, bx]:
+            bits[:] = ~zero
+        else:
+            bits[:] = zero
+            for dy in range(side):
+                prow = by + dy - reach
+                first, last = row_ptr[prow], row_ptr[prow + 1]
+                while first < last:  # the first border x >= bx - reach
+                    mid = (first + last) // 2
+                    if row_x[mid] < bx - reach:
+                        first = mid + 1
+                    else:
+                        last = mid
+                t = first
+                while t < row_ptr[prow + 1] and row_x[t] <= bx + reach:
+                    dx = row_x[t] - bx + reach
+                    ob = offset_bits[dy, dx]
+                    for k in range(word_span[dy, dx, 0], word_span[dy, dx, 1]):
+                        bits[k] |= ob[k]
+                    t += 1
+        start, last = -1, -2  # the open run of counted intervals [start, last]
+        for k in range(n_words):
+            word = bits[k]
+            while word != zero:
+                low = word & (~word + np.uint64(1))  # the lowest set bit
+                word ^= low
+                it = k * 64 + _BIT_INDEX[(low * _DE_BRUIJN) >> np.uint64(58)]
+                if it >= n_int:
+                    break
+                y0, x0 = by + land_ay[it], bx + land_ax[it]
+                y1, x1 = y0 + land_wy[it], x0 + land_wx[it]
+                if (dead_sum[y1, x1] - dead_sum[y0, x1] - dead_sum[y1, x0]
+                        + dead_sum[y0, x0]) != 0:
+                    continue
+                if it != last + 1:
+                    if start >= 0:
+                        for u in range(m):
+                            out[u, b] += cum_p[last + 1, u] - cum_p[start, u] + run_margin
+                    start = it
+                last = it
+        if start >= 0:
+            for u in range(m):
+                out[u, b] += cum_p[last + 1, u] - cum_p[start, u] + run_margin
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every loop of this module on tiny inputs, so that
     a timing that follows measures the loops and not their first-call compilation."""
@@ -247,3 +703,20 @@ def warm_up() -> None:
     stencil_planes(0, 1, np.zeros((1, 1, 1)), 0, ints, none, none, none, np.zeros(0),
                    np.ones(1, np.bool_), np.array([0, 1, 0, 1], np.int64), ints, none, ints,
                    none, np.zeros(0), np.zeros(1), np.zeros((0, 0)), 0.0, np.zeros((1, 1, 1)))
+    cols = np.zeros(1, np.int64)
+    bound_rows(0, 1, np.zeros((1, 1, 1), np.float32), cols, cols, cols,
+               np.zeros((1, 1), np.float32), 0, np.ones(1, np.bool_), 1.0, np.zeros((0, 0)),
+               np.zeros((1, 1, 1)))
+    blocked_cells(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
+                  np.zeros((1, 1, 1), np.uint64), np.zeros((1, 1, 2), np.int64), cols, cols,
+                  cols + 1, cols + 1,
+                  np.zeros((2, 2), np.int32), np.zeros((2, 1)), 0.0, np.zeros((1, 1)))
+    lattice = np.ones((1, 1), np.bool_)
+    cand = np.zeros((1, 1, 1), np.int64)
+    for lower in (True, False):
+        candidate_rows(0, 1, np.zeros((1, 1, 1), np.float32), cols, cols, cols,
+                       np.zeros((1, 1), np.float32), 0, np.ones(1, np.bool_), cand, 1, 1, 1.0,
+                       np.zeros((0, 0)), np.zeros((1, 1, 1)), lower, np.zeros((1, 1, 1)))
+    rank_candidates(0, 1, np.zeros((1, 1, 1)), 1, 1.0, np.zeros((0, 0, 0)), cand)
+    screened_cells(0, 1, cand, np.zeros((1, 1, 1)), lattice, lattice, 1, 1.0, 1e-12,
+                   np.zeros((1, 1, 1)), np.zeros((1, 1)))

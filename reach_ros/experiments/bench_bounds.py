@@ -1,5 +1,6 @@
 """Bench of the sound bounds (issue 9, items 2 and 5): robust DP time against the nominal DP
-on Grid100 (0.5 m cells, the paper room), N = 100, in the same run, and the tightness target:
+on Grid100 (0.5 m cells, the paper room), N = 100, in alternating pairs of the same run, and
+the tightness target:
 the share of the nominal Omega(0.9) that the certified Omega_low(0.9) keeps at 20, 40 and 100
 steps to go. It measures; it never asserts. ``reach-ros bench --suite bounds [--quick]``
 (or ``python -m reach_ros.experiments.bench_bounds``).
@@ -20,37 +21,61 @@ from ..model import build_model, solve
 from .common import Row, paper_config
 
 
-def bench_bounds(quick: bool = False, subboxes: int = 2, intervals: int = 720,
-                 config: ReachConfig | None = None) -> list[Row]:
-    """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratio to
-    the nominal DP of the same run, and the kept shares of Omega(0.9) (``keep_h20`` etc.)."""
+def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
+                 config: ReachConfig | None = None, repeats: int | None = None) -> list[Row]:
+    """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratios to
+    the nominal DP (wall and CPU seconds, the median of ``repeats`` alternating pairs, so that
+    the two share the machine's load), the kept shares of Omega(0.9) (``keep_h20`` etc.), the
+    previous default construction (2 sub-boxes, 720 intervals, every action on the lattice) in
+    the same run, and the gap by cell size."""
     from ..core.compiled import warm_up
 
     warm_up()  # the nominal DP is timed first: its compiled loops must not load inside it
     horizon = 20 if quick else 100
+    repeats = repeats or (1 if quick else 3)
+    settings = settings or BoundSettings()
     cfg = (config or paper_config()).replace(**{"grid.resolution": 0.5, "horizon": horizon,
                                                 "default_horizon": horizon})
     problem = "reach_avoid_max"
     model = build_model(cfg)
-    t0 = time.perf_counter()
-    table = solve(model, problem, horizon, crop=False)
-    nominal = time.perf_counter() - t0
-    settings = BoundSettings(subboxes, intervals)
+    nominal_runs: list[tuple[float, float]] = []
+
+    def nominal():
+        c0, t0 = time.process_time(), time.perf_counter()
+        table = solve(model, problem, horizon, crop=False)
+        nominal_runs.append((time.perf_counter() - t0, time.process_time() - c0))
+        return table
+
+    table = nominal()
     t0 = time.perf_counter()
     op = HeadingBoundOperator.build(model.system, model.grid, settings)
     build = time.perf_counter() - t0
-    rows = [{"name": f"nominal DP Grid100 N={horizon}", "seconds": nominal,
-             "kernel_seconds": model.kernel_seconds},
-            {"name": f"bound operator s={subboxes} n_I={intervals}", "seconds": build,
+    label = f"s={settings.subboxes} n_I={settings.intervals} k={settings.candidates}"
+    rows = [{"name": f"nominal DP Grid100 N={horizon}", "seconds": nominal_runs[0][0],
+             "cpu_seconds": nominal_runs[0][1], "kernel_seconds": model.kernel_seconds},
+            {"name": f"bound operator {label}", "seconds": build,
              "columns": int(len(op.columns))}]
-    for mode in ("lower", "both"):
-        t0 = time.perf_counter()
-        bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
-                          model.target_region, horizon, path=cfg["safety.path"],
-                          settings=settings, mode=mode, operator=op)
-        secs = time.perf_counter() - t0
-        row = {"name": f"robust DP ({mode}) Grid100 N={horizon}", "seconds": secs,
-               "ratio_to_nominal": secs / nominal}
+    cases = [(settings, "lower", op), (settings, "both", op),
+             (BoundSettings(2, 720, 0), "both", None)]
+    for case_settings, mode, case_op in cases:
+        pairs, bt = [], None
+        for _ in range(repeats):
+            nominal()
+            c0, t0 = time.process_time(), time.perf_counter()
+            bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
+                              model.target_region, horizon, path=cfg["safety.path"],
+                              settings=case_settings, mode=mode, operator=case_op)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            pairs.append((wall, cpu, *nominal_runs[-1]))
+        walls = np.array(pairs)
+        case_label = (f"s={case_settings.subboxes} n_I={case_settings.intervals} "
+                      f"k={case_settings.candidates}")
+        row = {"name": f"robust DP ({mode}, {case_label}) Grid100 N={horizon}",
+               "seconds": float(np.median(walls[:, 0])),
+               "cpu_seconds": float(np.median(walls[:, 1])),
+               "ratio_to_nominal": float(np.median(walls[:, 0] / walls[:, 2])),
+               "cpu_ratio_to_nominal": float(np.median(walls[:, 1] / walls[:, 3])),
+               "pair_ratios": [round(float(r), 2) for r in walls[:, 0] / walls[:, 2]]}
         for h in (20, 40, 100):
             if h > horizon:
                 continue
@@ -92,10 +117,14 @@ def gap_by_cell_size(cfg: ReachConfig, settings: BoundSettings, sizes: tuple[flo
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--subboxes", type=int, default=2)
-    p.add_argument("--intervals", type=int, default=720)
+    default = BoundSettings()
+    p.add_argument("--subboxes", type=int, default=default.subboxes)
+    p.add_argument("--intervals", type=int, default=default.intervals)
+    p.add_argument("--candidates", type=int, default=default.candidates)
+    p.add_argument("--repeats", type=int, default=None)
     args = p.parse_args(argv)
-    for row in bench_bounds(args.quick, args.subboxes, args.intervals):
+    settings = BoundSettings(args.subboxes, args.intervals, args.candidates)
+    for row in bench_bounds(args.quick, settings, repeats=args.repeats):
         print(json.dumps(row.__dict__, default=str))
     return 0
 
