@@ -687,11 +687,10 @@ class _BoundStep:
     Without a ``screen`` operator, or for a bound that holds for any policy (the optimum
     over every action), every action is computed on the lattice (:meth:`HeadingBoundOperator.
     q_values`, then :func:`reach_ros.core.compiled.screened_cells` with every action a
-    candidate). With one, every action is
-    bounded on the half lattice first (the screen, from V_{k+1}'s extremes over each of its
-    boxes), and only each cell's ``k`` best actions by the worst screening bound over the
-    cell are computed on the lattice, each tightened by its screening bound; the policy rule
-    chooses among them only (:func:`reach_ros.core.compiled.screened_cells`)."""
+    candidate). With one, every action is bounded on the half lattice first (the screen,
+    from V_{k+1}'s extremes over each of its boxes), and only each cell's ``k`` best actions
+    by the worst screening bound over the cell are computed on the lattice, each tightened by
+    its screening bound; the policy rule chooses among them only."""
 
     op: HeadingBoundOperator | LinearBoundOperator
     screen: HeadingBoundOperator | None
