@@ -119,3 +119,23 @@ def test_candidates_are_the_best_by_worst_screen_then_by_the_step_before_then_by
         for x in range(nx):
             order = np.lexsort((np.arange(m), -sign * previous[:, y, x], -primary[:, y, x]))
             assert list(cand[:, y, x]) == list(order[:k])
+
+
+def test_warm_up_compiles_every_loop_signature_a_bounds_solve_uses():
+    # a benchmark that calls warm_up first must not time a compilation inside the solve
+    from reach_ros.core import compiled
+    from reach_ros.core.bounds import solve_bounds
+
+    compiled.warm_up()
+    names = [n for n in compiled.__all__ if hasattr(getattr(compiled, n), "signatures")]
+    before = {n: set(getattr(compiled, n).signatures) for n in names}
+    grid = Grid((0, 0), (1.0, 1.0), (12, 12))
+    safe = erode(Box((0, 0), (12, 12)), 0.5) - inflate(Union((Box((5, 0), (6, 7)),)), 0.5)
+    target = Box((0, 9), (3, 12)) & safe
+    for problem, mode, path in (("reach_avoid_max", "both", "swept"),
+                                ("reach_avoid_min", "both", "landing"),
+                                ("invariance_max", "lower", "swept")):
+        solve_bounds(problem, ROBOT, grid, safe, target, 2, path=path, mode=mode,
+                     settings=BoundSettings(4, 96, 1))
+    added = {n: set(getattr(compiled, n).signatures) - before[n] for n in names}
+    assert not any(added.values()), added

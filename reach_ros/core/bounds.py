@@ -508,7 +508,8 @@ class HeadingBoundOperator:
     def _weights32(self, lower: bool) -> np.ndarray:
         key = "_w32_low" if lower else "_w32_up"
         if key not in self.__dict__:
-            self.__dict__[key] = (self.w_low if lower else self.w_up).astype(np.float32)
+            w = self.w_low if lower else self.w_up
+            self.__dict__[key] = np.ascontiguousarray(w, dtype=np.float32)
         return self.__dict__[key]
 
 

@@ -710,7 +710,7 @@ def warm_up() -> None:
     blocked_cells(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
                   np.zeros((1, 1, 1), np.uint64), np.zeros((1, 1, 2), np.int64), cols, cols,
                   cols + 1, cols + 1,
-                  np.zeros((2, 2), np.int32), np.zeros((2, 1)), 0.0, np.zeros((1, 1)))
+                  np.zeros((2, 2), np.int64), np.zeros((2, 1)), 0.0, np.zeros((1, 1)))
     lattice = np.ones((1, 1), np.bool_)
     cand = np.zeros((1, 1, 1), np.int64)
     for lower in (True, False):
