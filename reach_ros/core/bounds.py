@@ -33,7 +33,8 @@ per sub-box it can move it only inside a sub-box (0.81 / 0.89 with s = 2).
   tightened by its screening bound. The policy rule chooses among them only (every other
   action is given a cell value below the worst candidate's), so no other action's bound is
   ever needed: the certificate is the same, only the choice of the robust policy is narrowed.
-  k = 1 keeps the tightness of every action (docs/benchmarks.md) at a fraction of the cost.
+  k = 1 keeps all but about 0.001 of the share of Omega(0.9) that every action keeps
+  (docs/benchmarks.md), at a fraction of the cost.
 * **Two lattices**: with ``mode: both`` the bound the robust policy follows (V_low for max
   problems, V_up for min problems) runs on the lattice; the other one, which holds for any
   policy (the optimum over every action), runs on the half lattice for an even s. Each is a
@@ -124,7 +125,7 @@ class BoundError(ValueError):
 class BoundSettings:
     """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
     computed on), ``intervals`` n_I (of the heading) and ``candidates`` k (the actions per
-    cell computed on the lattice after screening on the cells; 0: every action)."""
+    cell computed on the lattice after screening on the half lattice; 0: every action)."""
 
     subboxes: int = 4
     intervals: int = 2880
@@ -365,21 +366,18 @@ class HeadingBoundOperator:
         cum_p = np.concatenate([np.zeros((1, m)), np.cumsum(self.p_low, axis=0)])
         # each prefix sum is within n_I eps of the exact one (all terms >= 0, total <= 1)
         run_margin = (2 * len(self.p_low) + 2) * float(np.finfo(float).eps)
-        bits = self._offset_bits()
-        nonzero = bits != 0
-        any_set = nonzero.any(axis=2)
-        span = np.stack([np.where(any_set, nonzero.argmax(axis=2), 0),
-                         np.where(any_set, bits.shape[2] - nonzero[..., ::-1].argmax(axis=2), 0)],
-                        axis=2).astype(np.int64)
+        bits, span = self._offset_bits()
         run_split(blocked_cells, cells.size, cells, unsafe, row_ptr.astype(np.int64),
                   xs.astype(np.int64), r, bits, span,
                   *(np.ascontiguousarray(a) for a in (ax, ay, wx, wy)), dead_sum, cum_p,
                   run_margin, out)
         return out * (1.0 + PRODUCT_MARGIN)
 
-    def _offset_bits(self) -> np.ndarray:
+    def _offset_bits(self) -> tuple[np.ndarray, np.ndarray]:
         """``(2R + 1, 2R + 1, n_words)`` uint64: bit I set at ``[dy + R, dx + R]`` where
-        the footprint of interval I (the union of its pieces' windows) holds (dx, dy)."""
+        the footprint of interval I (the union of its pieces' windows) holds (dx, dy); and
+        ``(2R + 1, 2R + 1, 2)`` int64, the range of words of each offset that hold a set bit.
+        Map free: built once per operator."""
         if "_bits" in self.__dict__:
             return self.__dict__["_bits"]
         r = self.reach
@@ -395,8 +393,13 @@ class HeadingBoundOperator:
         n_bytes = -(-packed.shape[0] // 8) * 8
         packed = np.pad(packed, [(0, n_bytes - packed.shape[0]), (0, 0), (0, 0)])
         bits = np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8").astype(np.uint64)
-        self.__dict__["_bits"] = bits
-        return bits
+        nonzero = bits != 0
+        any_set = nonzero.any(axis=2)
+        span = np.stack([np.where(any_set, nonzero.argmax(axis=2), 0),
+                         np.where(any_set, bits.shape[2] - nonzero[..., ::-1].argmax(axis=2), 0)],
+                        axis=2).astype(np.int64)
+        self.__dict__["_bits"] = bits, span
+        return bits, span
 
     # -- the one-step operator ------------------------------------------------------------
     def window_extremes(self, v: np.ndarray, lower: bool) -> np.ndarray:
@@ -408,15 +411,11 @@ class HeadingBoundOperator:
         op = np.minimum if lower else np.maximum
 
         def grow(a: np.ndarray, axis: int) -> np.ndarray:
-            """The extreme of ``a`` and its next entry along ``axis`` (0 beyond the end)."""
+            """The extreme of each entry and the next along ``axis`` (0 beyond the end)."""
             out = a.copy()
-            head = [slice(None)] * 2
-            tail = [slice(None)] * 2
-            head[axis], tail[axis] = slice(0, -1), slice(1, None)
-            op(a[tuple(head)], a[tuple(tail)], out=out[tuple(head)])
-            last = [slice(None)] * 2
-            last[axis] = slice(-1, None)
-            op(a[tuple(last)], 0.0, out=out[tuple(last)])
+            a_, o_ = np.swapaxes(a, axis, -1), np.swapaxes(out, axis, -1)
+            op(a_[..., :-1], a_[..., 1:], out=o_[..., :-1])
+            op(a_[..., -1], 0.0, out=o_[..., -1])
             return out
 
         by_width = {1: vp}
@@ -495,8 +494,11 @@ class HeadingBoundOperator:
         return ext, live, 1.0 - gamma if lower else 1.0 + 2.0 * gamma, extra
 
     def _columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The stencil columns' shape ids, x and y offsets, contiguous."""
-        return tuple(np.ascontiguousarray(self.columns[:, i]) for i in range(3))
+        """The stencil columns' shape ids, x and y offsets, contiguous (built once)."""
+        if "_cols" not in self.__dict__:
+            self.__dict__["_cols"] = tuple(np.ascontiguousarray(self.columns[:, i])
+                                           for i in range(3))
+        return self.__dict__["_cols"]
 
     def margin(self) -> float:
         """gamma_{k+2} for the k stencil columns in float32, plus one float64 ulp for the
@@ -705,14 +707,6 @@ class _BoundStep:
     lattice_cont: np.ndarray
     cont: np.ndarray
 
-    def all_actions(self, v: np.ndarray) -> np.ndarray:
-        """Every action's bound on the lattice against V_{k+1} = ``v``."""
-        return self.op.q_values(v, self.lower, self.blocked)
-
-    def optimum(self, q: np.ndarray) -> np.ndarray:
-        """The lattice value of a bound that holds for any policy: the optimum over actions."""
-        return q.max(axis=0) if self.maximise else q.min(axis=0)
-
     def __call__(self, v: np.ndarray, policy: bool, robust: bool,
                  previous: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
         """``(cq, best)``: ``cq`` (m, *cells) the worst bound per action over each cell's
@@ -724,13 +718,15 @@ class _BoundStep:
         cells = self.cont.shape
         cq = np.empty((self.op.n_actions, *cells)) if policy else None
         if self.screen is None or not robust:
-            q = self.all_actions(v)
+            q = self.op.q_values(v, self.lower, self.blocked)
             best = np.empty(q.shape[1:])
             if policy:  # every action a candidate
                 every = np.broadcast_to(np.arange(len(q))[:, None, None], (len(q), *cells))
                 run_split(screened_cells, cells[0], np.ascontiguousarray(every), q,
                           self.lattice_cont, self.cont, self.f, sign, self.tie_tol, cq, best)
-            return cq, best if robust else self.optimum(q)
+            if not robust:  # a bound that holds for any policy: the optimum over actions
+                best = q.max(axis=0) if self.maximise else q.min(axis=0)
+            return cq, best
         g = self.f // self.screen.settings.subboxes
         screen = self.screen.q_values(block_reduce(v, g, np.min if self.lower else np.max),
                                       self.lower, self.screen_blocked)
