@@ -13,9 +13,10 @@ the yaw of the action applied there; the last point carries the yaw it was reach
 point where no action is applied and that was not reached by one carries None.
 
 On an (x, y, yaw) table (a unicycle, issue 10) the state is the pose: the start's yaw picks its
-yaw bin (yaw wraps; bin k covers [-pi + k d, -pi + (k + 1) d)), each step moves along the exact
-arc of the chosen (speed, turn rate) with noise zero (``system.next_state``), and every point
-carries the robot's yaw (the start's own, then the arc's end), not an action's.
+yaw bin (any finite yaw wraps, :func:`wrap_yaw`; bin k covers [-pi + k d, -pi + (k + 1) d)),
+each step moves along the exact arc of the chosen (speed, turn rate) with noise zero
+(``system.next_state``), and every point carries the robot's yaw (the start's own, then the
+arc's end), not an action's.
 
 Coordinates may be any float: the cell lookup compares the scaled offset with the grid's
 extent before converting it to an integer, so huge, infinite or NaN coordinates are simply off
@@ -48,10 +49,31 @@ STOP_REASONS = {
 }
 
 
+#: yaws within this many radians of 0 are binned directly; larger ones are wrapped first
+DIRECT_YAW = 64 * math.pi
+
+
+def wrap_yaw(yaw: float) -> float:
+    """A finite ``yaw`` (radians, any magnitude) as the same heading in [-pi, pi].
+
+    Within :data:`DIRECT_YAW` it is returned as is (the bin formula is accurate there: its
+    round-off is below 1e-13 rad). Beyond, the heading is ``atan2(sin yaw, cos yaw)``: libm's
+    sin and cos reduce their argument exactly, so even 1e308 lands within an ulp of its true
+    heading, where ``yaw mod 2 pi`` in floating point would be off by whole turns (and
+    ``yaw / width`` overflow to infinity). Raises ValueError for a NaN or infinite yaw.
+    """
+    if not math.isfinite(yaw):
+        raise ValueError(f"yaw {yaw} is not finite")
+    if -DIRECT_YAW <= yaw <= DIRECT_YAW:
+        return yaw
+    return math.atan2(math.sin(yaw), math.cos(yaw))
+
+
 def bin_of(yaw: float, origin: float, width: float, n: int) -> int:
     """The bin of a finite ``yaw`` on a periodic axis of ``n`` bins of ``width`` from
-    ``origin`` (any value wraps; an integer floor, so no round-off can give bin n)."""
-    return math.floor((yaw - origin) / width) % n
+    ``origin`` (any finite value wraps, :func:`wrap_yaw`; an integer floor, so no round-off
+    can give bin n). Raises ValueError for a NaN or infinite yaw."""
+    return math.floor((wrap_yaw(yaw) - origin) / width) % n
 
 
 class PlanError(ValueError):
