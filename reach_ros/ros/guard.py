@@ -11,7 +11,9 @@
   ``period``, and each service may log at most ``burst`` warnings at once, refilled at
   ``rate`` per second; suppressed lines are counted in the next line that passes. (rclpy's own
   ``throttle_duration_sec`` is keyed by the *call site*, so it would also hide the first
-  occurrence of every *different* reason raised from the same line.)
+  occurrence of every *different* reason raised from the same line.) :func:`limited` puts a
+  logger behind a limiter, so that the ERROR lines of guarded handlers are bounded the same
+  way.
 
 No rclpy import: everything here is plain Python and testable without a ROS graph.
 """
@@ -89,6 +91,19 @@ def guarded(
     run.__name__ = getattr(handler, "__name__", "handler")
     run.__doc__ = handler.__doc__
     return run
+
+
+def limited(limiter: WarningLimiter, key: str, log: Callable[[str], None]
+            ) -> Callable[[str], None]:
+    """``log`` behind ``limiter`` under ``key``: the lines it admits are written, the rest
+    counted into the next one that passes (for ERROR lines a client can cause)."""
+
+    def write(text: str) -> None:
+        line = limiter.admit(key, text)
+        if line is not None:
+            log(line)
+
+    return write
 
 
 class ServingThread:

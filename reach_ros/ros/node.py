@@ -57,7 +57,7 @@ from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
 from ..model import build_grid, build_regions, resolve_path
 from . import entry
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
-from .guard import Faults, ServingThread, WarningLimiter, guarded, shorten
+from .guard import Faults, ServingThread, WarningLimiter, guarded, limited, shorten
 from .headings import HEADINGS, heading_markers, is_heading_grid
 from .params import (
     DEFAULT_SOURCE,
@@ -203,7 +203,8 @@ class ReachServing:
         if cfg["map.topic"]:
             self._map_sub = self.create_subscription(
                 OccupancyGrid, cfg["map.topic"],
-                guarded("map topic", self._on_map, lambda _: None, self.faults, self._error),
+                guarded("map topic", self._on_map, lambda _: None, self.faults,
+                        self._limited_error("map topic")),
                 LATCHED)
         max_bytes = int(cfg["cache_max_mb"] * 2**20) or None
         cache = TableCache(os.path.expanduser(cfg["cache_dir"]) or None, log=self._warn,
@@ -240,10 +241,12 @@ class ReachServing:
         self._control = [
             self.create_service(Trigger, "~/recompute",
                                 guarded("recompute", self._recompute, _failed_trigger,
-                                        self.faults, self._error), qos_profile=qos),
+                                        self.faults, self._limited_error("recompute")),
+                                qos_profile=qos),
             self.create_service(SetMap, "~/set_map",
                                 guarded("set_map", self._set_map, _failed_set_map,
-                                        self.faults, self._error), qos_profile=qos),
+                                        self.faults, self._limited_error("set_map")),
+                                qos_profile=qos),
         ]
         self.queries = QueryServer(self, self.state, list(cfg["problems"]),
                                    cfg["service_queue_depth"], self.faults, self.limiter)
@@ -330,6 +333,10 @@ class ReachServing:
     def _error(self, message: str) -> None:
         self._emit("error", message)
 
+    def _limited_error(self, key: str):
+        """An ERROR logger bounded like the warnings, for the faults a client can cause."""
+        return limited(self.limiter, f"{key} (errors)", self._error)
+
     def _bad(self, key: str, message: str) -> None:
         line = self.limiter.admit(key, message)
         if line is not None:
@@ -405,7 +412,19 @@ class ReachServing:
                         served.snapshot.frame_id, served.stamp, problem))
 
     def health(self) -> tuple[int, str, dict[str, str]]:
-        """(level, message, values) of the ``/diagnostics`` status."""
+        """(level, message, values) of the ``/diagnostics`` status: that of the tables
+        (:meth:`_tables_health`), at least WARN once a handler has failed, with the count and
+        the last failure in the message (a node answering failed responses is not OK)."""
+        level, message, values = self._tables_health()
+        count = self.faults.count
+        if count and self.state is not None:
+            level = max(level, DiagnosticStatus.WARN)
+            message = (f"{message}; {count} handler error{'s' if count > 1 else ''} (failed "
+                       f"answers), the last: {self.faults.last}")
+        return level, message, values
+
+    def _tables_health(self) -> tuple[int, str, dict[str, str]]:
+        """(level, message, values) of the tables and the serving threads."""
         state = self.state
         worker = self._worker
         values = {"environment": self._environment,

@@ -6,8 +6,10 @@ node when the worker finishes), the run-time settings (threshold, default horizo
 and a small LRU cache of map messages per (generation, problem, layer, horizon, p), so that no
 request computes anything heavy: a map is built once, a plan is a few list lookups.
 
-The services are hosted by a hidden helper node (``_<node>_queries``, in the node's namespace,
-no parameter or type-description services, no rosout) spun by its own executor thread.
+The services are hosted by a helper node named ``<node>_services`` (``/reach_node_services``,
+in the node's namespace; visible in the ROS graph, so ``ros2 node info /reach_node_services``
+lists them; no parameter or type-description services, no rosout) spun by its own executor
+thread.
 rclpy's executors rebuild their wait set in Python on every wake-up, at a cost that grows
 with the number of entities (parameter services, timers, node-wide services, subscriptions);
 keeping the hot path in a node of its own keeps each request's overhead near that of a
@@ -31,10 +33,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.chunked import ChunkedTable
 from ..core.grid import Grid
 from ..core.tables import ActionUnits
 from .convert import empty_grid, occupancy_grid, path_msg
-from .guard import Faults, WarningLimiter, clip, guarded
+from .guard import Faults, WarningLimiter, clip, guarded, limited
 from .headings import heading_view, is_heading_grid, pose_yaw, yaw_bin
 from .layers import BOUNDS, LAYERS, bound_values, layer_data
 from .plan import STOP_REASONS, PlanError, Planner
@@ -43,6 +46,12 @@ from .worker import Snapshot
 
 #: the largest ``builtin_interfaces/Time.sec`` (int32)
 MAX_STAMP_SEC = 2**31 - 1
+
+
+def services_node_name(node_name: str) -> str:
+    """The name of the helper node that hosts ``node_name``'s query services: visible (no
+    leading underscore), so the graph API and ``ros2 node info`` find them."""
+    return f"{node_name}_services"
 
 
 def service_qos(depth: int) -> QoSProfile:
@@ -150,28 +159,47 @@ class ServingState:
 
 
 def has_bound(served: Served, problem: str, bound: str) -> bool:
-    """Whether the served table of ``problem`` has ``bound`` (a key of :data:`BOUNDS`)."""
-    return getattr(served.snapshot.tables[problem], BOUNDS[bound]) is not None
+    """Whether the served table of ``problem`` has ``bound`` (a key of :data:`BOUNDS`).
+
+    Every table has its nominal V (a chunked table holds it on disk, with no ``values``
+    array); the bounds are arrays of in-memory tables with ``bounds.mode`` lower or both."""
+    if bound == "nominal":
+        return True
+    return getattr(served.snapshot.tables[problem], BOUNDS[bound], None) is not None
+
+
+def kept_horizons(table) -> list[int] | None:
+    """The horizons whose V a chunked table stores (``table.keep_horizons``); None for an
+    in-memory table, which holds every horizon."""
+    return table.kept_horizons if isinstance(table, ChunkedTable) else None
 
 
 def _stamp_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def step_nanoseconds(step_period: float) -> int:
+    """``plan.step_period`` in whole nanoseconds (at least 1): the poses' stamps are start +
+    i times this, exactly, so deadlines are compared in integers."""
+    return max(1, int(round(step_period * 1e9)))
+
+
 def plan_horizon(request: GetPlan.Request, settings: Settings, max_horizon: int) -> int:
     """The horizon of a plan request: ``default_horizon`` when ``goal.header.stamp`` is zero,
-    else the whole steps from ``start.header.stamp`` to the goal stamp (the deadline).
+    else the whole steps from ``start.header.stamp`` to the goal stamp (the deadline),
+    rounded down in integer nanoseconds: the last pose's stamp (start + h steps) is never
+    after the deadline, and a deadline exactly h steps away gives h (a float quotient would
+    round a deadline 1 ns short up, or an exact one down).
 
     Refused (:class:`PlanError`) when it is outside [0, ``max_horizon``], or when the poses'
     stamps (start + i steps, i = 0..horizon) would pass the largest ``Time.sec`` (int32)."""
     goal = request.goal.header.stamp
     start_ns = _stamp_ns(request.start.header.stamp)
-    step_ns = int(round(settings.step_period * 1e9))
+    step_ns = step_nanoseconds(settings.step_period)
     if goal.sec == 0 and goal.nanosec == 0:
         h = settings.default_horizon
     else:
-        steps = (_stamp_ns(goal) - start_ns) / step_ns
-        h = math.floor(steps + 1e-6)
+        h = (_stamp_ns(goal) - start_ns) // step_ns
         if not 0 <= h <= max_horizon:
             raise PlanError(f"goal stamp gives horizon {h}; it must be in [0, {max_horizon}] "
                             f"steps of {settings.step_period:g} s after the start stamp")
@@ -203,7 +231,7 @@ class QueryServer:
         self.faults = faults or Faults()
         self.limiter = limiter or WarningLimiter()
         self.node = Node(
-            f"_{owner.get_name()}_queries",
+            services_node_name(owner.get_name()),
             namespace=owner.get_namespace(),
             context=owner.context,
             use_global_arguments=False,
@@ -248,8 +276,10 @@ class QueryServer:
         self.names.append(f"{base}/query_map")
 
     def _guard(self, service: str, handler, fallback):
+        """``handler`` guarded; its ERROR lines bounded like the warnings (a client that
+        keeps hitting a fault cannot flood the log), under a key of their own."""
         return guarded(service, handler, fallback, self.faults,
-                       lambda text: self._log.error(text))
+                       limited(self.limiter, f"{service} (errors)", self._log.error))
 
     def destroy(self) -> None:
         self.node.destroy_node()
@@ -314,6 +344,13 @@ class QueryServer:
                                    "'lower' or 'both', upper needs 'both')")
                 response.result = LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
                 return response
+            kept = kept_horizons(table)
+            if kept is not None and query.horizon not in kept:
+                self._bad(service, f"map_url {clip(request.map_url)}: V at horizon "
+                                   f"{query.horizon} is not kept in this chunked table "
+                                   f"(table.keep_horizons); kept: {clip(kept)}")
+                response.result = LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
+                return response
             response.map = self.state.map_msg(served, problem, query)
             response.result = LoadMap.Response.RESULT_SUCCESS
             return response
@@ -376,7 +413,7 @@ class QueryServer:
                 at = f", yaw {yaw:g} (bin {planner.yaw_bin(yaw)})" if yaw is not None else ""
                 log.debug(f"{service}: {len(points)} poses from ({pos.x:g}, {pos.y:g}{at}), "
                           f"horizon {horizon}: stopped: {STOP_REASONS[reason]}")
-            step_ns = int(round(settings.step_period * 1e9))
+            step_ns = step_nanoseconds(settings.step_period)
             response.plan = path_msg(points, frame, _stamp_ns(start.header.stamp), step_ns)
             return response
 
