@@ -19,6 +19,7 @@ from rclpy.parameter import Parameter
 from ros_helpers import NAMESPACE, NODE, REPO, NodeProcess, RosClient, start_node, wait_ready
 from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
+from yaw_reference import true_bin, true_heading
 
 from reach_ros.cache import TableCache
 from reach_ros.config import flatten, validate
@@ -233,6 +234,21 @@ def test_query_map_with_yaw_is_the_slice_of_its_yaw_bin(ros, tables, problem):
     assert not np.array_equal(table.values_at(H)[0], table.values_at(H)[4])
     for url in ("risk?yaw=nan", "risk?yaw=1&heading=worst", "risk?heading=left"):
         assert _query(ros, problem, url).result == BAD
+
+
+def test_query_map_and_get_plan_wrap_a_huge_finite_yaw_to_its_exact_heading(ros, node, tables):
+    """``yaw=1e308`` is the slice of its true heading's bin (not an OverflowError and 255);
+    a start pose facing a huge yaw plans like the same heading written small."""
+    table = tables["reach_avoid_max"]
+    for yaw in (1e308, -1e308, 1.7976931348623157e308, 1e20, -7e15):
+        k = true_bin(yaw, BINS)
+        res = _query(ros, "reach_avoid_max", f"risk?horizon=5&yaw={yaw!r}")
+        assert res.result == OK, yaw
+        assert np.array_equal(_grid(res.map), risk_percent(table.values_at(5)[k]))
+        small = float(true_heading(yaw))
+        assert np.allclose(_poses(_plan(ros, 1.5, 1.5, yaw_quaternion(yaw)))[:, :2],
+                           _poses(_plan(ros, 1.5, 1.5, yaw_quaternion(small)))[:, :2])
+    assert "OverflowError" not in node[0].log()
 
 
 @pytest.mark.parametrize("problem", PROBLEMS)
