@@ -156,7 +156,7 @@ def test_diagnostics_are_ok_while_no_handler_has_failed(ros):
     assert _values(status)["handler_errors"] == "0"
 
 
-def test_the_query_services_are_listed_on_the_visible_services_node(ros):
+def test_the_query_services_are_listed_on_the_visible_services_node(node, ros):
     expected = {f"{NODE}/query_map"} | {
         f"{NODE}/{p}/{s}" for p in PROBLEMS
         for s in ("get_plan", "query_map", "get_risk_map", "get_safe_set",
@@ -174,6 +174,7 @@ def test_the_query_services_are_listed_on_the_visible_services_node(ros):
     assert {f"{NODE}/recompute", f"{NODE}/set_map"}.isdisjoint(found)
     own = {n for n, _ in ros.node.get_service_names_and_types_by_node("reach_node", NAMESPACE)}
     assert {f"{NODE}/recompute", f"{NODE}/set_map"} <= own
+    assert f"(the query services are on node {NODE}_services)" in node[0].log()
 
 
 def test_policy_markers_reach_a_late_subscriber_with_the_documented_qos(ros, repo_root):

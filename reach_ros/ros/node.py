@@ -307,6 +307,8 @@ class ReachServing:
             f"cache {cache.directory}"
             "\n  topics:   " + "\n            ".join(topics + ["/diagnostics"])
             + "\n  services: " + "\n            ".join(services)
+            + (f"\n  (the query services are on node "
+               f"{self.queries.node.get_fully_qualified_name()})" if self.queries else "")
         )
 
     # -- logging that survives the end of the context ---------------------------------------
