@@ -246,7 +246,7 @@ def test_faults_show_on_diagnostics_and_no_request_kind_floods_the_log(node, ros
         elapsed = time.monotonic() - began
         if pattern == "internal error":
             assert all(a.result == LoadMap.Response.RESULT_UNDEFINED_FAILURE for a in answers)
-        time.sleep(0.5)  # the log lines of the last answers reach the file
+        proc.wait_for_log(pattern, count=before + 1)
         written = _lines(proc, pattern) - before
         assert 1 <= written <= 10 + elapsed + 2, (pattern, written, elapsed)
     status = _status(ros, lambda s: _values(s)["handler_errors"] == str(n))

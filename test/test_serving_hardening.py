@@ -112,3 +112,20 @@ def test_a_handler_that_keeps_failing_writes_a_bounded_number_of_error_lines():
     handler(-1, None)
     assert len(lines) == 11 and "1990 similar warnings suppressed" in lines[-1]
     assert limiter.admit("p/query_map", "a warning of the same service") is not None
+
+
+def test_failed_computations_started_by_clients_write_a_bounded_number_of_error_lines():
+    """Each accepted set_map starts a job; 100 of them failing write the burst, not 100."""
+    from reach_ros.ros.node import ReachServing
+    from reach_ros.ros.server import ServingState
+    from reach_ros.ros.worker import Job
+
+    serving = ReachServing.__new__(ReachServing)
+    serving.limiter = WarningLimiter(burst=10, rate=1.0, period=10.0, clock=lambda: 0.0)
+    serving.state = ServingState(Settings("map", 5, 0.9, 1.0))
+    serving._fatal_start_up = True
+    lines: list[str] = []
+    serving._error = lines.append
+    for generation in range(2, 102):
+        serving._on_error(Job(generation, None, None, "set_map"), f"failure {generation}")
+    assert len(lines) == 10 and "generation 101 (set_map)" in serving._last_error

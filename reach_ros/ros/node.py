@@ -369,7 +369,9 @@ class ReachServing:
                 rclpy.try_shutdown(context=self.context)
                 return
             self.state.not_ready_reason = f"the computation failed: {message}"
-        self._error(f"{self._last_error}; still serving the previous tables")
+        # a client's set_map starts each job: its failures are bounded like the warnings
+        self._limited_error("computation")(f"{self._last_error}; still serving the previous "
+                                           "tables")
 
     # -- publishing -----------------------------------------------------------------------
     def _publish(self, maps: bool, values: bool, markers: bool) -> None:
