@@ -15,6 +15,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, GetPlan, LoadMap, SetMap
+from rcl_interfaces.srv import GetParameters
 from ros_helpers import (
     LATCHED,
     NAMESPACE,
@@ -175,6 +176,9 @@ def test_the_query_services_are_listed_on_the_visible_services_node(node, ros):
     own = {n for n, _ in ros.node.get_service_names_and_types_by_node("reach_node", NAMESPACE)}
     assert {f"{NODE}/recompute", f"{NODE}/set_map"} <= own
     assert f"(the query services are on node {NODE}_services)" in node[0].log()
+    threshold = ros.call(GetParameters, f"{NODE}/get_parameters",
+                         GetParameters.Request(names=["threshold"])).values[0]
+    assert threshold.double_value == P
 
 
 def test_policy_markers_reach_a_late_subscriber_with_the_documented_qos(ros, repo_root):
