@@ -41,7 +41,9 @@ pytestmark = pytest.mark.ros
 PROBLEMS = ("reach_avoid_max", "invariance_max")
 H, P = 20, 0.9  # default_horizon and threshold of the small configuration
 FAULTY_HORIZON = 5  # a stage no other test reads: its chunk is corrupted in the fault test
-BLOCKED = {"compute": {"engine": "blocked", "block": 10}, "table": {"chunk": 8}}
+KEPT = [0, 3, FAULTY_HORIZON, 7, H]
+BLOCKED = {"compute": {"engine": "blocked", "block": 10},
+           "table": {"chunk": 8, "keep_horizons": KEPT[:-1]}}
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +70,7 @@ def _store(tmp: Path, problem: str) -> Path:
 @pytest.fixture(scope="module")
 def tables(node):
     out = {p: ChunkedTable(_store(node[1], p)) for p in PROBLEMS}
-    assert all(t.kept_horizons == list(range(H + 1)) for t in out.values())
+    assert all(t.kept_horizons == KEPT for t in out.values())
     return out
 
 
@@ -123,6 +125,15 @@ def test_map_services_answer_the_chunked_table_under_the_documented_rounding(ros
         LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
     assert _query(ros, "risk?horizon=99", problem).result == \
         LoadMap.Response.RESULT_INVALID_MAP_METADATA
+
+
+def test_a_horizon_the_chunked_table_does_not_keep_is_refused_with_the_kept_ones(node, ros):
+    for url in ("risk?horizon=4", "safe_set?horizon=19&p=0.5"):
+        assert _query(ros, url, "invariance_max").result == \
+            LoadMap.Response.RESULT_MAP_DOES_NOT_EXIST
+    node[0].wait_for_log(r"invariance_max/query_map: map_url 'risk\?horizon=4': V at horizon 4 "
+                         r"is not kept in this chunked table \(table.keep_horizons\); kept: "
+                         r"\[0, 3, 5, 7, 20\]")
 
 
 @pytest.mark.parametrize("problem", PROBLEMS)
@@ -210,8 +221,9 @@ def test_a_deadline_one_nanosecond_short_of_a_step_is_not_passed(ros, tables):
 
 
 def _corrupt_values_chunk(store: Path, horizon: int) -> None:
-    """Flip a byte in every chunk file of V at ``horizon`` (stage N - horizon)."""
-    stage = store / "values" / "c" / str(H - horizon)
+    """Flip a byte in every chunk file of V at ``horizon`` (stage N - horizon, stored at its
+    index among the kept stages)."""
+    stage = store / "values" / "c" / str(ChunkedTable(store).stages.index(H - horizon))
     files = [f for f in stage.rglob("*") if f.is_file()]
     assert files
     for f in files:
