@@ -46,6 +46,7 @@ from .ros.convert import (
     values_from_msg,
     yaw_quaternion,
 )
+from .ros.plan import wrap_yaw
 from .ros.spinner import SpinningNode
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -174,7 +175,8 @@ class ReachClient:
             if yaw is None or not math.isfinite(yaw):
                 raise ValueError(f"an (x, y, yaw) table needs a finite yaw, got {yaw}")
             planar = grid_from_info(self._message("risk_map_best_heading").info)
-            grid, point = heading_grid(planar, values.shape[0]), [x, y, yaw]
+            # wrapped here: the grid's float mod would put a huge yaw in the wrong bin
+            grid, point = heading_grid(planar, values.shape[0]), [x, y, wrap_yaw(yaw)]
         else:
             grid, point = grid_from_info(self._message("risk_map").info), [x, y]
         idx = int(grid.cell_index(np.array([point]))[0])

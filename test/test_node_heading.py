@@ -193,6 +193,9 @@ def test_client_plans_and_reads_values_at_the_start_yaw_it_is_given(ros, tables)
         assert v[7, 3, 2] != v[0, 3, 2]
         assert reach.probability(2.5, 3.5, yaw=3.0) == pytest.approx(v[7, 3, 2], abs=1e-6)
         assert reach.probability(2.5, 3.5, yaw=-3.0) == pytest.approx(v[0, 3, 2], abs=1e-6)
+        for yaw in (1e20, -1e308, 3.0 + 2e6 * math.pi):
+            k = true_bin(yaw, BINS)
+            assert reach.probability(2.5, 3.5, yaw=yaw) == pytest.approx(v[k, 3, 2], abs=1e-6)
         with pytest.raises(ValueError, match="yaw"):
             reach.probability(2.5, 3.5)
     served = _poses(_plan(ros, 1.5, 1.5, yaw_quaternion(-1.4)))
