@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from reach_ros.cli import reproduce as cli
 from reach_ros.config import load_params_file
 from reach_ros.core.grid import Grid
 from reach_ros.core.tables import ValueTable
+from reach_ros.experiments.common import cold_and_warm
 from reach_ros.experiments.reproduce import (
     PAPER_SECONDS,
     ErrorCurves,
@@ -38,8 +40,10 @@ from reach_ros.experiments.reproduce import (
 
 @pytest.fixture(scope="module")
 def quick_result():
-    """The quick reproduction, computed once for the module."""
-    return run_reproduction(ReproSettings.quick_settings())
+    """The quick reproduction, computed once for the module, without the fresh-process
+    timings (six Python processes that re-solve every method; the measurement itself is
+    pinned by ``test_cold_and_warm_times_a_build_and_two_solves_in_a_fresh_process``)."""
+    return run_reproduction(replace(ReproSettings.quick_settings(), cold_timing=False))
 
 
 @pytest.fixture(scope="module")
@@ -296,3 +300,10 @@ def test_without_matplotlib_the_data_is_written_and_the_install_command_named(
     assert (tmp_path / "errors.csv").is_file() and (tmp_path / "timings.csv").is_file()
     assert not (tmp_path / "value_maps.png").exists()
     assert json.loads((tmp_path / "summary.json").read_text())["figures"] is False
+
+
+def test_cold_and_warm_times_a_build_and_two_solves_in_a_fresh_process():
+    out = cold_and_warm(paper_params_file(), {"grid.resolution": 2.0}, "reach_avoid_max", 5,
+                        "dp")
+    assert out["cold_s"] == pytest.approx(out["kernel_s"] + out["first_solve_s"])
+    assert out["kernel_s"] > 0 and out["first_solve_s"] > 0 and out["warm_s"] > 0

@@ -51,9 +51,20 @@ def test_swept_probability_of_a_thin_wall_is_the_mass_of_headings_that_miss_it(c
     assert q_land[ahead][cell] - q[ahead][cell] > 0.5
 
 
+@pytest.fixture(scope="module")
+def short_corridor():
+    """The corridor's middle, 8 m x 8 m from (6, 6): the same wall (cell row 12, y in
+    [12, 12.5)), and every 3 m step from cell (8, 8) (centre (10.25, 10.25)) stays on the grid,
+    so the per-pair Monte Carlo kernel has 256 cells to trace instead of 1600."""
+    grid = Grid((6.0, 6.0), (0.5, 0.5), (16, 16))
+    free = np.ones(grid.shape, bool)
+    free[12, :] = False
+    return grid, free
+
+
 @pytest.mark.parametrize("method", ["stencil", "monte_carlo"])
-def test_sampled_builders_match_the_closed_form_within_sampling_error(corridor, method):
-    grid, free = corridor
+def test_sampled_builders_match_the_closed_form_within_sampling_error(short_corridor, method):
+    grid, free = short_corridor
     samples = 2000
     kernel = build_kernel(ROBOT, grid, method, samples, seed=3, path="swept", traversable=free,
                           start="centre")
@@ -61,7 +72,7 @@ def test_sampled_builders_match_the_closed_form_within_sampling_error(corridor, 
     for a in (0, 3, 9):
         p = wall_miss_probability(ROBOT.actions[a, 0], 1.75)
         se = np.sqrt(p * (1 - p) / samples) + 1e-9
-        assert abs(q[a][20, 20] - p) < 5 * se + 1e-12, (a, q[a][20, 20], p)
+        assert abs(q[a][8, 8] - p) < 5 * se + 1e-12, (a, q[a][8, 8], p)
 
 
 def brute_force_expectation(grid, free, values, cell_xy, u, n_angles=20000, spacing=0.004):
