@@ -10,7 +10,7 @@ import pytest
 from nav_msgs.srv import GetPlan
 from yaw_reference import true_bin
 
-from reach_ros.core.grid import Grid
+from reach_ros.core.grid import Grid, heading_grid
 from reach_ros.ros.guard import Faults, WarningLimiter, guarded, limited
 from reach_ros.ros.headings import heading_view, yaw_bin
 from reach_ros.ros.plan import PlanError, wrap_yaw
@@ -129,3 +129,14 @@ def test_failed_computations_started_by_clients_write_a_bounded_number_of_error_
     for generation in range(2, 102):
         serving._on_error(Job(generation, None, None, "set_map"), f"failure {generation}")
     assert len(lines) == 10 and "generation 101 (set_map)" in serving._last_error
+
+
+def test_table_lookups_put_any_finite_yaw_in_the_bin_of_its_exact_heading():
+    """``Grid.cell_index`` (every ValueTable / ChunkedTable lookup) reduces a huge yaw exactly,
+    where a float ``mod`` by the float 2 pi lands whole bins away, or off the grid."""
+    n = 72
+    grid = heading_grid(Grid((0.0, 0.0), (1.0, 1.0), (2, 2)), n)
+    yaws = [1e17, 1e20, 3.3e100, -7.7e250, 1e308, -1e308, 12345.678]
+    cells = grid.cell_index(np.array([[0.5, 0.5, y] for y in yaws]))
+    assert (cells >= 0).all()
+    assert [int(c) // 4 for c in cells] == [true_bin(y, n) for y in yaws]

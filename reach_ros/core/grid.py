@@ -18,7 +18,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Grid", "axis_description", "heading_grid"]
+__all__ = ["Grid", "axis_description", "heading_grid", "reduce_turns"]
+
+
+#: beyond this magnitude an angle is reduced through sin and cos (see :func:`reduce_turns`)
+DIRECT_ANGLE = 64 * np.pi
+
+
+def reduce_turns(angle: np.ndarray) -> np.ndarray:
+    """Angles (radians, any finite magnitude) as the same headings: within
+    :data:`DIRECT_ANGLE` unchanged, beyond it ``atan2(sin a, cos a)`` in [-pi, pi].
+
+    ``a mod 2 pi`` in floating point is off by whole bins for a large ``a`` (the float 2 pi is
+    not 2 pi, and the error grows with the number of turns), while sin and cos reduce their
+    argument exactly, so even 1e308 lands in its true heading. NaN and inf stay non-finite.
+    """
+    a = np.asarray(angle, float)
+    far = np.isfinite(a) & (np.abs(a) > DIRECT_ANGLE)
+    if not far.any():
+        return a
+    return np.where(far, np.arctan2(np.sin(a), np.cos(a)), a)
 
 
 @dataclass(frozen=True)
@@ -105,7 +124,10 @@ class Grid:
         inside = np.ones(len(pts), bool)
         stride = 1
         for axis in range(self.ndim):
-            scaled = (pts[:, axis] - self.origin[axis]) / self.resolution[axis]
+            coord = pts[:, axis]
+            if self.periodic[axis] and self._is_turn(axis):
+                coord = reduce_turns(coord)
+            scaled = (coord - self.origin[axis]) / self.resolution[axis]
             if self.periodic[axis]:
                 scaled = np.mod(scaled, self.counts[axis])
                 # round-off of mod can give exactly counts for a tiny negative input
@@ -115,6 +137,10 @@ class Grid:
             flat += np.where(ok, scaled, 0).astype(np.int64) * stride
             stride *= self.counts[axis]
         return np.where(inside, flat, -1)
+
+    def _is_turn(self, axis: int) -> bool:
+        """Whether periodic ``axis`` spans one full turn (2 pi: a heading)."""
+        return abs(self.counts[axis] * self.resolution[axis] - 2 * np.pi) <= 1e-9
 
     def to_dict(self) -> dict:
         return {

@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from ..core.chunked import ChunkedTable
+from ..core.grid import reduce_turns
 from ..core.motion import path_clear, segment_cells_2d
 from ..core.problems import Problem
 from ..core.systems import System
@@ -49,24 +50,16 @@ STOP_REASONS = {
 }
 
 
-#: yaws within this many radians of 0 are binned directly; larger ones are wrapped first
-DIRECT_YAW = 64 * math.pi
-
-
 def wrap_yaw(yaw: float) -> float:
-    """A finite ``yaw`` (radians, any magnitude) as the same heading in [-pi, pi].
-
-    Within :data:`DIRECT_YAW` it is returned as is (the bin formula is accurate there: its
-    round-off is below 1e-13 rad). Beyond, the heading is ``atan2(sin yaw, cos yaw)``: libm's
-    sin and cos reduce their argument exactly, so even 1e308 lands within an ulp of its true
-    heading, where ``yaw mod 2 pi`` in floating point would be off by whole turns (and
-    ``yaw / width`` overflow to infinity). Raises ValueError for a NaN or infinite yaw.
+    """A finite ``yaw`` (radians, any magnitude) as the same heading: as is within
+    :data:`~reach_ros.core.grid.DIRECT_ANGLE` (the bin formula is accurate there: its
+    round-off is below 1e-13 rad), beyond it reduced exactly through sin and cos
+    (:func:`~reach_ros.core.grid.reduce_turns`, the rule the grid's own lookups use). Raises
+    ValueError for a NaN or infinite yaw.
     """
     if not math.isfinite(yaw):
         raise ValueError(f"yaw {yaw} is not finite")
-    if -DIRECT_YAW <= yaw <= DIRECT_YAW:
-        return yaw
-    return math.atan2(math.sin(yaw), math.cos(yaw))
+    return float(reduce_turns(yaw))
 
 
 def bin_of(yaw: float, origin: float, width: float, n: int) -> int:
