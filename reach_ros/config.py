@@ -301,6 +301,14 @@ class ReachConfig:
     params: dict[str, Any]
     source: str = "<parameters>"
     base_dir: Path = field(default_factory=Path.cwd)
+    #: the names the user set (a parameters file, overrides); None where unknown, which counts
+    #: every parameter as given (so a map never redefines the grid, docs/node.md "Environment
+    #: sources")
+    given: frozenset[str] | None = None
+
+    def is_given(self, name: str) -> bool:
+        """Whether ``name`` was set by the user rather than left at its default."""
+        return self.given is None or name in self.given
 
     def __getitem__(self, name: str) -> Any:
         return self.params[name]
@@ -322,10 +330,17 @@ class ReachConfig:
         return self.replace(**PAPER_SEMANTICS)
 
     def replace(self, **changes: Any) -> ReachConfig:
-        """A copy with some parameters changed (validated)."""
+        """A copy with some parameters changed (validated; the changed ones count as given)."""
         merged = dict(self.params)
         merged.update(changes)
-        return validate(merged, self.source, self.base_dir)
+        out = validate(merged, self.source, self.base_dir)
+        return out.with_given(None if self.given is None else self.given | set(changes))
+
+    def with_given(self, given: frozenset[str] | set[str] | None) -> ReachConfig:
+        """A copy that records ``given`` as the names the user set."""
+        from dataclasses import replace
+
+        return replace(self, given=None if given is None else frozenset(given))
 
 
 def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
@@ -499,4 +514,5 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
         raise SectionError(source, node_name, node_name, sorted(str(k) for k in doc))
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ConfigError(source, f"{node_name}.ros__parameters", "a mapping of parameters")
-    return validate(flatten(section["ros__parameters"]), source, path.parent.resolve())
+    values = flatten(section["ros__parameters"])
+    return validate(values, source, path.parent.resolve()).with_given(values)

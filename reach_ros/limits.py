@@ -10,6 +10,7 @@ instead of with a MemoryError minutes later.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 
@@ -221,3 +222,36 @@ def check_map_size(counts: Sequence[int], max_cells: int, what: str = "map") -> 
                         f"{max_cells:,} (about {_mib(cells)} as int8; raise max_cells to "
                         "accept it)")
     return cells
+
+
+#: row passes per cell of ``max_cells`` that inflating a map may cost (a map of max_cells cells
+#: inflated by up to 31 rows each way: well under a second or two of numpy)
+INFLATION_PASSES = 64
+
+
+def check_inflation(counts: Sequence[int], resolution: Sequence[float], radius: float,
+                    max_cells: int, what: str = "map") -> int:
+    """The work of inflating a map of ``counts`` cells per (x, y) axis by ``radius``
+    (:func:`reach_ros.core.regions.inflation_work`); :class:`SizeError` before any of it is
+    done when it exceeds ``INFLATION_PASSES x max_cells``, or when the footprint of the
+    robot's disc on the map's raster alone exceeds ``max_cells`` cells."""
+    from .core.regions import inflation_reach, inflation_work
+
+    if radius == 0:
+        return 0
+    kx, ky = (inflation_reach(float(r), radius) for r in resolution[:2])
+    footprint = (2 * kx + 1) * (2 * ky + 1)
+    if footprint > max_cells:
+        raise SizeError(f"{what}: robot.radius {radius:g} m covers {2 * kx + 1} x {2 * ky + 1}"
+                        f" = {footprint:,} cells at the map's resolution "
+                        f"{float(resolution[0]):g} m, more than max_cells = {max_cells:,} "
+                        "(a map this fine for this robot: coarsen it or raise max_cells)")
+    work = inflation_work(tuple(counts), tuple(resolution), radius)
+    if work > INFLATION_PASSES * max_cells:
+        cells = int(math.prod(int(c) for c in counts))
+        raise SizeError(f"{what}: inflating {cells:,} cells by robot.radius {radius:g} m at "
+                        f"{float(resolution[0]):g} m takes {2 * ky + 1} row passes per cell "
+                        f"({work:,} operations), more than {INFLATION_PASSES} x max_cells = "
+                        f"{INFLATION_PASSES * max_cells:,} (coarsen the map or raise "
+                        "max_cells)")
+    return work

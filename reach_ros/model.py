@@ -46,7 +46,7 @@ from .core.regions import (
 from .core.systems import HeadingRobot, System, Unicycle, double_integrator
 from .core.tables import ValueTable
 from .frames import interface_actions
-from .limits import check_grid
+from .limits import SizeError, check_grid, check_inflation
 from .mapio import OccupancyMap, load_map_yaml
 
 Progress = Callable[[int, int], None]
@@ -70,6 +70,8 @@ class Model:
     rbf_settings: RBFSettings = field(default_factory=RBFSettings)
     #: kernels on the boxes of :func:`solve`'s crops, by box
     cropped_kernels: dict = field(default_factory=dict, repr=False)
+    #: what makes the problem trivial (:func:`environment_warnings`), logged and in diagnostics
+    warnings: tuple[str, ...] = ()
 
 
 def lp_settings(cfg: ReachConfig) -> LPSettings:
@@ -143,6 +145,61 @@ def load_environment_map(cfg: ReachConfig) -> OccupancyMap | None:
     return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]), cfg["max_cells"])
 
 
+def map_defines_grid(cfg: ReachConfig) -> bool:
+    """Whether the environment map sets the grid: a map source (``map.yaml_file`` or
+    ``map.topic``) and neither ``grid.origin`` nor ``grid.size`` given by the user."""
+    return bool(cfg["map.yaml_file"] or cfg["map.topic"]) and not (
+        cfg.is_given("grid.origin") or cfg.is_given("grid.size"))
+
+
+def environment_config(cfg: ReachConfig, occupancy: OccupancyMap | None) -> ReachConfig:
+    """``cfg`` with the grid of the map where the map defines it (:func:`map_defines_grid`):
+    the map's origin and extent, at the map's resolution or at ``grid.resolution`` where
+    that is given (a coarser grid over the same extent, rounded to whole cells)."""
+    if occupancy is None or not map_defines_grid(cfg):
+        return cfg
+    g = occupancy.grid
+    res = cfg["grid.resolution"] if cfg.is_given("grid.resolution") else float(g.resolution[0])
+    size = [float(c * r) for c, r in zip(g.counts, g.resolution)]
+    return cfg.replace(**{"grid.origin": [float(o) for o in g.origin], "grid.size": size,
+                          "grid.resolution": res}).with_given(cfg.given)
+
+
+def _extent(grid: Grid) -> str:
+    (x0, y0), (x1, y1) = grid.origin[:2], grid.upper[:2]
+    return f"x {x0:g}..{x1:g}, y {y0:g}..{y1:g}"
+
+
+def overlap_hint(grid: Grid, occupancy: OccupancyMap) -> str:
+    """Where the map and the grid lie, when they do not overlap ("" where they do)."""
+    g, m = grid.planar(), occupancy.grid
+    apart = any(hi <= mlo or mhi <= lo for lo, hi, mlo, mhi in
+                zip(g.origin, g.upper, m.origin, m.upper))
+    if not apart:
+        return ""
+    return (f"the map ({_extent(m)}) and the grid ({_extent(g)}) do not overlap: set the grid "
+            "from the map (leave grid.origin / grid.size unset) or move grid.origin")
+
+
+def environment_warnings(cfg: ReachConfig, grid: Grid, occupancy: OccupancyMap | None,
+                         safe_mask: np.ndarray, target_mask: np.ndarray) -> tuple[str, ...]:
+    """What makes the problem silently trivial: an empty target for a problem that needs
+    one, a target wholly outside the safe set, a map that misses the grid."""
+    out: list[str] = []
+    if occupancy is not None:
+        hint = overlap_hint(grid, occupancy)
+        if hint:
+            out.append(hint)
+    reaching = [p for p in cfg["problems"] if Problem(p).kind != "invariance"]
+    if reaching and not target_mask.any():
+        out.append(f"the target set is empty on the grid ({_extent(grid.planar())}): "
+                   f"{', '.join(reaching)} are 0 everywhere; check target.* against the grid")
+    elif reaching and not (target_mask & safe_mask).any() and safe_mask.any():
+        out.append("the target set lies wholly outside the safe set (no target cell is free "
+                   "on the map / safe_set): check target.* against the map")
+    return tuple(out)
+
+
 def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
                   grid: Grid | None = None) -> tuple[Region, Region]:
     """Safe set A and target T as continuous regions, with the robot's footprint applied.
@@ -164,6 +221,12 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
         safe = safe & erode(room, radius)
     if occupancy is not None:
         free = OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
+        try:
+            check_inflation(occupancy.grid.counts, occupancy.grid.resolution, radius,
+                            cfg["max_cells"])
+        except SizeError as exc:
+            raise ConfigError(cfg.source, "robot.radius", f"a footprint that the map's raster "
+                              f"can inflate within max_cells ({exc})", radius) from None
         safe = safe & free.inflated(radius)
     obstacles = _region(cfg, "obstacles")
     if obstacles:
@@ -196,11 +259,12 @@ def build_model(
     cfg: ReachConfig, occupancy: OccupancyMap | None = None, kernel: Kernel | None = None
 ) -> Model:
     """Grid, system, regions, masks and kernel (a given ``kernel`` on the same grid is reused)."""
+    if occupancy is None:
+        occupancy = load_environment_map(cfg)
+    cfg = environment_config(cfg, occupancy)
     check_grid(cfg)
     grid = build_grid(cfg)
     system = build_system(cfg)
-    if occupancy is None:
-        occupancy = load_environment_map(cfg)
     safe, target = build_regions(cfg, occupancy, grid)
     safe_mask = safe.mask(grid)
     target_mask = target.mask(grid)
@@ -213,7 +277,9 @@ def build_model(
                 raise ConfigError(cfg.source, "robot.radius",
                                   "a radius that leaves at least one free cell after inflating "
                                   "the obstacles", cfg["robot.radius"])
-        raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell")
+        hint = "" if occupancy is None else overlap_hint(grid, occupancy)
+        raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell"
+                          + (f" ({hint})" if hint else ""))
     t0 = time.perf_counter()
     kernel = _reusable(kernel, grid, path, safe_mask)
     if kernel is None:
@@ -229,7 +295,8 @@ def build_model(
             occupancy.data.tobytes() + repr(occupancy.grid.to_dict()).encode()
         ).hexdigest()
     return Model(cfg, grid, system, safe, target, safe_mask, target_mask, kernel,
-                 time.perf_counter() - t0, env_key, lp_settings(cfg), rbf_settings(cfg))
+                 time.perf_counter() - t0, env_key, lp_settings(cfg), rbf_settings(cfg),
+                 warnings=environment_warnings(cfg, grid, occupancy, safe_mask, target_mask))
 
 
 def table_metadata(model: Model, problem: str) -> dict:

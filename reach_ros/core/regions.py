@@ -41,6 +41,7 @@ __all__ = [
     "cell_classes",
     "erode",
     "inflate",
+    "inflation_work",
 ]
 
 
@@ -344,21 +345,61 @@ class OccupancyRegion(Region):
         by ``radius``: a map cell stays free only if its centre is farther than ``radius``
         from every non-free cell, each taken as the square it covers. This is Nav2's
         inflation of lethal cells with the cell's extent counted, so that a map and the same
-        walls given as boxes inflate alike on a grid aligned with the map."""
+        walls given as boxes inflate alike on a grid aligned with the map.
+
+        Separable, O(cells x (2 k + 1)) for k = ceil(radius / row resolution + 1/2) rows: the
+        distance from a centre to the square of cell (a, b) grows with |b - j| in each row,
+        so the nearest non-free column per row decides, and only the rows within k matter
+        (:func:`inflation_work` is the count that callers check before asking)."""
         if radius == 0:
             return self
-        from scipy.ndimage import binary_dilation
-
-        res = np.asarray(tuple(reversed(self.grid.resolution)))  # array-axis order
-        reach = np.ceil(radius / res + 0.5).astype(int)
-        axes = np.meshgrid(*[np.arange(-k, k + 1) for k in reach], indexing="ij")
-        gap = [np.maximum(np.abs(o) - 0.5, 0.0) * h for o, h in zip(axes, res)]
-        disc = np.sqrt(sum(g * g for g in gap)) <= radius
-        free = self.free.reshape(self.grid.shape)
-        pad = [(int(k), int(k)) for k in reach]
-        blocked = binary_dilation(np.pad(~free, pad, constant_values=True), structure=disc)
-        keep = ~blocked[tuple(slice(int(k), -int(k)) for k in reach)]
+        keep = ~_blocked_within(~self.free.reshape(self.grid.shape),
+                                tuple(reversed(self.grid.resolution)), float(radius))
         return OccupancyRegion(np.where(keep, 0, 100).astype(np.int8), self.grid, 50.0)
+
+
+def inflation_reach(resolution: float, radius: float) -> int:
+    """Cells along one axis whose square can come within ``radius`` of a cell's centre."""
+    return int(np.ceil(radius / resolution + 0.5))
+
+
+def inflation_work(counts: tuple[int, ...], resolution: tuple[float, ...],
+                   radius: float) -> int:
+    """Element operations of :meth:`OccupancyRegion.inflated` on a map of ``counts`` cells
+    per (x, y) axis: every cell once per row offset within the reach (0 for radius 0)."""
+    if radius == 0:
+        return 0
+    cells = int(np.prod([int(c) for c in counts]))
+    return cells * (2 * inflation_reach(float(resolution[1]), radius) + 1)
+
+
+def _nearest_blocked_column(blocked: np.ndarray) -> np.ndarray:
+    """Per cell, |j - b| to the nearest blocked column b of its row; the columns -1 and
+    ``width`` (the outside of the map) are blocked."""
+    rows, width = blocked.shape
+    cols = np.broadcast_to(np.arange(width), blocked.shape)
+    left = np.maximum.accumulate(np.where(blocked, cols, -1), axis=1)
+    right = np.where(blocked, cols, width)[:, ::-1]
+    right = np.minimum.accumulate(right, axis=1)[:, ::-1]
+    return np.minimum(cols - left, right - cols)
+
+
+def _blocked_within(blocked: np.ndarray, res: tuple[float, float], radius: float
+                    ) -> np.ndarray:
+    """Cells whose centre lies within ``radius`` of a blocked cell's square or of the outside
+    of the array (``res`` in array-axis order: rows, columns)."""
+    row_res, col_res = float(res[0]), float(res[1])
+    gap_x = np.maximum(_nearest_blocked_column(blocked) - 0.5, 0.0) * col_res
+    k = inflation_reach(row_res, radius)
+    rows = blocked.shape[0]
+    # the rows beyond the map are the outside: blocked at every column (gap 0)
+    padded = np.pad(gap_x * gap_x, [(k, k), (0, 0)], constant_values=0.0)
+    out = np.zeros(blocked.shape, bool)
+    for offset in range(-k, k + 1):
+        gap_y = max(abs(offset) - 0.5, 0.0) * row_res
+        band = padded[k + offset : k + offset + rows]
+        out |= np.sqrt(gap_y * gap_y + band) <= radius
+    return out
 
 
 # -- conservative cell classification (issue 9, "Sound bounds") ------------------------------

@@ -28,6 +28,9 @@ from .plan import PlanPoint
 HORIZON_LABEL = "horizon="
 #: how far from 1 the norm of a map origin's quaternion may be
 QUATERNION_TOL = 1e-3
+#: how far from the identity (per component of the unit quaternion, and in yaw) a map
+#: origin's orientation may be
+ROTATION_TOL = 1e-6
 
 
 class InputError(ValueError):
@@ -271,8 +274,13 @@ def occupancy_from_msg(msg: OccupancyGrid, frame_id: str,
     if abs(norm - 1.0) > QUATERNION_TOL:
         raise InputError(f"map origin orientation is not a unit quaternion (norm {norm:g}; "
                          "the identity is w = 1)")
-    if abs(quaternion_yaw(q)) > 1e-6:
-        raise InputError("map origin is rotated (only yaw = 0 is supported)")
+    if abs(q.x) / norm > ROTATION_TOL or abs(q.y) / norm > ROTATION_TOL:
+        raise InputError(f"map origin orientation (x {q.x:g}, y {q.y:g}, z {q.z:g}, w {q.w:g}) "
+                         "is not a rotation about z (a tilted or mirrored map); only the "
+                         "identity is supported")
+    if abs(quaternion_yaw(q)) > ROTATION_TOL:
+        raise InputError(f"map origin is rotated by yaw {quaternion_yaw(q):g} rad (only "
+                         "yaw = 0 is supported)")
     data = np.array(msg.data, dtype=np.int8).reshape(height, width)
     if np.all(data < 0):
         raise InputError("map is entirely unknown (-1)")

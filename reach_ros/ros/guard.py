@@ -18,6 +18,7 @@ No rclpy import: everything here is plain Python and testable without a ROS grap
 
 from __future__ import annotations
 
+import inspect
 import threading
 import time
 import traceback
@@ -75,16 +76,32 @@ def guarded(
     one) and returns the defined failed answer.
     """
 
+    def failed(exc: Exception, args: tuple) -> Any:
+        text = faults.record(where, exc)
+        try:
+            log(f"internal error, answered with the failed response: {text}")
+        except Exception:  # noqa: BLE001 - a broken logger must not take the thread down
+            pass
+        return fallback(args[-1] if len(args) >= 2 else None)
+
+    if inspect.iscoroutinefunction(handler):
+        # a coroutine handler (awaiting work done off the executor's thread) stays one, so
+        # that the executor keeps serving other callbacks while it waits
+        async def run_async(*args: Any) -> Any:
+            try:
+                return await handler(*args)
+            except Exception as exc:  # noqa: BLE001 - as below
+                return failed(exc, args)
+
+        run_async.__name__ = getattr(handler, "__name__", "handler")
+        run_async.__doc__ = handler.__doc__
+        return run_async
+
     def run(*args: Any) -> Any:
         try:
             return handler(*args)
         except Exception as exc:  # noqa: BLE001 - the point: nothing may escape into the executor
-            text = faults.record(where, exc)
-            try:
-                log(f"internal error, answered with the failed response: {text}")
-            except Exception:  # noqa: BLE001 - a broken logger must not take the thread down
-                pass
-            return fallback(args[-1] if len(args) >= 2 else None)
+            return failed(exc, args)
 
     run.__name__ = getattr(handler, "__name__", "handler")
     run.__doc__ = handler.__doc__

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -54,7 +56,7 @@ from ..core.problems import Problem
 from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
-from ..model import build_grid, build_regions, resolve_path
+from ..model import build_grid, build_regions, environment_config, overlap_hint, resolve_path
 from . import entry
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, shorten
@@ -152,6 +154,7 @@ class ReachServing:
         self._diag_pub = None
         self._diag_timer = None
         self._map_sub = None
+        self._map_thread: ThreadPoolExecutor | None = None
         self._control: list = []
         self._active = False
         self._last_error = ""
@@ -177,10 +180,12 @@ class ReachServing:
         """Validate the parameters, load the map, create publishers and the worker, and start
         computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
-        check_grid(cfg)
-        self._grid = build_grid(cfg)
+        cfg = cfg.with_given(getattr(self, "_parameter_overrides", None))
         occupancy = load_map_file(cfg)
-        build_regions(cfg, occupancy)  # box/polygon errors fail here
+        grid_cfg = environment_config(cfg, occupancy)  # the map's grid where it defines it
+        check_grid(grid_cfg)
+        self._grid = build_grid(grid_cfg)
+        build_regions(grid_cfg, occupancy, self._grid)  # box/polygon errors fail here
         self.config = cfg
         self._occupancy = occupancy
         self._environment = "map file" if occupancy is not None else "parameters"
@@ -211,6 +216,7 @@ class ReachServing:
         cache.clean_stale()
         self._cache = cache
         self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
+        self._map_thread = ThreadPoolExecutor(1, thread_name_prefix="reach_maps")
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
 
     def spin(self) -> None:
@@ -278,6 +284,9 @@ class ReachServing:
         if self._worker is not None and not self._worker.stop(timeout=30.0):
             self._warn("worker did not stop within 30 s")
         self._worker = None
+        if self._map_thread is not None:
+            self._map_thread.shutdown(wait=False, cancel_futures=True)
+            self._map_thread = None
         for pubs in self._pubs.values():
             for pub in pubs.values():
                 self.destroy_publisher(pub)
@@ -348,6 +357,8 @@ class ReachServing:
             f"{snapshot.seconds:.2f} s, {time.time() - self.started:.2f} s after "
             f"{self.get_name()} started"
         )
+        for warning in snapshot.model.warnings:
+            self._warn(f"generation {snapshot.generation}: {warning}")
         self._publish(maps=True, values=True, markers=True)
         self._diagnostics()
 
@@ -438,6 +449,11 @@ class ReachServing:
             "default_horizon": str(state.settings.default_horizon),
             "threshold": f"{state.settings.threshold:g}",
         })
+        if snap.model.warnings:
+            values["environment_warnings"] = "; ".join(snap.model.warnings)
+            if level == DiagnosticStatus.OK:
+                level = DiagnosticStatus.WARN
+                message += f": {snap.model.warnings[0]}"
         if any(t.values_lower is not None for t in snap.tables.values()):
             values["plan_policy"] = state.settings.plan_policy
             values.update(self._bound_gap(served))
@@ -534,16 +550,50 @@ class ReachServing:
                        f"threshold {new.threshold:g}")
 
     # -- environment ----------------------------------------------------------------------
-    def _accept_map(self, msg: OccupancyGrid, reason: str) -> str | None:
-        """Make ``msg`` the environment and recompute; None, or why it was refused."""
-        cfg = self.config
+    def _check_map(self, cfg: ReachConfig, msg: OccupancyGrid
+                   ) -> tuple[OccupancyMap | None, str]:
+        """``(map, "")`` or ``(None, why not)``: the message's conversion, the size checks,
+        the robot's inflation and the free-cell check. Runs on the map thread: its cost grows
+        with the map and the footprint, and the executor's thread must keep serving."""
         try:
             occupancy = occupancy_from_msg(msg, cfg["frame_id"], cfg["max_cells"])
-        except InputError as exc:
-            return str(exc)
-        safe, _ = build_regions(cfg, occupancy)
-        if needs_safe_set(cfg["problems"]) and not safe.mask(self._grid).any():
-            return "the map leaves no free cell of the grid in the safe set"
+            grid_cfg = environment_config(cfg, occupancy)
+            check_grid(grid_cfg)
+            grid = build_grid(grid_cfg)
+            safe, _ = build_regions(grid_cfg, occupancy, grid)
+        except (InputError, ConfigError) as exc:
+            return None, str(exc)
+        if needs_safe_set(cfg["problems"]) and not safe.mask(grid).any():
+            hint = overlap_hint(grid, occupancy)
+            return None, ("the map leaves no free cell of the grid in the safe set"
+                          + (f" ({hint})" if hint else ""))
+        return occupancy, ""
+
+    def _off_executor(self, work, *args) -> Future:
+        """A future of ``work(*args)`` run on the map thread (one at a time, in order); the
+        executor is woken when it is done, so that the coroutine awaiting it resumes."""
+        future = Future(executor=self.executor)
+        executor = self.executor
+
+        def run() -> None:
+            try:
+                future.set_result(work(*args))
+            except Exception as exc:  # noqa: BLE001 - handed to the awaiting handler
+                future.set_exception(exc)
+            if executor is not None:
+                executor.wake()
+
+        self._map_thread.submit(run)
+        return future
+
+    async def _accept_map(self, msg: OccupancyGrid, reason: str) -> str | None:
+        """Make ``msg`` the environment and recompute; None, or why it was refused."""
+        cfg = self.config
+        occupancy, refused = await self._off_executor(self._check_map, cfg, msg)
+        if refused:
+            return refused
+        if self.config is not cfg or self._worker is None:
+            return "the node was reconfigured while the map was checked"
         self._occupancy = occupancy
         self._environment = reason
         gen = self._worker.request(cfg, occupancy, reason)
@@ -553,20 +603,21 @@ class ReachServing:
             f"recomputing as generation {gen} (the current tables are served until then)")
         return None
 
-    def _set_map(self, request: SetMap.Request, response: SetMap.Response) -> SetMap.Response:
-        refused = self._accept_map(request.map, "set_map")
+    async def _set_map(self, request: SetMap.Request, response: SetMap.Response
+                       ) -> SetMap.Response:
+        refused = await self._accept_map(request.map, "set_map")
         if refused is not None:
             self._bad("set_map", f"set_map: refused: {refused}")
         response.success = refused is None
         return response
 
-    def _on_map(self, msg: OccupancyGrid) -> None:
+    async def _on_map(self, msg: OccupancyGrid) -> None:
         topic = self.config["map.topic"]
-        refused = self._accept_map(msg, f"map topic {topic}")
+        refused = await self._accept_map(msg, f"map topic {topic}")
         if refused is not None:
             self._bad("map topic", f"map topic {topic}: ignored: {refused}")
 
-    def _recompute(self, request: Trigger.Request, response: Trigger.Response):
+    async def _recompute(self, request: Trigger.Request, response: Trigger.Response):
         if self._environment.startswith("waiting"):
             response.success = False
             response.message = f"not recomputing: {self._environment}"
@@ -574,7 +625,7 @@ class ReachServing:
             occupancy = self._occupancy
             if self._environment == "map file":
                 try:
-                    occupancy = load_map_file(self.config)
+                    occupancy = await self._off_executor(load_map_file, self.config)
                 except (MapFormatError, OSError) as exc:
                     response.success = False
                     response.message = f"not recomputing: {exc}"
