@@ -101,6 +101,12 @@ def test_unknown_problem_is_answered_by_the_node_wide_query(node, ros):
 
 
 
+def _moved(msg, x: float, y: float):
+    """``msg`` with its origin at (x, y)."""
+    msg.info.origin.position.x, msg.info.origin.position.y = x, y
+    return msg
+
+
 @pytest.mark.parametrize("msg, logged", [
     (occupancy_grid_msg(20, 20, [0] * 399), "differs from the data length 399"),
     (occupancy_grid_msg(20, 20, [0] * 400, resolution=0.0), "resolution must be positive"),
@@ -108,6 +114,9 @@ def test_unknown_problem_is_answered_by_the_node_wide_query(node, ros):
     (occupancy_grid_msg(20, 20, [-1] * 400), "entirely unknown"),
     (occupancy_grid_msg(20, 20, [0] * 400, frame="odom"), "frame_id 'odom'"),
     (occupancy_grid_msg(20, 20, [100] * 400), "no free cell"),
+    (_moved(occupancy_grid_msg(20, 20, [0] * 400), 100.0, 100.0),
+     r"no free cell .*the map \(x 100\.\.120, y 100\.\.120\) and the grid \(x 0\.\.20, "
+     r"y 0\.\.20\) do not overlap"),
 ])
 def test_set_map_refuses_bad_maps(node, ros, msg, logged):
     seen = node.count(f"set_map: refused: .*{logged}")

@@ -1,0 +1,132 @@
+"""The node on a map that defines its grid: served on the map's extent, maps too costly to
+inflate refused from their estimate while the node keeps publishing, rotated origins refused,
+and a map that leaves the target off the grid reported loudly in the log and /diagnostics."""
+
+from __future__ import annotations
+
+import array
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetMap, SetMap
+from ros_helpers import NODE, start_node, wait_ready
+
+from reach_ros.experiments.node_process import SMALL
+
+pytestmark = pytest.mark.ros
+RISK = f"{NODE}/reach_avoid_max/get_risk_map"
+
+
+@pytest.fixture(scope="module")
+def node(tmp_path_factory):
+    """A node on a 40 x 30 map at 0.5 m with its origin at (-2, 1), no grid.* parameters."""
+    tmp = tmp_path_factory.mktemp("maps")
+    img = np.full((30, 40), 254, np.uint8)
+    img[10:, 20] = 0  # a wall (image rows from the top)
+    (tmp / "site.pgm").write_bytes(b"P5\n40 30\n255\n" + img.tobytes())
+    (tmp / "site.yaml").write_text(yaml.safe_dump(
+        {"image": "site.pgm", "resolution": 0.5, "origin": [-2.0, 1.0, 0.0], "negate": 0,
+         "occupied_thresh": 0.65, "free_thresh": 0.25}))
+    params = {k: v for k, v in SMALL.items() if k not in ("grid", "obstacles", "target")}
+    params.update({"cache_dir": str(tmp / "cache"), "diagnostics_period": 0.25,
+                   "map": {"yaml_file": str(tmp / "site.yaml")},
+                   "robot": {"radius": 0.5}, "target": {"boxes": [-2.0, 12.0, 0.0, 16.0]}})
+    proc = start_node(tmp, params)
+    wait_ready(proc)
+    yield proc
+    assert proc.stop() == 0, proc.log()
+
+
+def _map_msg(width: int, height: int, resolution: float, origin=(0.0, 0.0),
+             orientation=(0.0, 0.0, 0.0, 1.0), value: int = 0) -> OccupancyGrid:
+    msg = OccupancyGrid()
+    msg.header.frame_id = "map"
+    msg.info.width, msg.info.height, msg.info.resolution = width, height, resolution
+    msg.info.origin.position.x, msg.info.origin.position.y = origin
+    q = msg.info.origin.orientation
+    q.x, q.y, q.z, q.w = orientation
+    msg.data = array.array("b", bytes([value]) * (width * height))
+    return msg
+
+
+def _status(msg: DiagnosticArray) -> DiagnosticStatus | None:
+    return next((s for s in msg.status if s.hardware_id == NODE), None)
+
+
+def test_a_map_without_grid_parameters_is_served_on_its_own_extent(node, ros):
+    info = ros.call(GetMap, RISK, GetMap.Request()).map.info
+    assert (info.width, info.height) == (40, 30)
+    assert math.isclose(info.resolution, 0.5)
+    assert (info.origin.position.x, info.origin.position.y) == (-2.0, 1.0)
+
+
+def test_a_map_too_costly_to_inflate_is_refused_while_diagnostics_keep_coming(node, ros):
+    """2000 x 2000 cells at 1 cm with a 0.5 m robot: over the inflation budget, refused from
+    the estimate; the node's /diagnostics never pause while the map is checked."""
+    stamps: list[float] = []
+    lock = threading.Lock()
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        if _status(msg) is not None:
+            with lock:
+                stamps.append(time.monotonic())
+
+    sub = ros.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    try:
+        ros.wait_until(lambda: len(stamps) >= 2, what="diagnostics")
+        seen = node.count("set_map: refused")
+        start = time.monotonic()
+        res = ros.call(SetMap, f"{NODE}/set_map",
+                       SetMap.Request(map=_map_msg(2000, 2000, 0.01)), timeout=60)
+        done = time.monotonic()
+        ros.wait_until(lambda: stamps and stamps[-1] > done, what="diagnostics after set_map")
+    finally:
+        ros.node.destroy_subscription(sub)
+    assert res.success is False
+    node.wait_for_log("set_map: refused: .*(row passes|max_cells|memory)", count=seen + 1)
+    with lock:
+        during = [t for t in stamps if t >= start - 1.0]
+    gaps = np.diff(during)
+    assert gaps.size and gaps.max() < 3.0, gaps
+
+
+@pytest.mark.parametrize("orientation, words", [
+    ((1.0, 0.0, 0.0, 0.0), "not a rotation about z"),  # a half turn about x: mirrored
+    ((math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)), "not a rotation about z"),
+    ((0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)), "not a rotation about z"),
+    ((0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)), "rotated by yaw"),
+])
+def test_set_map_refuses_an_origin_that_is_not_the_identity(node, ros, orientation, words):
+    seen = node.count(f"set_map: refused: .*{words}")
+    msg = _map_msg(40, 30, 0.5, origin=(-2.0, 1.0), orientation=orientation)
+    assert ros.call(SetMap, f"{NODE}/set_map", SetMap.Request(map=msg)).success is False
+    node.wait_for_log(f"set_map: refused: .*{words}", count=seen + 1)
+
+
+def test_a_map_that_leaves_the_target_off_the_grid_is_a_loud_warning(node, ros):
+    """The grid follows the new map; the target (in map coordinates) is then off it: the log
+    and /diagnostics say so, and the next map that holds it clears the warning."""
+    ready = node.count("tables ready: generation")
+    far = _map_msg(20, 20, 1.0, origin=(100.0, 100.0))
+    assert ros.call(SetMap, f"{NODE}/set_map", SetMap.Request(map=far)).success is True
+    wait_ready(node, count=ready + 1)
+    node.wait_for_log("target set is empty")
+    status = _status(ros.wait_for_message(
+        DiagnosticArray, "/diagnostics", qos=10,
+        predicate=lambda m: (s := _status(m)) is not None and "target" in s.message))
+    assert status.level == DiagnosticStatus.WARN
+    assert any(kv.key == "environment_warnings" for kv in status.values)
+    info = ros.call(GetMap, RISK, GetMap.Request()).map.info
+    assert (info.width, info.origin.position.x) == (20, 100.0)
+    back = _map_msg(40, 30, 0.5, origin=(-2.0, 1.0))
+    assert ros.call(SetMap, f"{NODE}/set_map", SetMap.Request(map=back)).success is True
+    wait_ready(node, count=ready + 2)
+    ros.wait_for_message(DiagnosticArray, "/diagnostics", qos=10,
+                         predicate=lambda m: (s := _status(m)) is not None
+                         and s.level == DiagnosticStatus.OK)
