@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import array
 import math
+import subprocess
+import sys
 import threading
 import time
 
@@ -15,7 +17,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, SetMap
-from ros_helpers import NODE, start_node, wait_ready
+from ros_helpers import NODE, REPO, small_params, start_node, wait_ready, write_params
 
 from reach_ros.experiments.node_process import SMALL
 
@@ -130,3 +132,25 @@ def test_a_map_that_leaves_the_target_off_the_grid_is_a_loud_warning(node, ros):
     ros.wait_for_message(DiagnosticArray, "/diagnostics", qos=10,
                          predicate=lambda m: (s := _status(m)) is not None
                          and s.level == DiagnosticStatus.OK)
+
+
+@pytest.mark.parametrize("yaml_text, pgm, words", [
+    ("image: m.pgm\nresolution: 1.0\norigin: ['a', 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
+     "field 'origin'"),
+    ("image: m.pgm\nresolution: .inf\norigin: [0, 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
+     "field 'resolution'"),
+    ("image: m.pgm\nresolution: 1.0\norigin: [0, 0, 0]\n", b"P2\n2 2\n255\n0 254\nabc 254\n",
+     "field 'image'"),
+])
+def test_a_malformed_map_file_fails_start_up_with_exit_2_naming_the_field(tmp_path, yaml_text,
+                                                                          pgm, words):
+    (tmp_path / "m.pgm").write_bytes(pgm)
+    (tmp_path / "m.yaml").write_text(yaml_text)
+    params = write_params(tmp_path / "bad.yaml",
+                          {**small_params(tmp_path), "map": {"yaml_file": "m.yaml"}})
+    result = subprocess.run([sys.executable, "-m", "reach_ros.ros.node", "--ros-args",
+                             "--params-file", str(params)], capture_output=True, text=True,
+                            cwd=REPO, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "reach_node: error:" in result.stderr and words in result.stderr
+    assert "Traceback" not in result.stderr
