@@ -19,7 +19,7 @@ from ..core.problems import PROBLEMS
 from ..large import solve_chunked
 from ..limits import check_grid
 from ..mapio import MapFormatError
-from ..model import build_model, solve
+from ..model import build_model, environment_config, load_environment_map, solve
 from .progress import StderrProgress
 
 
@@ -65,9 +65,13 @@ def run(args: argparse.Namespace) -> int:
         if args.horizon is not None and args.horizon < 1:
             raise ConfigError("--horizon", "horizon", "a positive integer", args.horizon)
         problem = args.problem or cfg["problems"][0]
-        check_grid(cfg if args.horizon is None else cfg.replace(horizon=args.horizon,
-                                                                default_horizon=0))
-        model = build_model(cfg)
+        occupancy = load_environment_map(cfg)
+        grid_cfg = environment_config(cfg, occupancy)  # the map's grid where it defines it
+        check_grid(grid_cfg if args.horizon is None else
+                   grid_cfg.replace(horizon=args.horizon, default_horizon=0))
+        model = build_model(cfg, occupancy)
+        for warning in model.warnings:
+            print(f"reach-ros: warning: {warning}", file=sys.stderr)
         progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
         chunked = bool(args.out) and args.out.rstrip("/").endswith(".zarr")
         if chunked:
