@@ -365,8 +365,23 @@ def inflation_reach(resolution: float, radius: float) -> int:
 
 def inflation_work(counts: tuple[int, ...], resolution: tuple[float, ...],
                    radius: float) -> int:
-    """Element operations of :meth:`OccupancyRegion.inflated` on a map of ``counts`` cells
-    per (x, y) axis: every cell once per row offset within the reach (0 for radius 0)."""
+    """Element operations of :meth:`OccupancyRegion.inflated`: every map cell once per row
+    offset within the reach.
+
+    Parameters
+    ----------
+    counts : tuple of int
+        The map's cells per (x, y) axis.
+    resolution : tuple of float
+        The map's cell sides (x, y), state units.
+    radius : float
+        The robot's radius, state units.
+
+    Returns
+    -------
+    int
+        cells x (2 k + 1) for k = ceil(radius / y resolution + 1/2); 0 for radius 0.
+    """
     if radius == 0:
         return 0
     cells = int(np.prod([int(c) for c in counts]))
