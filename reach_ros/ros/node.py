@@ -580,8 +580,11 @@ class ReachServing:
                 future.set_result(work(*args))
             except Exception as exc:  # noqa: BLE001 - handed to the awaiting handler
                 future.set_exception(exc)
-            if executor is not None:
-                executor.wake()
+            try:
+                if executor is not None:
+                    executor.wake()
+            except Exception:  # noqa: BLE001 - the executor was shut down meanwhile: no one waits
+                pass
 
         self._map_thread.submit(run)
         return future
