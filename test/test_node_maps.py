@@ -1,6 +1,7 @@
-"""The node on a map that defines its grid: served on the map's extent, maps too costly to
-inflate refused from their estimate while the node keeps publishing, rotated origins refused,
-and a map that leaves the target off the grid reported loudly in the log and /diagnostics."""
+"""Maps at the node: a malformed map file fails start-up (exit 2) and lifecycle configure
+naming the field; a map that defines the grid is served on its extent; maps too costly to
+inflate are refused from their estimate while the node keeps publishing; rotated origins are
+refused; a map that leaves the target off the grid is reported in the log and /diagnostics."""
 
 from __future__ import annotations
 
@@ -15,14 +16,67 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, SetMap
-from ros_helpers import NODE, REPO, small_params, start_node, wait_ready, write_params
+from ros_helpers import (
+    NODE,
+    REPO,
+    RosClient,
+    small_params,
+    start_node,
+    wait_ready,
+    write_params,
+)
 
 from reach_ros.experiments.node_process import SMALL
 
 pytestmark = pytest.mark.ros
 RISK = f"{NODE}/reach_avoid_max/get_risk_map"
+
+
+def _malformed_map(tmp_path, yaml_text: str, pgm: bytes) -> dict:
+    (tmp_path / "m.pgm").write_bytes(pgm)
+    (tmp_path / "m.yaml").write_text(yaml_text)
+    return {**small_params(tmp_path), "map": {"yaml_file": str(tmp_path / "m.yaml")}}
+
+
+def test_a_malformed_map_file_fails_lifecycle_configure_saying_why(tmp_path):
+    """(Runs before the module's node starts, with a client of its own.)"""
+    ros = RosClient("reach_maps_lifecycle")
+    params = _malformed_map(tmp_path, "image: m.pgm\nresolution: 1.0\norigin: [.nan, 0, 0]\n",
+                            b"P5\n2 2\n255\n" + bytes(4))
+    proc = start_node(tmp_path, params, name="bad", module="reach_ros.ros.lifecycle")
+    try:
+        proc.wait_for_log("unconfigured; waiting")
+        req = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE))
+        assert ros.call(ChangeState, f"{NODE}/change_state", req, timeout=60).success is False
+        proc.wait_for_log(r"configure failed: .*m\.yaml: field 'origin'")
+        state = ros.call(GetState, f"{NODE}/get_state", GetState.Request()).current_state.id
+        assert state == State.PRIMARY_STATE_UNCONFIGURED
+    finally:
+        ros.close()
+        assert proc.stop() == 0, proc.log()
+
+
+@pytest.mark.parametrize("yaml_text, pgm, words", [
+    ("image: m.pgm\nresolution: 1.0\norigin: ['a', 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
+     "field 'origin'"),
+    ("image: m.pgm\nresolution: .inf\norigin: [0, 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
+     "field 'resolution'"),
+    ("image: m.pgm\nresolution: 1.0\norigin: [0, 0, 0]\n", b"P2\n2 2\n255\n0 254\nabc 254\n",
+     "field 'image'"),
+])
+def test_a_malformed_map_file_fails_start_up_with_exit_2_naming_the_field(tmp_path, yaml_text,
+                                                                          pgm, words):
+    params = write_params(tmp_path / "bad.yaml", _malformed_map(tmp_path, yaml_text, pgm))
+    result = subprocess.run([sys.executable, "-m", "reach_ros.ros.node", "--ros-args",
+                             "--params-file", str(params)], capture_output=True, text=True,
+                            cwd=REPO, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "reach_node: error:" in result.stderr and words in result.stderr
+    assert "Traceback" not in result.stderr
 
 
 @pytest.fixture(scope="module")
@@ -133,24 +187,3 @@ def test_a_map_that_leaves_the_target_off_the_grid_is_a_loud_warning(node, ros):
                          predicate=lambda m: (s := _status(m)) is not None
                          and s.level == DiagnosticStatus.OK)
 
-
-@pytest.mark.parametrize("yaml_text, pgm, words", [
-    ("image: m.pgm\nresolution: 1.0\norigin: ['a', 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
-     "field 'origin'"),
-    ("image: m.pgm\nresolution: .inf\norigin: [0, 0, 0]\n", b"P5\n2 2\n255\n" + bytes(4),
-     "field 'resolution'"),
-    ("image: m.pgm\nresolution: 1.0\norigin: [0, 0, 0]\n", b"P2\n2 2\n255\n0 254\nabc 254\n",
-     "field 'image'"),
-])
-def test_a_malformed_map_file_fails_start_up_with_exit_2_naming_the_field(tmp_path, yaml_text,
-                                                                          pgm, words):
-    (tmp_path / "m.pgm").write_bytes(pgm)
-    (tmp_path / "m.yaml").write_text(yaml_text)
-    params = write_params(tmp_path / "bad.yaml",
-                          {**small_params(tmp_path), "map": {"yaml_file": "m.yaml"}})
-    result = subprocess.run([sys.executable, "-m", "reach_ros.ros.node", "--ros-args",
-                             "--params-file", str(params)], capture_output=True, text=True,
-                            cwd=REPO, timeout=60)
-    assert result.returncode == 2, result.stderr
-    assert "reach_node: error:" in result.stderr and words in result.stderr
-    assert "Traceback" not in result.stderr
