@@ -184,8 +184,7 @@ class ReachServing:
         occupancy = load_map_file(cfg)
         grid_cfg = environment_config(cfg, occupancy)  # the map's grid where it defines it
         check_grid(grid_cfg)
-        self._grid = build_grid(grid_cfg)
-        build_regions(grid_cfg, occupancy, self._grid)  # box/polygon errors fail here
+        build_regions(grid_cfg, occupancy, build_grid(grid_cfg))  # box/polygon errors fail here
         self.config = cfg
         self._occupancy = occupancy
         self._environment = "map file" if occupancy is not None else "parameters"
