@@ -20,6 +20,9 @@ from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, SetMap
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from ros_helpers import (
     NODE,
     REPO,
@@ -169,6 +172,12 @@ def test_a_map_that_leaves_the_target_off_the_grid_is_a_loud_warning(node, ros):
     """The grid follows the new map; the target (in map coordinates) is then off it: the log
     and /diagnostics say so, and the next map that holds it clears the warning."""
     ready = node.count("tables ready: generation")
+    # a run-time parameter change leaves the grid to the map
+    threshold = ParameterMsg(name="threshold", value=Parameter("threshold", value=0.95)
+                             .get_parameter_value())
+    res = ros.call(SetParameters, f"{NODE}/set_parameters",
+                   SetParameters.Request(parameters=[threshold]))
+    assert res.results[0].successful
     far = _map_msg(20, 20, 1.0, origin=(100.0, 100.0))
     assert ros.call(SetMap, f"{NODE}/set_map", SetMap.Request(map=far)).success is True
     wait_ready(node, count=ready + 1)

@@ -528,7 +528,7 @@ class ReachServing:
         if self.config is None or self.state is None:
             return
         old = self.state.settings
-        self.config = candidate
+        self.config = candidate.with_given(self.config.given)  # still the user's names
         self.state.settings = new = _settings(candidate)
         names = {p.name for p in params}
         if "diagnostics_period" in names and self._diag_timer is not None:
