@@ -177,6 +177,12 @@ def test_inflation_keeps_exactly_the_cells_farther_than_r_from_every_blocked_squ
         region = OccupancyRegion(occ, Grid((0.0, 0.0), (rx, ry), (w, h)))
         got = region.inflated(radius).free.reshape(h, w)
         assert np.array_equal(got, _square_rule(region, radius)), (w, h, rx, ry, radius)
+    # columns so fine that the reach along a row passes 255 cells
+    occ = np.zeros((6, 400), np.int8)
+    occ[2, 100], occ[4, 390] = 100, -1
+    region = OccupancyRegion(occ, Grid((0.0, 0.0), (0.0015, 1.0), (400, 6)))
+    got = region.inflated(0.5).free.reshape(6, 400)
+    assert np.array_equal(got, _square_rule(region, 0.5))
 
 
 def test_inflation_work_grows_with_the_rows_within_reach_not_the_disc_area():

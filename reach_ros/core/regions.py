@@ -402,18 +402,27 @@ def _nearest_blocked_column(blocked: np.ndarray) -> np.ndarray:
 def _blocked_within(blocked: np.ndarray, res: tuple[float, float], radius: float
                     ) -> np.ndarray:
     """Cells whose centre lies within ``radius`` of a blocked cell's square or of the outside
-    of the array (``res`` in array-axis order: rows, columns)."""
+    of the array (``res`` in array-axis order: rows, columns).
+
+    For each row offset o the widest admissible column distance D(o) is found on the
+    scalars, with the very expression of the rule (sqrt(gap_y^2 + gap_x^2) <= radius, each
+    gap max(|offset| - 1/2, 0) x resolution), so that the integer test dx <= D(o) over the
+    rows gives the rule's result bit for bit."""
     row_res, col_res = float(res[0]), float(res[1])
-    gap_x = np.maximum(_nearest_blocked_column(blocked) - 0.5, 0.0) * col_res
     k = inflation_reach(row_res, radius)
+    kx = inflation_reach(col_res, radius)
     rows = blocked.shape[0]
-    # the rows beyond the map are the outside: blocked at every column (gap 0)
-    padded = np.pad(gap_x * gap_x, [(k, k), (0, 0)], constant_values=0.0)
+    small = np.uint8 if kx + 1 <= np.iinfo(np.uint8).max else np.int32  # less to stream
+    nearest = np.minimum(_nearest_blocked_column(blocked), kx + 1).astype(small)
+    # the rows beyond the map are the outside: blocked at every column (distance 0)
+    padded = np.pad(nearest, [(k, k), (0, 0)], constant_values=0)
+    gap_x = np.maximum(np.arange(kx + 2) - 0.5, 0.0) * col_res
     out = np.zeros(blocked.shape, bool)
     for offset in range(-k, k + 1):
         gap_y = max(abs(offset) - 0.5, 0.0) * row_res
-        band = padded[k + offset : k + offset + rows]
-        out |= np.sqrt(gap_y * gap_y + band) <= radius
+        within = np.flatnonzero(np.sqrt(gap_y * gap_y + gap_x * gap_x) <= radius)
+        if within.size:
+            out |= padded[k + offset : k + offset + rows] <= int(within[-1])
     return out
 
 
