@@ -17,6 +17,7 @@ parameter and what was expected.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
@@ -294,6 +295,24 @@ RUNTIME_ONLY = frozenset(
 )
 
 
+#: parameters every rclpy node declares itself (a shared or dumped parameters file holds them)
+ROS_NODE_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+#: the prefix of the QoS override parameters rclpy declares for publishers that allow them
+ROS_QOS_OVERRIDES = "qos_overrides."
+
+
+def is_ros_node_parameter(name: str) -> bool:
+    """Whether ``name`` is a parameter rclpy itself gives every node (not one of the schema)."""
+    return name in ROS_NODE_PARAMETERS or name.startswith(ROS_QOS_OVERRIDES)
+
+
+def unknown_parameter(source: str, name: str) -> ConfigError:
+    """The error for a name the schema does not declare, naming the nearest declared one."""
+    near = difflib.get_close_matches(name, list(SPECS), n=1, cutoff=0.6)
+    hint = f" (did you mean '{near[0]}'?)" if near else " (see docs/node.md, Parameters)"
+    return ConfigError(source, name, "one of the declared parameters" + hint)
+
+
 @dataclass(frozen=True)
 class ReachConfig:
     """Validated parameters (every schema name present) and where they came from."""
@@ -386,13 +405,19 @@ def _check_value(spec: ParamSpec, value: Any, source: str) -> Any:
     return out
 
 
+def check_value(spec: ParamSpec, value: Any, source: str) -> Any:
+    """One value checked against its schema entry (an int where a number is expected becomes
+    a float); raises :class:`ConfigError` naming the parameter."""
+    return _check_value(spec, value, source)
+
+
 def validate(
     values: dict[str, Any], source: str = "<parameters>", base_dir: Path | None = None
 ) -> ReachConfig:
     """Check a flat ``{name: value}`` dict against the schema and fill in the defaults."""
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
-        raise ConfigError(source, unknown[0], "one of the declared parameters (see README)")
+        raise unknown_parameter(source, unknown[0])
     params: dict[str, Any] = {}
     for spec in PARAMETERS:
         raw = values.get(spec.name, spec.default)
@@ -476,9 +501,9 @@ def parse_polygon(text: str) -> list[tuple[float, float]]:
     return verts
 
 
-def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfig:
-    """Read a ROS 2 parameters file and validate the ``node_name`` (or ``/**``) section."""
-    path = Path(path)
+def read_params_document(path: Path, node_name: str = NODE_NAME) -> dict:
+    """The YAML mapping of a parameters file (a :class:`ConfigError` naming the file when it is
+    unreadable, not YAML or not a mapping)."""
     source = str(path)
     try:
         text = path.read_text()
@@ -490,6 +515,23 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
         raise ConfigError(source, "<file>", "valid YAML", str(exc).splitlines()[0]) from None
     if not isinstance(doc, dict):
         raise ConfigError(source, "<file>", f"a mapping with a '{node_name}:' section")
+    return doc
+
+
+def section_parameters(source: str, key: str, section: Any) -> dict[str, Any]:
+    """The flat schema parameters of one file section (rclpy's own, such as ``use_sim_time``,
+    left out)."""
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+        raise ConfigError(source, f"{key}.ros__parameters", "a mapping of parameters")
+    flat = flatten(section["ros__parameters"])
+    return {k: v for k, v in flat.items() if not is_ros_node_parameter(k)}
+
+
+def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfig:
+    """Read a ROS 2 parameters file and validate the ``node_name`` (or ``/**``) section."""
+    path = Path(path)
+    source = str(path)
+    doc = read_params_document(path, node_name)
     section = None
     for key in (node_name, f"/{node_name}", f"/**/{node_name}", "/**", "**"):
         if key in doc:
@@ -497,6 +539,5 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
             break
     if section is None:
         raise SectionError(source, node_name, node_name, sorted(str(k) for k in doc))
-    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
-        raise ConfigError(source, f"{node_name}.ros__parameters", "a mapping of parameters")
-    return validate(flatten(section["ros__parameters"]), source, path.parent.resolve())
+    return validate(section_parameters(source, node_name, section), source,
+                    path.parent.resolve())

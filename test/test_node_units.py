@@ -263,7 +263,8 @@ def test_descriptors_carry_the_schema():
     for spec in PARAMETERS:
         d = params.descriptor(spec, max_horizon=40)
         assert d.description == spec.description and d.read_only == spec.read_only
-        assert d.dynamic_typing and spec.expected() in d.additional_constraints
+        assert d.type == params.ROS_TYPES[spec.kind].value and not d.dynamic_typing
+        assert params.expected_text(spec, 40) in d.additional_constraints
         if spec.kind == "int" and spec.minimum is not None:
             assert d.integer_range[0].from_value == spec.minimum
         if spec.kind == "double" and spec.maximum is not None:

@@ -5,15 +5,24 @@ services ``~/change_state`` and ``~/get_state``) drives it through the standard 
 
 * **configure** (unconfigured -> inactive): validates the parameters (declared, with their
   descriptors, when the node is made), checks the size limits, loads the map file, creates the
-  latched publishers and ``/diagnostics``, and starts computing the tables (or loading them
-  from the cache) in the background. A bad parameter or map fails the transition (the node
-  stays unconfigured, the reason is logged) instead of ending the process.
-* **activate** (inactive -> active): creates every service (``~/recompute``, ``~/set_map`` and
-  the query services on their own executor thread) and publishes the current tables.
-* **deactivate** (active -> inactive): removes the services; the tables stay in memory, so
-  the next activate serves at once (no recompute, no cache read).
-* **cleanup** (inactive -> unconfigured): stops the worker, drops the tables, publishers and
-  timer. **shutdown** from any state does the same.
+  latched publishers, ``/diagnostics`` and every service (``~/recompute``, ``~/set_map`` and
+  the query services on their own executor thread), and starts computing the tables (or
+  loading them from the cache) in the background. A bad parameter value (in a file, a ``-p``
+  override or set at run time) or map fails the transition: the node stays unconfigured, the
+  reason is logged, and a ``configure`` after ``ros2 param set`` of a valid value succeeds.
+  (A file that cannot be read or names an undeclared parameter still fails start-up, exit 2:
+  no ``param set`` could repair it.)
+* **activate** (inactive -> active): the services answer and the current tables are published.
+* **deactivate** (active -> inactive): as nav2_map_server, the services stay and every call
+  gets its failed answer (empty map or path, LoadMap code 255, ``success: false``) with a
+  throttled warning "inactive", so that a caller never waits for a vanished service; the
+  tables stay in memory, so the next activate serves at once (no recompute, no cache read).
+* **cleanup** (inactive -> unconfigured): stops the worker, drops the tables, services,
+  publishers and timer.
+* **shutdown** (any state -> finalized) does the same and then ends the process (status 0)
+  half a second after answering. nav2's own lifecycle nodes keep spinning in ``finalized``
+  until launch stops them; the ROS 2 design makes finalized the state "immediately before
+  being destroyed", from which no transition leads back, so this node does not linger in it.
 
 The plain ``reach_node`` stays the default executable; both share
 :class:`reach_ros.ros.node.ReachServing`.
@@ -24,6 +33,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -31,6 +41,10 @@ from ..config import NODE_NAME, ConfigError
 from ..mapio import MapFormatError
 from .node import ReachServing, run_node
 from .params import ParamsFiles
+
+#: seconds between the answer to ``shutdown`` and the end of the process (time for the
+#: ``change_state`` response to reach the caller)
+EXIT_AFTER_S = 0.5
 
 
 class ReachLifecycleNode(ReachServing, LifecycleNode):
@@ -74,17 +88,25 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()
+        self._info(f"finalized: the process exits in {EXIT_AFTER_S:g} s (a finalized node "
+                   "cannot be configured again; start a new one)")
+        self._exit_timer = self.create_timer(EXIT_AFTER_S, self._exit)
         return TransitionCallbackReturn.SUCCESS
+
+    def _exit(self) -> None:
+        """End the context: the executor returns and the process exits with status 0."""
+        self.destroy_timer(self._exit_timer)
+        rclpy.try_shutdown(context=self.context)
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()
         return TransitionCallbackReturn.SUCCESS
 
 
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``reach_lifecycle_node`` (exit status 0, or 2 on bad parameters)."""
-    return run_node(ReachLifecycleNode, argv, "reach_lifecycle_node")
+    """Entry point of ``reach_lifecycle_node`` (exit status 0; 2 when a parameters file cannot
+    be read or names a parameter the node does not declare)."""
+    return run_node(ReachLifecycleNode, argv, "reach_lifecycle_node", strict=False)
 
 
 if __name__ == "__main__":

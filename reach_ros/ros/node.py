@@ -41,7 +41,6 @@ from nav_msgs.srv import SetMap
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
@@ -62,9 +61,11 @@ from .headings import HEADINGS, heading_markers, is_heading_grid
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
+    RejectedParameters,
     SectionError,
     check_params_files,
     declare,
+    numbers_as_doubles,
     parameter_values,
 )
 from .server import QueryServer, ServingState, Settings, service_qos
@@ -90,8 +91,8 @@ HEADING_TOPICS = {f"{name}_{h}_heading": (layer, h)
 #: the layers of the certified lower bound V_low (only where ``bounds.mode`` is not none):
 #: topic -> layer of :mod:`reach_ros.ros.layers`
 CERTIFIED_TOPICS = {"certified_risk_map": "risk", "certified_safe_set": "safe_set"}
-#: parameters that can change at run time but never be deleted (all of them, in fact)
-_DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); set a value instead"
+#: the answer of a node-wide service while the managed node is inactive (nav2's behaviour)
+_INACTIVE = "inactive: activate the node (lifecycle) to use this service"
 
 
 def _settings(cfg: ReachConfig) -> Settings:
@@ -159,8 +160,12 @@ class ReachServing:
         self._occupancy: OccupancyMap | None = None
         self._pub_lock = threading.Lock()
         self._gap_cache: tuple | None = None  # (generation, horizon, p), bound-gap values
-        self._values = declare(self, self._files.source)
+        self._values, self._refused = declare(self, self._files.source, strict=fatal_start_up)
+        for error in self._refused.values():
+            self._error(f"{error}: not applied; configure fails until it is set to a valid "
+                        "value")
         self._check_sections()
+        self.add_pre_set_parameters_callback(numbers_as_doubles)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -174,8 +179,11 @@ class ReachServing:
 
     # -- lifecycle of the serving parts ---------------------------------------------------
     def configure(self) -> None:
-        """Validate the parameters, load the map, create publishers and the worker, and start
-        computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
+        """Validate the parameters, load the map, create publishers, services (answering
+        "inactive" until :meth:`activate`) and the worker. Raises ConfigError (a refused
+        parameter value: :class:`RejectedParameters`) / MapFormatError / OSError."""
+        if self._refused:
+            raise RejectedParameters(list(self._refused.values()))
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
         check_grid(cfg)
         self._grid = build_grid(cfg)
@@ -212,6 +220,7 @@ class ReachServing:
         self._cache = cache
         self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
+        self._create_services(cfg)
 
     def spin(self) -> None:
         """Spin this node on its ``_executor`` (calling thread); queries spin in their own."""
@@ -233,9 +242,8 @@ class ReachServing:
         elif self.state.served is None:
             self._worker.request(cfg, self._occupancy, "start-up")
 
-    def activate(self) -> None:
-        """Create the services (query services on their own executor thread) and publish."""
-        cfg = self.config
+    def _create_services(self, cfg: ReachConfig) -> None:
+        """The node-wide services and the query services (on their own executor thread)."""
         qos = service_qos(cfg["service_queue_depth"])
         self._control = [
             self.create_service(Trigger, "~/recompute",
@@ -247,17 +255,28 @@ class ReachServing:
         ]
         self.queries = QueryServer(self, self.state, list(cfg["problems"]),
                                    cfg["service_queue_depth"], self.faults, self.limiter)
+        self.queries.active = self._active
         self._query_executor = SingleThreadedExecutor(context=self.context)
         self._query_executor.add_node(self.queries.node)
         self._query_thread = ServingThread(self._query_executor.spin, "reach_queries",
                                            (ExternalShutdownException, KeyboardInterrupt))
         self._query_thread.start()
+
+    def activate(self) -> None:
+        """Answer on the services and publish the current tables."""
         self._active = True
+        if self.queries is not None:
+            self.queries.active = True
         self._publish(maps=True, values=True, markers=True)
 
     def deactivate(self) -> None:
-        """Remove the services (the tables stay in memory) and stop publishing."""
+        """Stop publishing; the services stay and answer "inactive" (the tables stay in
+        memory)."""
         self._active = False
+        if self.queries is not None:
+            self.queries.active = False
+
+    def _destroy_services(self) -> None:
         for srv in self._control:
             self.destroy_service(srv)
         self._control = []
@@ -272,9 +291,11 @@ class ReachServing:
         self.queries = self._query_executor = self._query_thread = None
 
     def cleanup(self) -> None:
-        """Stop the worker and release publishers, subscription and timer (and the tables)."""
+        """Stop the worker and release services, publishers, subscription and timer (and the
+        tables)."""
         if self._active:
             self.deactivate()
+        self._destroy_services()
         if self._worker is not None and not self._worker.stop(timeout=30.0):
             self._warn("worker did not stop within 30 s")
         self._worker = None
@@ -495,11 +516,6 @@ class ReachServing:
         return validate(merged, "parameter set", self._base_dir)
 
     def _check_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.type_ == Parameter.Type.NOT_SET:
-                reason = _DELETE_REFUSED.format(p.name)
-                self._bad("parameters", f"rejected parameter change: {reason}")
-                return SetParametersResult(successful=False, reason=reason)
         try:
             self._candidate(params)
         except ConfigError as exc:
@@ -510,6 +526,10 @@ class ReachServing:
     def _apply_parameters(self, params) -> None:
         candidate = self._candidate(params)
         self._values.update(parameter_values(params))
+        for p in params:
+            if self._refused.pop(p.name, None) is not None:
+                self._info(f"parameter '{p.name}' is now valid"
+                           + ("" if self._refused else "; configure can succeed"))
         if self.config is None or self.state is None:
             return
         old = self.state.settings
@@ -554,6 +574,10 @@ class ReachServing:
         return None
 
     def _set_map(self, request: SetMap.Request, response: SetMap.Response) -> SetMap.Response:
+        if not self._active:
+            self._bad("set_map", f"set_map: {_INACTIVE}")
+            response.success = False
+            return response
         refused = self._accept_map(request.map, "set_map")
         if refused is not None:
             self._bad("set_map", f"set_map: refused: {refused}")
@@ -567,6 +591,11 @@ class ReachServing:
             self._bad("map topic", f"map topic {topic}: ignored: {refused}")
 
     def _recompute(self, request: Trigger.Request, response: Trigger.Response):
+        if not self._active:
+            response.success = False
+            response.message = _INACTIVE
+            self._bad("recompute", f"recompute: {_INACTIVE}")
+            return response
         if self._environment.startswith("waiting"):
             response.success = False
             response.message = f"not recomputing: {self._environment}"
@@ -612,12 +641,15 @@ class ReachNode(ReachServing, Node):
         self.start_computing()
 
 
-def run_node(make, argv: Sequence[str] | None, name: str) -> int:
-    """Check the parameters files, init rclpy, make the node, spin, and close quietly."""
+def run_node(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
+    """Check the parameters files, init rclpy, make the node, spin, and close quietly.
+
+    ``strict``: a parameter value the schema refuses ends the start-up (the plain node); the
+    managed node passes False and fails ``configure`` instead."""
     signals.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
-        files = check_params_files(args)
+        files = check_params_files(args, strict)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2

@@ -1,21 +1,25 @@
 """The parameter schema as ROS 2 parameters: descriptors, declaration, reading, file checks.
 
-Every entry of :data:`reach_ros.config.PARAMETERS` is declared with a ``ParameterDescriptor``
-(description, read-only where a change would need a recompute, integer/floating-point ranges,
-the expected type and choices as ``additional_constraints``). All are declared with
-``dynamic_typing=True`` so that ``1`` for a double (or ``[0, 0]`` for a list of doubles) in a
-parameters file is not rejected by rclpy; instead the values are checked by
-:func:`reach_ros.config.validate`, whose :class:`ConfigError` names the parameter. rcl reads an
-empty list (``[]``) in a parameters file as "not set"; an array parameter that is not set is
-``[]``.
+Every entry of :data:`reach_ros.config.PARAMETERS` is declared with its type (``ros2 param
+describe`` says ``Type: double``) and a ``ParameterDescriptor`` whose description, read-only
+flag, integer / floating-point range and ``additional_constraints`` text all come from the
+schema (``default_horizon``'s range ends at ``horizon`` in both). An integer where a number is
+expected (``threshold: 1`` in a file, ``-p threshold:=1``, ``ros2 param set ... threshold 1``)
+is taken as that number and stays a double; values are checked by the schema
+(:func:`reach_ros.config.check_value`), whose :class:`ConfigError` names the parameter. rcl reads
+an empty list (``[]``) in a parameters file as "not set"; an array parameter given so is ``[]``.
 
-Before ``rclpy.init`` the node checks each ``--params-file`` itself with
-:func:`reach_ros.config.load_params_file`, which rclpy does not do: rclpy silently ignores an
-unknown (e.g. misspelt) name, and a file without a section for the node.
+The parameters rclpy gives every node (``use_sim_time``, ``start_type_description_service``)
+are rclpy's: a shared launch file or a ``ros2 param dump`` may set them, and rclpy applies them.
+
+Before ``rclpy.init`` the node checks each ``--params-file`` and each ``-p`` override itself
+(:func:`check_params_files`), which rclpy does not do: rclpy silently ignores an unknown (e.g.
+misspelt) name, and a file without a section for the node.
 """
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,7 +28,6 @@ from typing import Any
 
 import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -35,38 +38,72 @@ from ..config import (
     SPECS,
     ConfigError,
     ParamSpec,
-    ReachConfig,
     SectionError,
     bounded_expected,
-    flatten,
-    load_params_file,
+    bounded_spec,
+    check_value,
+    is_ros_node_parameter,
+    read_params_document,
+    section_parameters,
+    unknown_parameter,
     validate,
 )
 
-__all__ = ["SectionError", "ParamsFiles", "check_params_files", "declare", "descriptor"]
+__all__ = ["SectionError", "ParamsFiles", "RejectedParameters", "check_params_files", "declare",
+           "descriptor", "numbers_as_doubles"]
 
 _INT_BOUND = 2**63 - 1
 #: the configuration's source text when no parameters file is given
 DEFAULT_SOURCE = "ROS parameters"
 
 
+#: the ROS parameter type of each schema kind
+ROS_TYPES = {
+    "bool": Parameter.Type.BOOL,
+    "int": Parameter.Type.INTEGER,
+    "double": Parameter.Type.DOUBLE,
+    "string": Parameter.Type.STRING,
+    "int_array": Parameter.Type.INTEGER_ARRAY,
+    "double_array": Parameter.Type.DOUBLE_ARRAY,
+    "string_array": Parameter.Type.STRING_ARRAY,
+}
+#: where the integers of a number parameter become doubles (:func:`numbers_as_doubles`)
+_AS_DOUBLES = {("double", Parameter.Type.INTEGER): Parameter.Type.DOUBLE,
+               ("double_array", Parameter.Type.INTEGER_ARRAY): Parameter.Type.DOUBLE_ARRAY}
+
+
+def schema_entry(spec: ParamSpec, max_horizon: int | None = None) -> ParamSpec:
+    """``spec`` with the range it has on the node (``default_horizon`` ends at ``horizon``)."""
+    if spec.name in BOUNDED_BY and max_horizon is not None:
+        return bounded_spec(spec, max_horizon)
+    return spec
+
+
+def expected_text(spec: ParamSpec, max_horizon: int | None = None) -> str:
+    """What ``spec`` expects on the node, the same text in the descriptor and in errors."""
+    if spec.name in BOUNDED_BY and max_horizon is not None:
+        return bounded_expected(spec, max_horizon)
+    return spec.expected()
+
+
 def descriptor(spec: ParamSpec, max_horizon: int | None = None) -> ParameterDescriptor:
     """The ROS descriptor of one schema entry (``max_horizon`` caps ``default_horizon``)."""
-    notes = [f"expected {spec.expected()}"]
+    notes = [f"expected {expected_text(spec, max_horizon)}"]
     if spec.read_only:
         notes.append("read-only: changing it needs a restart (the tables depend on it)")
     else:
         notes.append("can be changed at run time")
     desc = ParameterDescriptor(
         name=spec.name,
+        type=ROS_TYPES[spec.kind].value,
         description=spec.description,
         read_only=spec.read_only,
-        dynamic_typing=True,
+        dynamic_typing=False,
     )
-    if spec.kind in ("int", "double") and (spec.minimum is not None or spec.maximum is not None):
-        lo, hi = spec.minimum, spec.maximum
-        if spec.name in BOUNDED_BY and max_horizon is not None:
-            hi = max_horizon
+    ranged = schema_entry(spec, max_horizon)
+    if spec.kind in ("int", "double") and (ranged.minimum is not None or
+                                           ranged.maximum is not None):
+        lo, hi = ranged.minimum, ranged.maximum
         if spec.kind == "int":
             desc.integer_range = [IntegerRange(
                 from_value=int(lo) if lo is not None else -_INT_BOUND,
@@ -95,28 +132,89 @@ def _plain(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
-def declare(node: Node, source: str) -> dict[str, Any]:
-    """Declare every schema parameter on ``node``; their values (overrides applied)."""
+class RejectedParameters(ConfigError):
+    """Parameter values the managed node could not take (it stays unconfigured until they are
+    set to valid values); the message names each."""
+
+    def __init__(self, errors: Sequence[ConfigError]):
+        ValueError.__init__(self, "; ".join(str(e) for e in errors))
+        first = errors[0]
+        self.source, self.name, self.expected, self.got = (first.source, first.name,
+                                                           first.expected, first.got)
+        self.errors = list(errors)
+
+
+def _override_value(spec: ParamSpec, override: Parameter) -> Any:
+    """The plain value of an override (rcl's "not set" for ``[]``: an empty list)."""
+    if override.type_ == Parameter.Type.NOT_SET:
+        return [] if spec.kind.endswith("_array") else None
+    return _plain(spec, override.value)
+
+
+def _placeholder(spec: ParamSpec) -> Any:
+    """A value within ``spec``'s range (its default, clamped), for a rejected override."""
+    value = spec.default
+    if spec.kind in ("int", "double"):
+        if spec.maximum is not None and value > spec.maximum:
+            value = type(value)(spec.maximum)
+        if spec.minimum is not None and value < spec.minimum:
+            value = type(value)(spec.minimum)
+    return value
+
+
+def _declare_typed(node: Node, spec: ParamSpec, value: Any, desc: ParameterDescriptor) -> None:
+    """Declare one parameter with its schema type and ``value``. rclpy's ``declare_parameter``
+    infers the type of an empty list as a byte array, so the typed parameter is handed to the
+    declaration step it calls itself (which still applies the descriptor's checks)."""
+    param = Parameter(spec.name, ROS_TYPES[spec.kind], value)
+    node._declare_parameter_common([param], {spec.name: desc})
+
+
+def declare(node: Node, source: str, strict: bool = True
+            ) -> tuple[dict[str, Any], dict[str, ConfigError]]:
+    """Declare every schema parameter on ``node``: their values (overrides applied) and the
+    overrides that were refused, by name.
+
+    Raises :class:`ConfigError` for an override whose name the schema lacks and, when
+    ``strict``, for one whose value it refuses; otherwise such a value is left out (the
+    parameter keeps a placeholder within its range) and returned among the refused ones.
+    """
+    overrides: dict[str, Parameter] = getattr(node, "_parameter_overrides", {})
+    for name in sorted(overrides):
+        if name not in SPECS and not is_ros_node_parameter(name):
+            raise unknown_parameter(source, name)
     values: dict[str, Any] = {}
+    refused: dict[str, ConfigError] = {}
     for spec in PARAMETERS:
-        max_h = values.get("horizon") if isinstance(values.get("horizon"), int) else None
-        default = None if spec.kind.endswith("_array") and not spec.default else spec.default
+        max_h = values.get("horizon") if spec.name in BOUNDED_BY else None
+        entry = schema_entry(spec, max_h)
+        override = overrides.get(spec.name)
+        raw = _override_value(spec, override) if override is not None else spec.default
         try:
-            param = node.declare_parameter(spec.name, default, descriptor(spec, max_h))
-        except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
-            override = getattr(node, "_parameter_overrides", {}).get(spec.name)
-            expected = spec.expected()
-            if spec.name in BOUNDED_BY and max_h is not None:
-                expected = bounded_expected(spec, max_h)
-            raise ConfigError(source, spec.name, expected,
-                              override.value if override is not None else str(exc)) from None
-        values[spec.name] = _plain(spec, param.value)
-    return values
+            value = check_value(entry, raw, source)
+        except ConfigError:
+            error = ConfigError(source, spec.name, expected_text(spec, max_h), raw)
+            if strict:
+                raise error from None
+            refused[spec.name] = error
+            value = _placeholder(entry)
+        _declare_typed(node, spec, value, descriptor(spec, max_h))
+        values[spec.name] = value
+    return values, refused
 
 
-def read_config(node: Node, source: str, base_dir: Path) -> ReachConfig:
-    """Declare the parameters and validate them into a :class:`ReachConfig`."""
-    return validate(declare(node, source), source, base_dir)
+def numbers_as_doubles(params: list[Parameter]) -> list[Parameter]:
+    """Integers set on number parameters, as doubles (rclpy's pre-set hook: ``ros2 param set
+    ... threshold 1`` sets 1.0 and the parameter stays a double)."""
+    out = []
+    for p in params:
+        spec = SPECS.get(p.name)
+        target = _AS_DOUBLES.get((spec.kind, p.type_)) if spec is not None else None
+        if target is not None:
+            value = float(p.value) if spec.kind == "double" else [float(v) for v in p.value]
+            p = Parameter(p.name, target, value)
+        out.append(p)
+    return out
 
 
 def parameter_values(params: Sequence[Parameter]) -> dict[str, Any]:
@@ -148,58 +246,134 @@ def params_files(argv: Sequence[str]) -> list[Path]:
     return [Path(args[i + 1]) for i, a in enumerate(args[:-1]) if a == "--params-file"]
 
 
-def node_name(argv: Sequence[str]) -> str:
-    """The node name after a ``-r [node:]__node:=name`` remap, else :data:`NODE_NAME`."""
+def _remapped(argv: Sequence[str], target: str) -> str | None:
+    """The last ``-r [node:]__node:=x`` / ``__ns:=x`` remap of ``target`` in ``argv``."""
     args = ros_args(argv)
-    name = NODE_NAME
+    found = None
     for i, a in enumerate(args[:-1]):
         if a in ("-r", "--remap"):
             lhs, _, rhs = args[i + 1].partition(":=")
-            if lhs.split(":")[-1] == "__node" and rhs:
-                name = rhs
-    return name
+            if lhs.split(":")[-1] == target and rhs:
+                found = rhs
+    return found
+
+
+def node_name(argv: Sequence[str]) -> str:
+    """The node name after a ``-r [node:]__node:=name`` remap, else :data:`NODE_NAME`."""
+    return _remapped(argv, "__node") or NODE_NAME
+
+
+def fully_qualified_name(argv: Sequence[str]) -> str:
+    """The node's fully qualified name after the ``__ns`` and ``__node`` remaps."""
+    namespace = (_remapped(argv, "__ns") or "/").rstrip("/")
+    if namespace and not namespace.startswith("/"):
+        namespace = "/" + namespace
+    return f"{namespace}/{node_name(argv)}"
+
+
+def command_line_overrides(argv: Sequence[str], name: str, fqn: str) -> dict[str, Any]:
+    """The ``-p [node:]name:=value`` overrides that apply to this node; rcl reads each value
+    as YAML."""
+    args = ros_args(argv)
+    out: dict[str, Any] = {}
+    for i, a in enumerate(args[:-1]):
+        if a not in ("-p", "--param"):
+            continue
+        lhs, sep, text = args[i + 1].partition(":=")
+        if not sep:
+            continue
+        target, colon, param = lhs.rpartition(":")
+        if colon and target not in (name, fqn):
+            continue
+        try:
+            out[param] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            out[param] = text
+    return out
+
+
+def section_applies(key: str, fqn: str) -> bool:
+    """Whether rcl applies a parameters file section ``key`` to the node ``fqn``: the key is a
+    fully qualified name (a leading ``/`` is implied) in which ``*`` stands for one name and
+    ``**`` for any number of namespaces."""
+    tokens = str(key).strip("/").split("/")
+    pattern = "".join("(/[^/]+)*" if t == "**" else "/[^/]+" if t == "*" else "/" + re.escape(t)
+                      for t in tokens)
+    return re.fullmatch(pattern, fqn) is not None
 
 
 @dataclass(frozen=True)
 class ParamsFiles:
-    """What the ``--params-file`` arguments hold for this node."""
+    """What the ``--params-file`` and ``-p`` arguments hold for this node."""
 
     source: str  # text naming the files (for messages)
     base_dir: Path  # where relative paths in the parameters resolve
     names: frozenset[str]  # the parameters the files set
     sections: tuple[str, ...] = ()  # the section keys that held them
+    command_line: frozenset[str] = frozenset()  # the parameters ``-p`` sets
 
 
-def _section_names(path: Path, node: str) -> tuple[str | None, set[str]]:
-    doc = yaml.safe_load(path.read_text())
-    for key in (node, f"/{node}", f"/**/{node}", "/**", "**"):
-        if key in doc:
-            return key, set(flatten(doc[key]["ros__parameters"]))
-    return None, set()
+def _file_parameters(path: Path, name: str, fqn: str) -> tuple[dict[str, Any], list[str]]:
+    """The schema parameters the sections of ``path`` that apply to ``fqn`` set (later
+    sections win, as in rcl) and those sections' keys; an unknown name is an error."""
+    source = str(path)
+    doc = read_params_document(path, name)
+    keys = [k for k in doc if section_applies(k, fqn)]
+    if not keys:
+        named = any(str(k).strip("/").split("/")[-1] == name for k in doc)
+        raise SectionError(source, fqn, name, [str(k) for k in doc], applies=not named)
+    values: dict[str, Any] = {}
+    for key in keys:
+        values.update(section_parameters(source, str(key), doc[key]))
+    for unknown in sorted(set(values) - set(SPECS)):
+        raise unknown_parameter(source, unknown)
+    return values, [str(k) for k in keys]
 
 
-def check_params_files(argv: Sequence[str]) -> ParamsFiles:
-    """Validate each ``--params-file`` of ``argv`` (see :class:`ParamsFiles`).
+def _command_line_error(exc: ConfigError, overrides: dict[str, Any]) -> ConfigError:
+    text = " ".join(f"-p {k}:={v!r}" for k, v in overrides.items() if k == exc.name)
+    return ConfigError(f"command line ({text})", exc.name, exc.expected, exc.got)
 
-    Raises :class:`ConfigError` naming the file and the parameter (unknown or misspelt names,
-    wrong types, values out of range, no section for this node). Relative paths in the
-    parameters (``map.yaml_file``) resolve against the directory of the last file that sets
-    ``map.yaml_file`` (else of the last file; without files, the working directory).
+
+def check_params_files(argv: Sequence[str], strict: bool = True) -> ParamsFiles:
+    """Validate each ``--params-file`` and each ``-p`` override of ``argv`` (see
+    :class:`ParamsFiles`).
+
+    Raises :class:`ConfigError` naming the file (or the ``-p`` argument) and the parameter:
+    unknown or misspelt names (with the nearest declared one), no section for this node and,
+    when ``strict``, wrong types and values out of range (the managed node checks those when
+    it is configured). Relative paths in the parameters (``map.yaml_file``) resolve against
+    the directory of the last file that sets ``map.yaml_file`` (else of the last file;
+    without files, the working directory).
     """
     files = params_files(argv)
-    if not files:
-        return ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
-    name = node_name(argv)
-    base_dir = files[-1].resolve().parent
-    names: set[str] = set()
+    name, fqn = node_name(argv), fully_qualified_name(argv)
+    base_dir = files[-1].resolve().parent if files else Path.cwd()
+    merged: dict[str, Any] = {}
     sections: list[str] = []
     for path in files:
-        cfg = load_params_file(path, name)
-        key, found = _section_names(path, name)
-        names |= found
-        if key is not None and key not in sections:
-            sections.append(key)
-        if cfg["map.yaml_file"]:
-            base_dir = cfg.base_dir
-    source = str(files[0]) if len(files) == 1 else ", ".join(str(f) for f in files)
-    return ParamsFiles(source, base_dir, frozenset(names), tuple(sections))
+        values, keys = _file_parameters(path, name, fqn)
+        if strict:
+            validate(values, str(path), path.resolve().parent)
+        if values.get("map.yaml_file"):
+            base_dir = path.resolve().parent
+        merged.update(values)
+        sections += [k for k in keys if k not in sections]
+    overrides = command_line_overrides(argv, name, fqn)
+    for unknown in sorted(k for k in overrides
+                          if k not in SPECS and not is_ros_node_parameter(k)):
+        raise _command_line_error(unknown_parameter("", unknown), overrides)
+    if not files:
+        source = DEFAULT_SOURCE
+    else:
+        source = str(files[0]) if len(files) == 1 else ", ".join(str(f) for f in files)
+    schema_overrides = {k: v for k, v in overrides.items() if k in SPECS}
+    if strict and schema_overrides:
+        try:
+            validate({**merged, **schema_overrides}, source, base_dir)
+        except ConfigError as exc:
+            if exc.name in schema_overrides:
+                raise _command_line_error(exc, schema_overrides) from None
+            raise
+    return ParamsFiles(source, base_dir, frozenset(merged), tuple(sections),
+                       frozenset(schema_overrides))

@@ -199,6 +199,8 @@ class QueryServer:
                  queue_depth: int = 1000, faults: Faults | None = None,
                  limiter: WarningLimiter | None = None):
         self.state = state
+        #: False while the managed node is inactive: every query gets its failed answer
+        self.active = True
         self._log = owner.get_logger()
         self.faults = faults or Faults()
         self.limiter = limiter or WarningLimiter()
@@ -256,6 +258,9 @@ class QueryServer:
 
     # -- helpers --------------------------------------------------------------------------
     def _served(self, service: str) -> Served | None:
+        if not self.active:
+            self._bad(service, "inactive: activate the node (lifecycle) to query it")
+            return None
         served = self.state.served
         if served is None:
             self._bad(service, f"not ready ({self.state.not_ready_reason})")
