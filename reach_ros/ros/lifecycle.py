@@ -24,6 +24,10 @@ services ``~/change_state`` and ``~/get_state``) drives it through the standard 
   until launch stops them; the ROS 2 design makes finalized the state "immediately before
   being destroyed", from which no transition leads back, so this node does not linger in it.
 
+A transition the current state does not have (``activate`` while unconfigured, sent by id as
+a lifecycle manager does) is answered ``success: false`` with a warning; rclpy's own handler
+would raise and end the node.
+
 The plain ``reach_node`` stays the default executable; both share
 :class:`reach_ros.ros.node.ReachServing`.
 """
@@ -34,6 +38,8 @@ import sys
 from collections.abc import Sequence
 
 import rclpy
+from lifecycle_msgs.srv import ChangeState
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -53,10 +59,30 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
     def __init__(self, files: ParamsFiles | None = None):
         LifecycleNode.__init__(self, NODE_NAME)
         self._init_serving(files, fatal_start_up=False)
+        self._refuse_unavailable_transitions()
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
         self._info("unconfigured; waiting for the lifecycle transitions "
                    "(configure, then activate)")
+
+    def _refuse_unavailable_transitions(self) -> None:
+        """Answer ``success: false`` to a transition the current state does not have (e.g.
+        ``activate`` while unconfigured, as a lifecycle manager may send by id): rclpy's own
+        ``~/change_state`` handler raises there, which would end the executor and the node."""
+        service = self._service_change_state
+        change_state = service.callback
+
+        def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
+            try:
+                return change_state(request, response)
+            except RCLError:
+                state = self._state_machine.current_state[1]
+                self._bad("change_state", f"change_state: transition {request.transition.id} "
+                          f"{request.transition.label!r} is not available in state {state}")
+                response.success = False
+                return response
+
+        service.callback = guarded_change_state
 
     # -- transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -78,7 +104,7 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.deactivate()
-        self._info("inactive: services removed; the tables stay in memory")
+        self._info("inactive: the services answer 'inactive'; the tables stay in memory")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -160,7 +160,8 @@ class ReachServing:
         self._occupancy: OccupancyMap | None = None
         self._pub_lock = threading.Lock()
         self._gap_cache: tuple | None = None  # (generation, horizon, p), bound-gap values
-        self._values, self._refused = declare(self, self._files.source, strict=fatal_start_up)
+        self._values, self._refused = declare(self, self._files.source,
+                                              fatal_start_up, self._files.command_line)
         for error in self._refused.values():
             self._error(f"{error}: not applied; configure fails until it is set to a valid "
                         "value")

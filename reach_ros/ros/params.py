@@ -22,7 +22,7 @@ from __future__ import annotations
 import re
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -170,10 +170,12 @@ def _declare_typed(node: Node, spec: ParamSpec, value: Any, desc: ParameterDescr
     node._declare_parameter_common([param], {spec.name: desc})
 
 
-def declare(node: Node, source: str, strict: bool = True
+def declare(node: Node, source: str, strict: bool = True,
+            command_line: dict[str, Any] | None = None
             ) -> tuple[dict[str, Any], dict[str, ConfigError]]:
     """Declare every schema parameter on ``node``: their values (overrides applied) and the
-    overrides that were refused, by name.
+    overrides that were refused, by name. Errors name ``source`` (the files), or the ``-p``
+    override for the names in ``command_line``.
 
     Raises :class:`ConfigError` for an override whose name the schema lacks and, when
     ``strict``, for one whose value it refuses; otherwise such a value is left out (the
@@ -193,7 +195,10 @@ def declare(node: Node, source: str, strict: bool = True
         try:
             value = check_value(entry, raw, source)
         except ConfigError:
-            error = ConfigError(source, spec.name, expected_text(spec, max_h), raw)
+            where = source
+            if command_line and spec.name in command_line:
+                where = command_line_source(spec.name, command_line[spec.name])
+            error = ConfigError(where, spec.name, expected_text(spec, max_h), raw)
             if strict:
                 raise error from None
             refused[spec.name] = error
@@ -310,7 +315,8 @@ class ParamsFiles:
     base_dir: Path  # where relative paths in the parameters resolve
     names: frozenset[str]  # the parameters the files set
     sections: tuple[str, ...] = ()  # the section keys that held them
-    command_line: frozenset[str] = frozenset()  # the parameters ``-p`` sets
+    #: the schema parameters ``-p`` sets, with their values
+    command_line: dict[str, Any] = field(default_factory=dict)
 
 
 def _file_parameters(path: Path, name: str, fqn: str) -> tuple[dict[str, Any], list[str]]:
@@ -330,9 +336,14 @@ def _file_parameters(path: Path, name: str, fqn: str) -> tuple[dict[str, Any], l
     return values, [str(k) for k in keys]
 
 
+def command_line_source(name: str, value: Any) -> str:
+    """How messages name a ``-p`` override, e.g. ``command line (-p threshold:=1.5)``."""
+    return f"command line (-p {name}:={value!r})"
+
+
 def _command_line_error(exc: ConfigError, overrides: dict[str, Any]) -> ConfigError:
-    text = " ".join(f"-p {k}:={v!r}" for k, v in overrides.items() if k == exc.name)
-    return ConfigError(f"command line ({text})", exc.name, exc.expected, exc.got)
+    source = command_line_source(exc.name, overrides.get(exc.name))
+    return ConfigError(source, exc.name, exc.expected, exc.got)
 
 
 def check_params_files(argv: Sequence[str], strict: bool = True) -> ParamsFiles:
@@ -375,5 +386,4 @@ def check_params_files(argv: Sequence[str], strict: bool = True) -> ParamsFiles:
             if exc.name in schema_overrides:
                 raise _command_line_error(exc, schema_overrides) from None
             raise
-    return ParamsFiles(source, base_dir, frozenset(merged), tuple(sections),
-                       frozenset(schema_overrides))
+    return ParamsFiles(source, base_dir, frozenset(merged), tuple(sections), schema_overrides)
