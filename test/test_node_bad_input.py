@@ -132,7 +132,8 @@ def test_invalid_parameter_values_are_rejected_with_a_reason(ros, name, value):
     res = ros.call(SetParameters, f"{NODE}/set_parameters", SetParameters.Request(
         parameters=[msg]))
     assert res.results[0].successful is False
-    assert name in res.results[0].reason or "range" in res.results[0].reason
+    reason = res.results[0].reason
+    assert name in reason or "range" in reason or "Wrong parameter type" in reason
     assert _serving(ros)
 
 

@@ -92,7 +92,7 @@ def test_parameters_cannot_be_deleted(node, ros, name):
     res = ros.call(SetParameters, f"{NODE}/set_parameters",
                    SetParameters.Request(parameters=[msg])).results[0]
     assert res.successful is False
-    assert "cannot be deleted" in res.reason or "read-only" in res.reason
+    assert "cannot be undeclared" in res.reason or "read-only" in res.reason
     after = ros.call(GetParameters, f"{NODE}/get_parameters",
                      GetParameters.Request(names=[name])).values[0]
     assert after == before

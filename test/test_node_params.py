@@ -95,6 +95,8 @@ def test_numbers_given_as_integers_stay_doubles(node, ros):
         text = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="high")
         refused = _set(ros, "threshold", text)
         assert not refused.successful and "type" in refused.reason.lower()
+        node.wait_for_log("rejected parameter change: parameter set: parameter 'threshold': "
+                          "expected a number in \\[0, 1\\], got 'high'")
     finally:
         back = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.9)
         assert _set(ros, "threshold", back).successful

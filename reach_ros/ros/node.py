@@ -41,6 +41,7 @@ from nav_msgs.srv import SetMap
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
@@ -67,6 +68,7 @@ from .params import (
     declare,
     numbers_as_doubles,
     parameter_values,
+    wrong_types,
 )
 from .server import QueryServer, ServingState, Settings, service_qos
 from .worker import Job, Snapshot, Worker
@@ -166,7 +168,7 @@ class ReachServing:
             self._error(f"{error}: not applied; configure fails until it is set to a valid "
                         "value")
         self._check_sections()
-        self.add_pre_set_parameters_callback(numbers_as_doubles)
+        self.add_pre_set_parameters_callback(self._typed_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -515,6 +517,14 @@ class ReachServing:
         merged = dict(self._values)
         merged.update(parameter_values(params))
         return validate(merged, "parameter set", self._base_dir)
+
+    def _typed_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """rclpy's pre-set hook: integers for numbers become doubles; a value of another type
+        is logged with the parameter's name (rclpy then refuses it: "Wrong parameter type")."""
+        params = numbers_as_doubles(params)
+        for error in wrong_types(params, "parameter set"):
+            self._bad("parameters", f"rejected parameter change: {shorten(str(error), 300)}")
+        return params
 
     def _check_parameters(self, params) -> SetParametersResult:
         try:

@@ -50,7 +50,7 @@ from ..config import (
 )
 
 __all__ = ["SectionError", "ParamsFiles", "RejectedParameters", "check_params_files", "declare",
-           "descriptor", "numbers_as_doubles"]
+           "descriptor", "numbers_as_doubles", "wrong_types"]
 
 _INT_BOUND = 2**63 - 1
 #: the configuration's source text when no parameters file is given
@@ -206,6 +206,17 @@ def declare(node: Node, source: str, strict: bool = True,
         _declare_typed(node, spec, value, descriptor(spec, max_h))
         values[spec.name] = value
     return values, refused
+
+
+def wrong_types(params: Sequence[Parameter], source: str) -> list[ConfigError]:
+    """The parameters being set whose type the schema refuses (rclpy refuses them with a
+    reason that does not name the parameter; these errors do)."""
+    out = []
+    for p in params:
+        spec = SPECS.get(p.name)
+        if spec is not None and p.type_ not in (ROS_TYPES[spec.kind], Parameter.Type.NOT_SET):
+            out.append(ConfigError(source, p.name, spec.expected(), p.value))
+    return out
 
 
 def numbers_as_doubles(params: list[Parameter]) -> list[Parameter]:
