@@ -19,17 +19,21 @@ from rclpy.parameter import parameter_value_to_python
 from ros_helpers import NODE, REPO, NodeProcess, small_params, wait_ready, write_params
 from rosgraph_msgs.msg import Clock
 
+from reach_ros.config import ConfigError
+from reach_ros.ros.params import check_params_files, section_applies
+
 pytestmark = pytest.mark.ros
 SIM_SEC = 4242
 
 
 def _shared_launch_file(path, params):
-    """A file as launch setups share it: a ``/**`` section for every node, another node's
-    section, then this node's."""
+    """A file as simulation launches share it: a ``/**`` section for every node with
+    ``use_sim_time`` (here also this node's parameters, as the shipped files put them), another
+    node's section, and one more for this node."""
     doc = {
-        "/**": {"ros__parameters": {"use_sim_time": True}},
+        "/**": {"ros__parameters": {"use_sim_time": True, **params}},
         "map_server": {"ros__parameters": {"yaml_filename": "elsewhere.yaml"}},
-        "/**/reach_node": {"ros__parameters": params},
+        "/**/reach_node": {"ros__parameters": {"frame_id": "map"}},
     }
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -155,3 +159,24 @@ def test_a_misspelt_command_line_override_fails_start_up(tmp_path):
     assert "command line (-p grid.resolutoin:=2.0)" in result.stderr
     assert "parameter 'grid.resolutoin'" in result.stderr
     assert "did you mean 'grid.resolution'?" in result.stderr
+
+
+def test_every_section_that_applies_is_read_as_rcl_reads_them(tmp_path):
+    path = tmp_path / "shared.yaml"
+    path.write_text(yaml.safe_dump({
+        "/**": {"ros__parameters": {"use_sim_time": True, "horizon": 30}},
+        "/robot1/reach_node": {"ros__parameters": {"default_horizon": 25}},
+        "/robot2/reach_node": {"ros__parameters": {"grid": {"resolutoin": 2.0}}},
+        "/*/reach_node": {"ros__parameters": {"threshold": 0.8}},
+    }, sort_keys=False))
+    argv = ["reach_node", "--ros-args", "-r", "__ns:=/robot1", "--params-file", str(path)]
+    files = check_params_files(argv)
+    assert files.names == {"horizon", "default_horizon", "threshold"}
+    assert files.sections == ("/**", "/robot1/reach_node", "/*/reach_node")
+    with pytest.raises(ConfigError, match="did you mean 'grid.resolution'"):
+        check_params_files(["reach_node", "--ros-args", "-r", "__ns:=/robot2",
+                            "--params-file", str(path)])
+    assert section_applies("reach_node", "/reach_node")
+    assert not section_applies("reach_node", "/robot1/reach_node")
+    assert section_applies("/**", "/a/b/reach_node") and section_applies("**", "/reach_node")
+    assert not section_applies("/*/reach_node", "/a/b/reach_node")
