@@ -20,7 +20,7 @@ from ros_helpers import NODE, REPO, NodeProcess, small_params, wait_ready, write
 from rosgraph_msgs.msg import Clock
 
 from reach_ros.config import ConfigError
-from reach_ros.ros.params import check_params_files, section_applies
+from reach_ros.ros import params as ros_params
 
 pytestmark = pytest.mark.ros
 SIM_SEC = 4242
@@ -28,12 +28,11 @@ SIM_SEC = 4242
 
 def _shared_launch_file(path, params):
     """A file as simulation launches share it: a ``/**`` section for every node with
-    ``use_sim_time`` (here also this node's parameters, as the shipped files put them), another
-    node's section, and one more for this node."""
+    ``use_sim_time`` (here also this node's parameters, as the shipped files put them) and
+    another node's section."""
     doc = {
         "/**": {"ros__parameters": {"use_sim_time": True, **params}},
         "map_server": {"ros__parameters": {"yaml_filename": "elsewhere.yaml"}},
-        "/**/reach_node": {"ros__parameters": {"frame_id": "map"}},
     }
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -170,13 +169,14 @@ def test_every_section_that_applies_is_read_as_rcl_reads_them(tmp_path):
         "/*/reach_node": {"ros__parameters": {"threshold": 0.8}},
     }, sort_keys=False))
     argv = ["reach_node", "--ros-args", "-r", "__ns:=/robot1", "--params-file", str(path)]
-    files = check_params_files(argv)
+    files = ros_params.check_params_files(argv)
     assert files.names == {"horizon", "default_horizon", "threshold"}
     assert files.sections == ("/**", "/robot1/reach_node", "/*/reach_node")
     with pytest.raises(ConfigError, match="did you mean 'grid.resolution'"):
-        check_params_files(["reach_node", "--ros-args", "-r", "__ns:=/robot2",
+        ros_params.check_params_files(["reach_node", "--ros-args", "-r", "__ns:=/robot2",
                             "--params-file", str(path)])
-    assert section_applies("reach_node", "/reach_node")
-    assert not section_applies("reach_node", "/robot1/reach_node")
-    assert section_applies("/**", "/a/b/reach_node") and section_applies("**", "/reach_node")
-    assert not section_applies("/*/reach_node", "/a/b/reach_node")
+    assert ros_params.section_applies("reach_node", "/reach_node")
+    assert not ros_params.section_applies("reach_node", "/robot1/reach_node")
+    assert ros_params.section_applies("/**", "/a/b/reach_node")
+    assert ros_params.section_applies("**", "/reach_node")
+    assert not ros_params.section_applies("/*/reach_node", "/a/b/reach_node")
