@@ -446,7 +446,7 @@ class ReachServing:
             values["query_thread"] = dead
             return (DiagnosticStatus.ERROR, f"query services stopped ({dead}); restart the node",
                     values)
-        inactive = "" if self._active else " (inactive: services off)"
+        inactive = "" if self._active else " (inactive: the services answer 'inactive')"
         if served is None:
             level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.WARN
             return level, f"not ready: {state.not_ready_reason}{inactive}", values
