@@ -19,7 +19,7 @@ from rclpy.parameter import parameter_value_to_python
 from ros_helpers import NODE, REPO, NodeProcess, small_params, wait_ready, write_params
 from rosgraph_msgs.msg import Clock
 
-from reach_ros.config import ConfigError
+from reach_ros.config import ConfigError, load_params_file
 from reach_ros.ros import params as ros_params
 
 pytestmark = pytest.mark.ros
@@ -180,3 +180,11 @@ def test_every_section_that_applies_is_read_as_rcl_reads_them(tmp_path):
     assert ros_params.section_applies("/**", "/a/b/reach_node")
     assert ros_params.section_applies("**", "/reach_node")
     assert not ros_params.section_applies("/*/reach_node", "/a/b/reach_node")
+
+
+def test_the_cli_reads_a_shared_file_and_leaves_rclpys_parameters_to_rclpy(tmp_path):
+    path = tmp_path / "shared.yaml"
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+        "use_sim_time": True, "start_type_description_service": False, "threshold": 0.5}}}))
+    cfg = load_params_file(path)
+    assert cfg["threshold"] == 0.5 and "use_sim_time" not in cfg.params
