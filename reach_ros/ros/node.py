@@ -57,17 +57,20 @@ from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
 from ..model import build_grid, build_regions, environment_config, overlap_hint, resolve_path
-from . import entry
+from . import signals
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, limited, shorten
 from .headings import HEADINGS, heading_markers, is_heading_grid
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
+    RejectedParameters,
     SectionError,
     check_params_files,
     declare,
+    numbers_as_doubles,
     parameter_values,
+    wrong_types,
 )
 from .server import QueryServer, ServingState, Settings, service_qos
 from .worker import Job, Snapshot, Worker
@@ -92,8 +95,8 @@ HEADING_TOPICS = {f"{name}_{h}_heading": (layer, h)
 #: the layers of the certified lower bound V_low (only where ``bounds.mode`` is not none):
 #: topic -> layer of :mod:`reach_ros.ros.layers`
 CERTIFIED_TOPICS = {"certified_risk_map": "risk", "certified_safe_set": "safe_set"}
-#: parameters that can change at run time but never be deleted (all of them, in fact)
-_DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); set a value instead"
+#: the answer of a node-wide service while the managed node is inactive (nav2's behaviour)
+_INACTIVE = "inactive: activate the node (lifecycle) to use this service"
 
 
 def _settings(cfg: ReachConfig) -> Settings:
@@ -137,7 +140,7 @@ class ReachServing:
 
     # -- construction ---------------------------------------------------------------------
     def _init_serving(self, files: ParamsFiles | None, fatal_start_up: bool) -> None:
-        self.started = entry.STARTED or time.time()
+        self.started = signals.STARTED or time.time()
         self.fatal: str | None = None
         self._fatal_start_up = fatal_start_up
         self._files = files or ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
@@ -162,8 +165,13 @@ class ReachServing:
         self._occupancy: OccupancyMap | None = None
         self._pub_lock = threading.Lock()
         self._gap_cache: tuple | None = None  # (generation, horizon, p), bound-gap values
-        self._values = declare(self, self._files.source)
+        self._values, self._refused = declare(self, self._files.source,
+                                              fatal_start_up, self._files.command_line)
+        for error in self._refused.values():
+            self._error(f"{error}: not applied; configure fails until it is set to a valid "
+                        "value")
         self._check_sections()
+        self.add_pre_set_parameters_callback(self._typed_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -177,8 +185,11 @@ class ReachServing:
 
     # -- lifecycle of the serving parts ---------------------------------------------------
     def configure(self) -> None:
-        """Validate the parameters, load the map, create publishers and the worker, and start
-        computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
+        """Validate the parameters, load the map, create publishers, services (answering
+        "inactive" until :meth:`activate`) and the worker. Raises ConfigError (a refused
+        parameter value: :class:`RejectedParameters`) / MapFormatError / OSError."""
+        if self._refused:
+            raise RejectedParameters(list(self._refused.values()))
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
         cfg = cfg.with_given(getattr(self, "_parameter_overrides", None))
         occupancy = load_map_file(cfg)
@@ -218,6 +229,7 @@ class ReachServing:
         self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
         self._map_thread = ThreadPoolExecutor(1, thread_name_prefix="reach_maps")
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
+        self._create_services(cfg)
 
     def spin(self) -> None:
         """Spin this node on its ``_executor`` (calling thread); queries spin in their own."""
@@ -239,9 +251,8 @@ class ReachServing:
         elif self.state.served is None:
             self._worker.request(cfg, self._occupancy, "start-up")
 
-    def activate(self) -> None:
-        """Create the services (query services on their own executor thread) and publish."""
-        cfg = self.config
+    def _create_services(self, cfg: ReachConfig) -> None:
+        """The node-wide services and the query services (on their own executor thread)."""
         qos = service_qos(cfg["service_queue_depth"])
         self._control = [
             self.create_service(Trigger, "~/recompute",
@@ -255,17 +266,28 @@ class ReachServing:
         ]
         self.queries = QueryServer(self, self.state, list(cfg["problems"]),
                                    cfg["service_queue_depth"], self.faults, self.limiter)
+        self.queries.active = self._active
         self._query_executor = SingleThreadedExecutor(context=self.context)
         self._query_executor.add_node(self.queries.node)
         self._query_thread = ServingThread(self._query_executor.spin, "reach_queries",
                                            (ExternalShutdownException, KeyboardInterrupt))
         self._query_thread.start()
+
+    def activate(self) -> None:
+        """Answer on the services and publish the current tables."""
         self._active = True
+        if self.queries is not None:
+            self.queries.active = True
         self._publish(maps=True, values=True, markers=True)
 
     def deactivate(self) -> None:
-        """Remove the services (the tables stay in memory) and stop publishing."""
+        """Stop publishing; the services stay and answer "inactive" (the tables stay in
+        memory)."""
         self._active = False
+        if self.queries is not None:
+            self.queries.active = False
+
+    def _destroy_services(self) -> None:
         for srv in self._control:
             self.destroy_service(srv)
         self._control = []
@@ -280,9 +302,11 @@ class ReachServing:
         self.queries = self._query_executor = self._query_thread = None
 
     def cleanup(self) -> None:
-        """Stop the worker and release publishers, subscription and timer (and the tables)."""
+        """Stop the worker and release services, publishers, subscription and timer (and the
+        tables)."""
         if self._active:
             self.deactivate()
+        self._destroy_services()
         if self._worker is not None and not self._worker.stop(timeout=30.0):
             self._warn("worker did not stop within 30 s")
         self._worker = None
@@ -455,7 +479,7 @@ class ReachServing:
             values["query_thread"] = dead
             return (DiagnosticStatus.ERROR, f"query services stopped ({dead}); restart the node",
                     values)
-        inactive = "" if self._active else " (inactive: services off)"
+        inactive = "" if self._active else " (inactive: the services answer 'inactive')"
         if served is None:
             level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.WARN
             return level, f"not ready: {state.not_ready_reason}{inactive}", values
@@ -532,12 +556,15 @@ class ReachServing:
         merged.update(parameter_values(params))
         return validate(merged, "parameter set", self._base_dir)
 
+    def _typed_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """rclpy's pre-set hook: integers for numbers become doubles; a value of another type
+        is logged with the parameter's name (rclpy then refuses it: "Wrong parameter type")."""
+        params = numbers_as_doubles(params)
+        for error in wrong_types(params, "parameter set"):
+            self._bad("parameters", f"rejected parameter change: {shorten(str(error), 300)}")
+        return params
+
     def _check_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.type_ == Parameter.Type.NOT_SET:
-                reason = _DELETE_REFUSED.format(p.name)
-                self._bad("parameters", f"rejected parameter change: {reason}")
-                return SetParametersResult(successful=False, reason=reason)
         try:
             self._candidate(params)
         except ConfigError as exc:
@@ -548,6 +575,10 @@ class ReachServing:
     def _apply_parameters(self, params) -> None:
         candidate = self._candidate(params)
         self._values.update(parameter_values(params))
+        for p in params:
+            if self._refused.pop(p.name, None) is not None:
+                self._info(f"parameter '{p.name}' is now valid"
+                           + ("" if self._refused else "; configure can succeed"))
         if self.config is None or self.state is None:
             return
         old = self.state.settings
@@ -630,6 +661,10 @@ class ReachServing:
 
     async def _set_map(self, request: SetMap.Request, response: SetMap.Response
                        ) -> SetMap.Response:
+        if not self._active:
+            self._bad("set_map", f"set_map: {_INACTIVE}")
+            response.success = False
+            return response
         refused = await self._accept_map(request.map, "set_map")
         if refused is not None:
             self._bad("set_map", f"set_map: refused: {refused}")
@@ -643,6 +678,11 @@ class ReachServing:
             self._bad("map topic", f"map topic {topic}: ignored: {refused}")
 
     async def _recompute(self, request: Trigger.Request, response: Trigger.Response):
+        if not self._active:
+            response.success = False
+            response.message = _INACTIVE
+            self._bad("recompute", f"recompute: {_INACTIVE}")
+            return response
         if self._environment.startswith("waiting"):
             response.success = False
             response.message = f"not recomputing: {self._environment}"
@@ -688,28 +728,31 @@ class ReachNode(ReachServing, Node):
         self.start_computing()
 
 
-def run_node(make, argv: Sequence[str] | None, name: str) -> int:
-    """Check the parameters files, init rclpy, make the node, spin, and close quietly."""
-    entry.install(name)
+def run_node(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
+    """Check the parameters files, init rclpy, make the node, spin, and close quietly.
+
+    ``strict``: a parameter value the schema refuses ends the start-up (the plain node); the
+    managed node passes False and fails ``configure`` instead."""
+    signals.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
-        files = check_params_files(args)
+        files = check_params_files(args, strict)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     rclpy.init(args=args)
-    entry.set_phase("running")
+    signals.set_phase("running")
     try:
         node = make(files)
     except (ConfigError, MapFormatError, OSError) as exc:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         print(f"{name}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     except Exception:
         if rclpy.ok():
             raise
-        entry.set_phase("closing")  # a signal ended the context while the node was made
+        signals.set_phase("closing")  # a signal ended the context while the node was made
         rclpy.try_shutdown()
         return 0
     try:
@@ -722,7 +765,7 @@ def run_node(make, argv: Sequence[str] | None, name: str) -> int:
         if node.context.ok():
             raise
     finally:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         node.close()
         rclpy.try_shutdown()
     if node.fatal:
