@@ -24,9 +24,13 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numba</exec_depend>
+  <!-- the shipped launch files (share/reach_ros/launch); not needed to run the executables -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!--
-    highspy (the HiGHS LP solver's Python bindings) has no rosdep key: it is a pip dependency,
-    declared in setup.py's install_requires and pinned in requirements.txt
+    pip dependencies (no rosdep key is relied on): highspy (the HiGHS LP solver's Python
+    bindings), dask, distributed and zarr (the blocked DP of large sites and its chunked
+    tables), declared in setup.py's install_requires and pinned in requirements.txt
     (`pip install -r requirements.txt`). Optional pip extras: plot (matplotlib), bench (stormpy).
   -->
 

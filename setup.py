@@ -50,6 +50,7 @@ setup(
             "share/" + PACKAGE + "/config",
             _rel_glob("config/*.yaml", "config/*.yml", "config/*.pgm"),
         ),
+        ("share/" + PACKAGE + "/launch", _rel_glob("launch/*.launch.py")),
         (
             "lib/" + PACKAGE,
             [
@@ -66,6 +67,10 @@ setup(
         "highspy>=1.7,<2",
         "PyYAML>=6.0,<7",
         "numba>=0.60,<1",
+        # the blocked DP of large sites and its chunked tables (compute.engine)
+        "dask>=2024.1",
+        "distributed>=2024.1",
+        "zarr>=3.0,<4",
     ],
     extras_require={
         "plot": ["matplotlib>=3.8,<4"],

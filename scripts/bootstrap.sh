@@ -9,7 +9,7 @@
 #
 # Staleness is decided by two content hashes stored in the venv:
 #   requirements: requirements*.txt, the venv's Python version, BOOTSTRAP_ABI below;
-#   package:      setup.py, setup.cfg, package.xml, resource/, scripts/launchers/, and the
+#   package:      setup.py, setup.cfg, package.xml, resource/, scripts/launchers/, launch/, and the
 #                 git-tracked or untracked-but-not-ignored files under reach_ros/ and config/.
 # When both match (the common case) this costs a few milliseconds and starts no Python.
 #
@@ -53,7 +53,7 @@ _rr_package_files() {
   (
     cd -- "$REACH_ROS_ROOT"
     local fixed=(setup.py setup.cfg package.xml)
-    local trees=(resource scripts/launchers reach_ros config)
+    local trees=(resource scripts/launchers reach_ros config launch)
     {
       if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
         git ls-files -z --cached --others --exclude-standard -- "${fixed[@]}" "${trees[@]}"
@@ -110,7 +110,7 @@ _rr_bootstrap() {
   local req_hash pkg_hash
   req_hash=$(_rr_requirements_hash)
   if [ "$(cat "$req_stamp" 2>/dev/null)" != "$req_hash" ]; then
-    _rr_log "installing pinned requirements into $VENV (first run: about a minute)"
+    _rr_log "installing pinned requirements into $VENV (first run: about 3 minutes and 1.1 GB with a warm pip cache)"
     _rr_pip install --quiet -r "$REACH_ROS_ROOT/requirements-test.txt" || {
       echo "bootstrap: requirements install failed; to start over: rm -rf '$VENV'" >&2
       return 1

@@ -35,6 +35,7 @@ PACKAGE_PATHS = (
     "scripts/launchers",
     "reach_ros",
     "config",
+    "launch",
 )
 ENV_DROP = ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH")
 
@@ -85,6 +86,8 @@ def _assert_ros_layout(prefix: Path) -> None:
     installed = {p.name for p in (share / "config").glob("*.yaml")}
     assert installed == _repo_config_yamls()
     assert "paper_room.yaml" in installed
+    assert {p.name for p in (share / "launch").glob("*.launch.py")} == {
+        p.name for p in (REPO / "launch").glob("*.launch.py")}
 
 
 @pytest.fixture(scope="module", params=["plain", "symlink"])
