@@ -1,6 +1,7 @@
 """A small Python client of ``reach_node`` for scripts and notebooks.
 
     from reach_ros.client import ReachClient
+    from reach_ros.mapio import load_map_yaml
 
     with ReachClient(problem="reach_avoid_max") as reach:
         reach.probability(10.0, 5.0)           # V at the published horizon, from ~/values
@@ -13,7 +14,9 @@
         reach.status()                         # the node's /diagnostics status
 
 The client runs its own rclpy context, node and executor thread, so it works next to (or
-without) the caller's own ROS code. Failures raise :class:`ReachClientError` with the reason.
+without) the caller's own ROS code; ``with`` or :meth:`ReachClient.close` releases them, and a
+client left open is closed when collected or at interpreter exit. Failures raise
+:class:`ReachClientError` with the reason.
 The ``reach-ros plan | query | set-map | recompute | status`` commands are built on it.
 """
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 import math
 import threading
 import time
+import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,6 +107,11 @@ class ReachClient:
         self.node_name = "/" + node_name.strip("/")
         self.timeout = timeout
         self._ros = SpinningNode("reach_client")
+        # an unclosed client (``ReachClient().parameter("threshold")``, or one still alive at
+        # exit) is closed when it is collected or, at the latest, at interpreter exit: an
+        # executor thread still waiting in rcl while the interpreter finalises aborts the
+        # process ("terminate called without an active exception")
+        self._closer = weakref.finalize(self, self._ros.close)
         self._node = self._ros.node
         self._latest: dict[str, Any] = {}
         self._services: dict[tuple, Any] = {}
@@ -122,10 +132,23 @@ class ReachClient:
         self._query = self._node.create_client(LoadMap, f"{base}/query_map", qos_profile=_SERVICE)
         for name, kind in (("values", Float32MultiArray), ("risk_map", OccupancyGrid),
                            ("risk_map_best_heading", OccupancyGrid)):
-            self._node.create_subscription(kind, f"{base}/{name}",
-                                           lambda msg, n=name: self._on_msg(n, msg), _LATCHED)
+            self._node.create_subscription(kind, f"{base}/{name}", self._keeper(name),
+                                           _LATCHED)
 
     # -- plumbing -------------------------------------------------------------------------
+    def _keeper(self, name: str) -> Callable[[Any], None]:
+        """The subscription callback that keeps the latest message on ``name``. It holds the
+        client weakly, so that the node's callbacks do not keep an unclosed client alive (it
+        is then closed when collected)."""
+        ref = weakref.ref(self)
+
+        def keep(msg: Any) -> None:
+            client = ref()
+            if client is not None:
+                client._on_msg(name, msg)
+
+        return keep
+
     def _on_msg(self, name: str, msg: Any) -> None:
         with self._got:
             self._latest[name] = msg
@@ -302,8 +325,8 @@ class ReachClient:
 
     # -- lifetime -------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the executor thread and release the context."""
-        self._ros.close()
+        """Stop the executor thread and release the context (once; later calls do nothing)."""
+        self._closer()
 
     def __enter__(self) -> ReachClient:
         return self
