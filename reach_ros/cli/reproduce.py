@@ -239,6 +239,38 @@ def _aligned_report(result: ReproResult) -> list[str]:
     ]
 
 
+def finer_grids_finding(errors: ErrorCurves, holds: bool) -> str:
+    """The console line of the paper's claim "finer grids are closer to the reference": what is
+    compared, whether it holds, and where it fails first.
+
+    Parameters
+    ----------
+    errors : ErrorCurves
+        The two-norm distances to the reference per steps-to-go.
+    holds : bool
+        :attr:`Findings.finer_grids_closer`.
+
+    Returns
+    -------
+    str
+        One line naming the reference, the comparison, yes / no and the first failing pair.
+    """
+    grids = sorted((n for n in errors.errors if n.startswith("Grid")), key=lambda n: int(n[4:]))
+    claim = (f"finding: finer grids closer to {errors.reference} (the paper's claim: at every "
+             f"step N - k >= 1 each grid's two-norm distance to {errors.reference} is below the "
+             "next coarser grid's): ")
+    if holds:
+        return claim + "yes (" + " < ".join(reversed(grids)) + " at every step)"
+    for coarse, fine in zip(grids, grids[1:]):
+        e_coarse, e_fine = errors.errors[coarse], errors.errors[fine]
+        for k in range(1, len(e_fine)):
+            if not e_fine[k] < e_coarse[k]:
+                return claim + (f"no: {fine} is {e_fine[k]:.3g} from {errors.reference} at "
+                                f"N - k = {int(errors.horizons[k])}, {coarse} {e_coarse[k]:.3g}"
+                                " (why: docs/paper_reproduction.md, section 3)")
+    return claim + "no"
+
+
 def format_console(result: ReproResult) -> str:
     f = result.findings
     lines = [f"reproduction {'(quick) ' if result.settings.quick else ''}done in "
@@ -246,9 +278,10 @@ def format_console(result: ReproResult) -> str:
     last = {n: v[-1] for n, v in result.errors.errors.items()}
     lines.append(f"error at N-k = {result.errors.horizons[-1]}: " + ", ".join(
         f"{n} {v:.3g}" for n, v in last.items()))
-    lines.append(f"findings: finer grids closer {f.finer_grids_closer}; gridding less sensitive "
-                 f"to density than RBFs {f.grid_less_sensitive} (spread {f.grid_spread:.3g} vs "
-                 f"{f.rbf_spread:.3g})")
+    lines.append(finer_grids_finding(result.errors, f.finer_grids_closer))
+    lines.append(f"finding: gridding less sensitive to the density than RBFs (the paper's claim): "
+                 f"{'yes' if f.grid_less_sensitive else 'no'}: the mean errors of the grids "
+                 f"spread over {f.grid_spread:.3g}, those of the RBFs over {f.rbf_spread:.3g}")
     for t in result.timings:
         if t.paper_seconds is not None:
             lines.append(f"timing: {t.name} {t.like_for_like_seconds:.3g} s here vs "

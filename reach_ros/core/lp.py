@@ -271,16 +271,24 @@ def available_memory() -> int | None:
         return None
 
 
-def _check_joint_size(size: dict, max_nonzeros: int) -> None:
+def _check_joint_size(size: dict, max_nonzeros: int, horizon: int) -> None:
+    """Refuse a joint LP over ``lp.max_nonzeros`` or the memory, saying what would fit: the
+    nonzeros grow about linearly with the horizon (one block of stage constraints per step), so
+    the message names the longest horizon within the limit and the limit this one needs."""
     desc = (
         f"the joint LP would have {size['rows']:,} rows, {size['cols']:,} columns and "
         f"{size['nonzeros']:,} nonzeros (about {size['bytes'] / 2**30:.1f} GiB to build and "
         "solve)"
     )
     if size["nonzeros"] > max_nonzeros:
+        per_stage = size["nonzeros"] / max(horizon, 1)
+        fits = int(max_nonzeros // per_stage) if per_stage > 0 else 0
+        shorter = (f"a horizon of at most {fits} steps fits (--horizon {fits} on the command "
+                   "line, or `horizon` in the parameters file), " if fits >= 1 else "")
         raise LPError(
-            f"refusing the joint LP: {desc}, over lp.max_nonzeros = {max_nonzeros:,}; use the "
-            "stage-wise LP (method 'lp'), a coarser grid or a shorter horizon"
+            f"refusing the joint LP over {horizon} steps: {desc}, over lp.max_nonzeros = "
+            f"{max_nonzeros:,}; {shorter}or raise lp.max_nonzeros to at least "
+            f"{size['nonzeros']:,} (memory permitting), or use the stage-wise LP (method 'lp')"
         )
     avail = available_memory()
     if avail is not None and size["bytes"] > MEMORY_FRACTION * avail:
@@ -331,7 +339,7 @@ def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
 def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: int,
                  kernel: Kernel, safe_mask, target_mask, progress: ProgressFn | None):
     size = estimate_joint_size(g.prob, kernel, safe_mask, target_mask, horizon)
-    _check_joint_size(size, max_nonzeros)
+    _check_joint_size(size, max_nonzeros, horizon)
     m, nc, n_stage = g.n_actions, g.nc, horizon
     coupling = g.rows[:, g.idx]  # (m * nc, nc): kernel into cont cells
     diag = sp.kron(sp.identity(n_stage, format="csr"), _stage_matrix(m, nc), format="csr")
