@@ -92,6 +92,7 @@ def solve_chunked(
     meta = base_metadata(model.grid, problem, n, method="dp-blocked")
     meta["kernel"] = model.kernel.to_dict()
     meta.update(table_metadata(model, problem))
+    meta["engine"] = "blocked"
     if box is not None:
         meta["crop"] = {"start": list(box.start), "counts": list(box.grid.counts)}
     writer = ChunkedTableWriter(Path(path), model.grid, n, actions, model.safe_mask,

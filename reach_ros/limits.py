@@ -83,9 +83,16 @@ def in_memory_bytes(cells: int, horizon: int, n_actions: int) -> int:
     return int(cells) * (8 * (horizon + 1) + 2 * horizon + 3 * 8 * n_actions)
 
 
-def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
-                  memory: int | None = None) -> str:
-    """``memory`` or ``blocked`` for the ``compute.engine`` setting.
+#: under ``compute.engine: auto``, the blocked DP from this in-memory estimate on
+#: (:func:`in_memory_bytes`): the measured crossover above which it is both faster and smaller
+#: than the in-memory DP (docs/benchmarks.md, "The default engine")
+BLOCKED_FROM_BYTES = 2**30
+
+
+def engine_decision(engine: str, cells: int, horizon: int, n_actions: int,
+                    memory: int | None = None) -> tuple[str, str]:
+    """The engine for the ``compute.engine`` setting, and why, in words for the log and the
+    table's metadata.
 
     Parameters
     ----------
@@ -98,25 +105,50 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
 
     Returns
     -------
-    str
-        ``blocked`` under ``auto`` when :func:`in_memory_bytes` exceeds half the available
-        memory, else ``memory``.
+    tuple of str
+        ``memory`` or ``blocked``, and the reason. Under ``auto``: ``blocked`` when
+        :func:`in_memory_bytes` reaches :data:`BLOCKED_FROM_BYTES` (where the blocked DP was
+        measured faster, with a fraction of the memory and of the table's bytes) or half the
+        available memory, else ``memory``.
     """
     if engine not in ("auto", "memory", "blocked"):
         raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
     if engine != "auto":
-        return engine
+        return engine, f"compute.engine is {engine}"
     from .core.lp import available_memory
 
+    need = in_memory_bytes(cells, horizon, n_actions)
     avail = available_memory() if memory is None else memory
-    if avail is None:
-        return "memory"
-    return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
+    size = f"the in-memory DP would hold {_mib(need)} ({cells:,} cells, N = {horizon})"
+    if need >= BLOCKED_FROM_BYTES:
+        return "blocked", (f"auto: {size}, at least {_mib(BLOCKED_FROM_BYTES)}, where the "
+                           "blocked DP is faster and smaller")
+    if avail is not None and need > avail / 2:
+        return "blocked", f"auto: {size}, more than half the {_mib(avail)} available"
+    return "memory", (f"auto: {size}, below {_mib(BLOCKED_FROM_BYTES)}, where the in-memory DP "
+                      "is as fast")
 
 
-def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
-    """The engine of a configuration: ``blocked`` only for ``method: dp`` on an (x, y) grid and,
-    under ``auto``, only without sound bounds (``bounds.mode``: they are computed in memory).
+def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
+                  memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for the ``compute.engine`` setting (:func:`engine_decision`
+    without the reason)."""
+    return engine_decision(engine, cells, horizon, n_actions, memory)[0]
+
+
+def _stencil_kernel(cfg: ReachConfig) -> bool:
+    """Whether the configured kernel is a stencil (finite reach), which the blocked DP needs:
+    the heading robot's ``auto`` kernel, or ``stencil`` / ``quadrature`` asked for by name."""
+    method = cfg["kernel.method"]
+    return method in ("stencil", "quadrature") or (
+        method == "auto" and cfg["system.type"] == "heading_robot")
+
+
+def configured_decision(cfg: ReachConfig, cells: int,
+                        memory: int | None = None) -> tuple[str, str]:
+    """The engine of a configuration and why: ``blocked`` only for ``method: dp`` on an (x, y)
+    grid and, under ``auto``, only for a stencil kernel and without sound bounds
+    (``bounds.mode``: they are computed in memory).
 
     Parameters
     ----------
@@ -129,8 +161,8 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
 
     Returns
     -------
-    str
-        ``memory`` or ``blocked``.
+    tuple of str
+        ``memory`` or ``blocked``, and the reason.
 
     Raises
     ------
@@ -144,10 +176,20 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
             raise ConfigError(cfg.source, "compute.engine",
                               "auto or memory for system.type unicycle (the blocked DP "
                               "computes (x, y) tables only)")
-        return "memory"
-    if cfg["method"] != "dp" or (engine == "auto" and cfg["bounds.mode"] != "none"):
-        return "memory"
-    return choose_engine(engine, cells, cfg["horizon"], _actions(cfg), memory)
+        return "memory", "heading tables ((x, y, yaw)) are computed in memory"
+    if cfg["method"] != "dp":
+        return "memory", f"method {cfg['method']} has no blocked form"
+    if engine == "auto" and cfg["bounds.mode"] != "none":
+        return "memory", "auto: sound bounds (bounds.mode) are computed in memory"
+    if engine == "auto" and not _stencil_kernel(cfg):
+        return "memory", "auto: the blocked DP needs a stencil kernel"
+    return engine_decision(engine, cells, cfg["horizon"], _actions(cfg), memory)
+
+
+def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for a configuration (:func:`configured_decision` without the
+    reason)."""
+    return configured_decision(cfg, cells, memory)[0]
 
 
 #: bytes per cell the blocked DP holds besides the later stages' sum (measured, see below)

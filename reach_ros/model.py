@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, ReachConfig, parse_polygon
-from .core.crop import Crop, crop_to_continue_set
+from .core.crop import Crop, crop_to_continue_set, describe_crop
 from .core.dp import solve_dp
 from .core.grid import Grid, heading_grid
 from .core.kernel import (
@@ -46,7 +46,7 @@ from .core.regions import (
 from .core.systems import HeadingRobot, System, Unicycle, double_integrator
 from .core.tables import ValueTable
 from .frames import interface_actions
-from .limits import check_grid
+from .limits import check_grid, configured_decision
 from .mapio import OccupancyMap, load_map_yaml
 
 Progress = Callable[[int, int], None]
@@ -233,8 +233,12 @@ def build_model(
 
 
 def table_metadata(model: Model, problem: str) -> dict:
+    """The metadata every table of the model carries: system, kernel, frame, cache key,
+    semantics, and ``engine_rule``, what ``compute.engine`` chooses for this configuration and
+    why (the solver adds ``engine``, the engine that ran)."""
     cfg = model.config
     return {
+        "engine_rule": configured_decision(cfg, model.grid.n_cells)[1],
         "system": model.system.to_dict(),
         "kernel": model.kernel.to_dict(),
         "frame_id": cfg["frame_id"],
@@ -280,6 +284,14 @@ def problem_crop(model: Model, problem: str) -> Crop | None:
         return None
     _, _, cont = Problem(problem).sets(model.safe_mask, model.target_mask)
     return crop_to_continue_set(model.grid, cont, reach + 1)
+
+
+def describe_problem_crop(model: Model, problem: str) -> str:
+    """The cells a solve of ``problem`` works on, in words (:func:`describe_crop`)."""
+    box = problem_crop(model, problem)
+    if box is None:
+        return describe_crop(model.grid.counts)
+    return describe_crop(model.grid.counts, box.start, box.grid.counts)
 
 
 def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
@@ -350,6 +362,7 @@ def solve(
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0
     table.metadata["kernel_seconds"] = model.kernel_seconds
+    table.metadata["engine"] = "memory"
     if bounds is not None:
         _attach_bounds(model, problem, n, table, bounds)
     return table

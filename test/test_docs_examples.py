@@ -120,3 +120,16 @@ def test_unclosed_client_exits_cleanly(paper_node, workdir: Path) -> None:
     assert res.returncode == 0, f"exited {res.returncode}:\n{res.stderr[-3000:]}"
     assert res.stdout.split() == ["0.9", "0.9"]
     assert "terminate called" not in res.stderr
+
+
+@pytest.mark.slow
+def test_status_and_log_say_the_cells_solved_and_the_engine(paper_node, workdir: Path) -> None:
+    """README's ``reach-ros status`` shows, per problem, the cells the solve worked on (the
+    paper room's continue set spans its grid: no crop) and the engine the rule chose."""
+    res = subprocess.run([sys.executable, "-m", "reach_ros.cli", "status"], cwd=workdir,
+                         capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    assert res.returncode == 0, res.stderr
+    assert re.search(r"reach_avoid_max\.solved_on\s+the whole grid \(2,500 cells\)", res.stdout)
+    assert re.search(r"reach_avoid_max\.engine\s+memory", res.stdout)
+    assert re.search(r"computing reach_avoid_max \(dp, N = 100, on the whole grid \(2,500 "
+                     r"cells\); memory engine: auto: ", paper_node.log())

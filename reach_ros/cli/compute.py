@@ -2,24 +2,29 @@
 
 An ``--out`` ending in ``.zarr`` runs the blocked DP into a chunked table (issue 13;
 ``compute.*`` and ``table.*`` from the parameters file), any other the in-memory DP into
-``.npz``.
+``.npz``; without ``--out`` the engine is ``compute.engine``'s (a blocked table then lives in a
+scratch directory for the summary). The engine and why are said on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 from ..config import METHODS, ConfigError, load_params_file
 from ..core.blocked import SchedulerError
 from ..core.chunked import TableStoreError
+from ..core.crop import crop_summary
 from ..core.lp import LPError
 from ..core.problems import PROBLEMS
 from ..large import solve_chunked
-from ..limits import check_grid
+from ..limits import check_grid, configured_decision
 from ..mapio import MapFormatError
 from ..model import build_model, solve
+from .info import engine_line
 from .progress import StderrProgress
 
 
@@ -45,6 +50,8 @@ def format_summary(table, model, seconds: float) -> str:
         f"{' x ' + format(g.resolution[2], '.4g') + ' rad (yaw)' if g.ndim == 3 else ''}, origin "
         f"({g.origin[0]:g}, {g.origin[1]:g}); safe {s['safe_cells']} cells, target "
         f"{s['target_cells']} cells",
+        f"solved on    {crop_summary(table.metadata)}",
+        f"engine       {engine_line(table.metadata)}",
         f"system       {model.system.to_dict()}",
         "kernel       {} ({})".format(
             k.get("method"), ", ".join(f"{a}={b}" for a, b in k.items() if a != "method")
@@ -58,26 +65,60 @@ def format_summary(table, model, seconds: float) -> str:
     return "\n".join(lines)
 
 
+def _effective(cfg, args: argparse.Namespace):
+    """The configuration with the command line's horizon and method."""
+    changes = {}
+    if args.horizon is not None:
+        changes.update(horizon=args.horizon, default_horizon=0)
+    if args.method is not None:
+        changes["method"] = args.method
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _engine_note(engine: str, why: str, args: argparse.Namespace) -> None:
+    """Say on stderr which engine runs: the one ``--out``'s suffix asks for, or the rule's."""
+    if args.out and engine == "blocked" and not _zarr(args.out):
+        print(f"reach-ros: note: compute.engine chooses the blocked DP here ({why}); computing "
+              "in memory for the .npz asked for (--out X.zarr writes its chunked table)",
+              file=sys.stderr)
+    else:
+        print(f"reach-ros: engine {'blocked' if _zarr(args.out or '') else engine}: {why}",
+              file=sys.stderr)
+
+
+def _zarr(path: str) -> bool:
+    return path.rstrip("/").endswith(".zarr")
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="reach_ros_compute_") as scratch:
+        return _run(args, t0, Path(scratch))
+
+
+def _run(args: argparse.Namespace, t0: float, scratch: Path) -> int:
+    """``run`` with a scratch directory: the blocked DP without ``--out`` writes its chunked
+    table there (removed after the summary)."""
     try:
         cfg = load_params_file(args.params_file)
         if args.horizon is not None and args.horizon < 1:
             raise ConfigError("--horizon", "horizon", "a positive integer", args.horizon)
         problem = args.problem or cfg["problems"][0]
-        check_grid(cfg if args.horizon is None else cfg.replace(horizon=args.horizon,
-                                                                default_horizon=0))
+        effective = _effective(cfg, args)
+        cells = check_grid(effective)
+        engine, why = configured_decision(effective, cells)
+        _engine_note(engine, why, args)
         model = build_model(cfg)
         progress = StderrProgress(f"{problem} ({args.method or cfg['method']})")
-        chunked = bool(args.out) and args.out.rstrip("/").endswith(".zarr")
+        chunked = _zarr(args.out) if args.out else engine == "blocked"
         if chunked:
             if (args.method or cfg["method"]) != "dp":
                 raise ConfigError("--out", "method", "dp for a chunked (.zarr) table",
                                   args.method or cfg["method"])
             table = solve_chunked(
-                model, problem, args.out, args.horizon, scheduler=cfg["compute.scheduler"],
-                block=cfg["compute.block"], chunk=cfg["table.chunk"],
-                value_dtype=cfg["table.values_dtype"],
+                model, problem, args.out or scratch / f"{problem}.zarr", args.horizon,
+                scheduler=cfg["compute.scheduler"], block=cfg["compute.block"],
+                chunk=cfg["table.chunk"], value_dtype=cfg["table.values_dtype"],
                 keep_horizons=cfg["table.keep_horizons"] or None, progress=progress)
         else:
             table = solve(model, problem, args.horizon, args.method, progress)
@@ -85,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"reach-ros: error: {exc}", file=sys.stderr)
         return 2
     print(format_summary(table, model, time.perf_counter() - t0))
-    if chunked:
+    if chunked and args.out:
         print(f"wrote        {table.path} ({table.nbytes_on_disk() / 2**20:.1f} MiB)")
     elif args.out:
         path = table.save(args.out)

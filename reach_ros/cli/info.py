@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..core.crop import crop_summary
 from ..core.tables import TableFormatError, ValueTable
 
 
@@ -32,6 +33,15 @@ def _open(path: str, verify: bool):
     return ValueTable.load(path)
 
 
+def engine_line(metadata: dict) -> str:
+    """The engine that computed a table and what ``compute.engine``'s rule said (tables
+    written before the rule was recorded: the engine their method implies)."""
+    ran = metadata.get("engine") or ("blocked" if metadata.get("method") == "dp-blocked"
+                                     else "memory")
+    rule = metadata.get("engine_rule")
+    return ran + (f" (compute.engine rule: {rule})" if rule else "")
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         table = _open(args.table, args.verify)
@@ -46,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"file         {args.table}")
     print(f"problem      {s['problem']}  horizon N = {s['horizon']}  method {m.get('method')}")
     print(f"grid         {m.get('grid')}")
+    print(f"solved on    {crop_summary(m)}")
+    print(f"engine       {engine_line(m)}")
     print(f"actions      {len(table.actions)} ({m.get('action_units', 'index')})")
     print(f"kernel       {m.get('kernel')}")
     print(f"system       {m.get('system')}")

@@ -10,6 +10,8 @@ unknown, that box is a small fraction of the grid.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +20,7 @@ from .grid import Grid
 from .problems import Problem
 from .tables import ValueTable
 
-__all__ = ["Crop", "crop_to_continue_set"]
+__all__ = ["Crop", "crop_summary", "crop_to_continue_set", "describe_crop"]
 
 
 @dataclass(frozen=True)
@@ -125,3 +127,37 @@ def crop_to_continue_set(grid: Grid, cont: np.ndarray, reach: int) -> Crop | Non
     origin = tuple(o + int(s) * r for o, s, r in zip(grid.origin, lo, grid.resolution))
     return Crop(grid, Grid(origin, grid.resolution, tuple(int(v) for v in size)),
                 tuple(int(v) for v in lo))
+
+
+def describe_crop(full_counts: Sequence[int], start: Sequence[int] | None = None,
+                  counts: Sequence[int] | None = None) -> str:
+    """How many cells a solve works on, in words for logs, ``reach-ros info`` and
+    ``/diagnostics`` (a grid's cell count alone overstates the work on a mostly-unknown map).
+
+    Parameters
+    ----------
+    full_counts : sequence of int
+        Cells per axis of the whole grid.
+    start, counts : sequence of int or None
+        The box's first cell and cells per axis (:class:`Crop`); None: no crop.
+
+    Returns
+    -------
+    str
+        e.g. ``12,190 of 147,456 cells (8.3 %; the continue set's box grown by the kernel's
+        reach: 115 x 106 cells from cell (3, 4))`` or ``the whole grid (147,456 cells)``.
+    """
+    total = math.prod(int(c) for c in full_counts)
+    if counts is None:
+        return f"the whole grid ({total:,} cells)"
+    solved = math.prod(int(c) for c in counts)
+    return (f"{solved:,} of {total:,} cells ({100.0 * solved / max(total, 1):.1f} %; the "
+            f"continue set's box grown by the kernel's reach: "
+            f"{' x '.join(str(int(c)) for c in counts)} cells from cell "
+            f"({', '.join(str(int(s)) for s in start or ())}))")
+
+
+def crop_summary(metadata: Mapping) -> str:
+    """:func:`describe_crop` of a table's metadata (``grid`` and, where cropped, ``crop``)."""
+    crop = metadata.get("crop") or {}
+    return describe_crop(metadata["grid"]["counts"], crop.get("start"), crop.get("counts"))

@@ -49,6 +49,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
+from ..core.crop import crop_summary
 from ..core.grid import axis_description
 from ..core.problems import Problem
 from ..core.tables import ActionUnits
@@ -438,6 +439,10 @@ class ReachServing:
             "default_horizon": str(state.settings.default_horizon),
             "threshold": f"{state.settings.threshold:g}",
         })
+        for problem, table in snap.tables.items():
+            # the crop and the engine: a grid's cell count alone overstates the work
+            values[f"{problem}.solved_on"] = crop_summary(table.metadata)
+            values[f"{problem}.engine"] = str(table.metadata.get("engine", "memory"))
         if any(t.values_lower is not None for t in snap.tables.values()):
             values["plan_policy"] = state.settings.plan_policy
             values.update(self._bound_gap(served))

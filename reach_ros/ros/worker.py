@@ -21,9 +21,9 @@ from ..core.chunked import ChunkedTable
 from ..core.kernel import Kernel
 from ..core.tables import ValueTable
 from ..large import solve_chunked
-from ..limits import configured_engine
+from ..limits import configured_decision
 from ..mapio import MapFormatError, OccupancyMap
-from ..model import Model, build_model, solve, table_key
+from ..model import Model, build_model, describe_problem_crop, solve, table_key
 
 Log = Callable[[str], None]
 
@@ -174,7 +174,11 @@ class Worker:
                 raise Cancelled
             key = table_key(model, problem)
             cfg = job.config
-            blocked = configured_engine(cfg, model.grid.n_cells) == "blocked"
+            engine, why = configured_decision(cfg, model.grid.n_cells)
+            if engine == "blocked" and self._cache is None and cfg["compute.engine"] == "auto":
+                engine, why = "memory", "auto: the blocked DP needs the table cache, which " \
+                    "this node runs without"
+            blocked = engine == "blocked"
             table = None
             if self._cache is not None and job.use_cache:
                 load = self._cache.load_chunked if blocked else self._cache.load
@@ -184,8 +188,8 @@ class Worker:
                 sources[problem] = "cache"
             else:
                 self._log(f"generation {job.generation} ({job.reason}): computing {problem} "
-                          f"({cfg['method']}{', blocked' if blocked else ''}, "
-                          f"N = {cfg['horizon']}, {model.grid.n_cells} cells)")
+                          f"({cfg['method']}, N = {cfg['horizon']}, on "
+                          f"{describe_problem_crop(model, problem)}; {engine} engine: {why})")
                 progress = self._progress(job, problem)
                 if blocked:
                     table = self._solve_blocked(model, problem, key, progress)
