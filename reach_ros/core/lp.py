@@ -271,6 +271,17 @@ def available_memory() -> int | None:
         return None
 
 
+def _joint_horizon_that_fits(size: dict, horizon: int, max_nonzeros: int,
+                             avail: int | None) -> int:
+    """The longest horizon whose joint LP stays within ``max_nonzeros`` and the memory check,
+    scaling this horizon's estimate by stages (each adds one block of constraints)."""
+    stages = max(horizon, 1)
+    fits = int(max_nonzeros // max(size["nonzeros"] / stages, 1.0))
+    if avail is not None:
+        fits = min(fits, int(MEMORY_FRACTION * avail // max(size["bytes"] / stages, 1.0)))
+    return fits
+
+
 def _check_joint_size(size: dict, max_nonzeros: int, horizon: int) -> None:
     """Refuse a joint LP over ``lp.max_nonzeros`` or the memory, saying what would fit: the
     nonzeros grow about linearly with the horizon (one block of stage constraints per step), so
@@ -281,8 +292,7 @@ def _check_joint_size(size: dict, max_nonzeros: int, horizon: int) -> None:
         "solve)"
     )
     if size["nonzeros"] > max_nonzeros:
-        per_stage = size["nonzeros"] / max(horizon, 1)
-        fits = int(max_nonzeros // per_stage) if per_stage > 0 else 0
+        fits = _joint_horizon_that_fits(size, horizon, max_nonzeros, available_memory())
         shorter = (f"a horizon of at most {fits} steps fits (--horizon {fits} on the command "
                    "line, or `horizon` in the parameters file), " if fits >= 1 else "")
         raise LPError(
