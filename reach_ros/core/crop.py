@@ -158,6 +158,18 @@ def describe_crop(full_counts: Sequence[int], start: Sequence[int] | None = None
 
 
 def crop_summary(metadata: Mapping) -> str:
-    """:func:`describe_crop` of a table's metadata (``grid`` and, where cropped, ``crop``)."""
+    """:func:`describe_crop` of a table's metadata.
+
+    Parameters
+    ----------
+    metadata : Mapping
+        A table's metadata: ``grid`` (the whole grid) and, where the solve was cropped,
+        ``crop`` (the box's ``start`` and ``counts``).
+
+    Returns
+    -------
+    str
+        The cells solved on, against the grid's.
+    """
     crop = metadata.get("crop") or {}
     return describe_crop(metadata["grid"]["counts"], crop.get("start"), crop.get("counts"))
