@@ -66,10 +66,10 @@ def test_entry_points_find_their_prefix_without_activation(tmp_path):
 
 def test_readme_cli_commands_as_written(tmp_path):
     out = _fresh(tmp_path, "reach-ros compute config/paper_room.yaml --problem "
-                 "reach_avoid_max --horizon 100 --out ra.npz && reach-ros info ra.npz")
+                 "reach_avoid_max --horizon 100 --out out/ra.npz && reach-ros info out/ra.npz")
     assert out.returncode == 0, out.stdout + out.stderr
     assert "problem      reach_avoid_max" in out.stdout
-    assert (tmp_path / "work" / "ra.npz").exists()
+    assert (tmp_path / "work" / "out" / "ra.npz").exists()
 
 
 def test_readme_node_command_as_written(tmp_path):
