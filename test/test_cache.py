@@ -242,10 +242,12 @@ def test_trim_evicts_least_recently_used_first_and_never_the_tables_in_use(small
     corrupt = _fake(store, "x.npz.corrupt", 1000, 1)
     in_use = store.store("reach_avoid_max", table_key(model, "reach_avoid_max"), table)
     os.utime(in_use, (0, 0))  # the oldest of all, but in use
+    # room for the table in use and one 4000-byte file (the table's size follows its metadata)
+    store.max_bytes = in_use.stat().st_size + 4500
     evicted = store.trim(keep=[in_use])
     assert corrupt in evicted and old in evicted
     assert in_use.exists() and new.exists()
-    assert sum(size for _, size, _ in store.files()) <= 10_000 or not mid.exists()
+    assert sum(size for _, size, _ in store.files()) <= store.max_bytes or not mid.exists()
     # a cache hit makes a file recently used
     key = table_key(model, "reach_avoid_max")
     assert store.load("reach_avoid_max", key) is not None
