@@ -116,3 +116,35 @@ def test_compute_to_npz_where_the_rule_says_blocked_notes_it(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "compute.engine chooses the blocked DP here" in captured.err
     assert "engine       memory" in captured.out and (tmp_path / "t.npz").is_file()
+
+
+def _worker_log(cache, cfg) -> list[str]:
+    import threading
+
+    from reach_ros.ros.worker import Worker
+
+    lines: list[str] = []
+    done = threading.Event()
+    worker = Worker(cache, lambda snap: done.set(), lambda job, why: (lines.append(why),
+                                                                     done.set()), lines.append)
+    try:
+        worker.request(cfg, None, "test", use_cache=False)
+        assert done.wait(120)
+    finally:
+        worker.stop()
+    return lines
+
+
+def test_the_node_runs_the_blocked_dp_where_auto_chooses_it_and_says_why(tmp_path, monkeypatch):
+    from reach_ros.cache import TableCache
+
+    monkeypatch.setattr("reach_ros.limits.BLOCKED_FROM_BYTES", 0)  # every site is "large"
+    cfg = _paper(**{"grid.resolution": 5.0, "horizon": 4, "default_horizon": 4,
+                    "problems": ["reach_avoid_max"]})
+    lines = _worker_log(TableCache(tmp_path / "cache", log=lambda m: None), cfg)
+    assert any("blocked engine: auto: the in-memory DP would hold" in ln for ln in lines), lines
+    assert list((tmp_path / "cache").glob("reach_avoid_max-*.zarr"))
+    # without a cache there is nowhere to write a chunked table: in memory, and the log says so
+    lines = _worker_log(None, cfg)
+    assert any("memory engine: auto: the blocked DP needs the table cache" in ln
+               for ln in lines), lines

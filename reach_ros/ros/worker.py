@@ -174,10 +174,7 @@ class Worker:
                 raise Cancelled
             key = table_key(model, problem)
             cfg = job.config
-            engine, why = configured_decision(cfg, model.grid.n_cells)
-            if engine == "blocked" and self._cache is None and cfg["compute.engine"] == "auto":
-                engine, why = "memory", "auto: the blocked DP needs the table cache, which " \
-                    "this node runs without"
+            engine, why = self._engine(cfg, model.grid.n_cells)
             blocked = engine == "blocked"
             table = None
             if self._cache is not None and job.use_cache:
@@ -208,6 +205,15 @@ class Worker:
             self._cache.trim(keep=[k for k in keep if k is not None])
         return Snapshot(job.generation, model, tables, sources, time.perf_counter() - t0,
                         time.time(), job.reason)
+
+    def _engine(self, cfg: ReachConfig, cells: int) -> tuple[str, str]:
+        """The configuration's engine and why; under ``auto`` the in-memory DP where this node
+        has no table cache (the blocked DP writes its chunked table there)."""
+        engine, why = configured_decision(cfg, cells)
+        if engine == "blocked" and self._cache is None and cfg["compute.engine"] == "auto":
+            return "memory", ("auto: the blocked DP needs the table cache, which this node "
+                              "runs without")
+        return engine, why
 
     def _solve_blocked(self, model: Model, problem: str, key: str,
                        progress: Callable[[int, int], None]) -> ChunkedTable:
