@@ -110,7 +110,7 @@ _rr_bootstrap() {
   local req_hash pkg_hash
   req_hash=$(_rr_requirements_hash)
   if [ "$(cat "$req_stamp" 2>/dev/null)" != "$req_hash" ]; then
-    _rr_log "installing pinned requirements into $VENV (first run: about 3 minutes and 1.1 GB with a warm pip cache, README.md)"
+    _rr_log "installing pinned requirements into $VENV (first run: about 3 minutes and 1.1 GB with a warm pip cache)"
     _rr_pip install --quiet -r "$REACH_ROS_ROOT/requirements-test.txt" || {
       echo "bootstrap: requirements install failed; to start over: rm -rf '$VENV'" >&2
       return 1
