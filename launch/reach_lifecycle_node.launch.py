@@ -30,6 +30,5 @@ def generate_launch_description() -> LaunchDescription:
         LifecycleNode(package=PACKAGE, executable=EXECUTABLE,
                       name=LaunchConfiguration("node_name"),
                       namespace=LaunchConfiguration("namespace"), output="screen",
-                      arguments=["--ros-args", "--params-file",
-                                 LaunchConfiguration("params_file")]),
+                      parameters=[LaunchConfiguration("params_file")]),
     ])

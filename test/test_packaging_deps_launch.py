@@ -86,9 +86,12 @@ def test_launch_file_starts_a_shipped_executable_on_a_shipped_config(name: str) 
              and isinstance(n.func, ast.Name) and n.func.id == action]
     assert len(calls) == 1
     kwargs = {k.arg for k in calls[0].keywords}
-    assert {"package", "executable", "name", "namespace", "arguments"} <= kwargs
-    args = ast.unparse(next(k.value for k in calls[0].keywords if k.arg == "arguments"))
-    assert "--params-file" in args and "--ros-args" in args
+    assert {"package", "executable", "name", "namespace", "parameters"} <= kwargs
+    params = ast.unparse(next(k.value for k in calls[0].keywords if k.arg == "parameters"))
+    assert params == "[LaunchConfiguration('params_file')]"  # passed as --params-file
+    declared = [ast.literal_eval(c.args[0]) for c in ast.walk(tree) if isinstance(c, ast.Call)
+                and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"]
+    assert {"params_file", "node_name", "namespace"} <= set(declared)
 
 
 def test_launch_files_are_installed_into_the_package_share() -> None:
