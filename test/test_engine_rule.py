@@ -148,3 +148,11 @@ def test_the_node_runs_the_blocked_dp_where_auto_chooses_it_and_says_why(tmp_pat
     lines = _worker_log(None, cfg)
     assert any("memory engine: auto: the blocked DP needs the table cache" in ln
                for ln in lines), lines
+
+
+def test_compute_to_zarr_says_the_suffix_chose_the_blocked_dp(tmp_path, capsys):
+    params = _params_file(tmp_path, engine="auto")
+    assert cli_main(["compute", str(params), "--out", str(tmp_path / "t.zarr")]) == 0
+    err = capsys.readouterr().err
+    assert "engine blocked, for the chunked table --out asks for (compute.engine alone would " \
+        "choose memory: auto: " in err

@@ -77,13 +77,16 @@ def _effective(cfg, args: argparse.Namespace):
 
 def _engine_note(engine: str, why: str, args: argparse.Namespace) -> None:
     """Say on stderr which engine runs: the one ``--out``'s suffix asks for, or the rule's."""
-    if args.out and engine == "blocked" and not _zarr(args.out):
+    asked = None if not args.out else "blocked" if _zarr(args.out) else "memory"
+    if asked is None or asked == engine:
+        print(f"reach-ros: engine {engine}: {why}", file=sys.stderr)
+    elif asked == "memory":
         print(f"reach-ros: note: compute.engine chooses the blocked DP here ({why}); computing "
               "in memory for the .npz asked for (--out X.zarr writes its chunked table)",
               file=sys.stderr)
     else:
-        print(f"reach-ros: engine {'blocked' if _zarr(args.out or '') else engine}: {why}",
-              file=sys.stderr)
+        print(f"reach-ros: engine blocked, for the chunked table --out asks for (compute.engine "
+              f"alone would choose memory: {why})", file=sys.stderr)
 
 
 def _zarr(path: str) -> bool:
