@@ -51,6 +51,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
+from ..core.crop import crop_summary
 from ..core.grid import axis_description
 from ..core.problems import Problem
 from ..core.tables import ActionUnits
@@ -500,6 +501,10 @@ class ReachServing:
             if level == DiagnosticStatus.OK:
                 level = DiagnosticStatus.WARN
                 message += f": {snap.model.warnings[0]}"
+        for problem, table in snap.tables.items():
+            # the crop and the engine: a grid's cell count alone overstates the work
+            values[f"{problem}.solved_on"] = crop_summary(table.metadata)
+            values[f"{problem}.engine"] = str(table.metadata.get("engine", "memory"))
         if any(t.values_lower is not None for t in snap.tables.values()):
             values["plan_policy"] = state.settings.plan_policy
             values.update(self._bound_gap(served))
