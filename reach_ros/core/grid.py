@@ -32,6 +32,16 @@ def reduce_turns(angle: np.ndarray) -> np.ndarray:
     ``a mod 2 pi`` in floating point is off by whole bins for a large ``a`` (the float 2 pi is
     not 2 pi, and the error grows with the number of turns), while sin and cos reduce their
     argument exactly, so even 1e308 lands in its true heading. NaN and inf stay non-finite.
+
+    Parameters
+    ----------
+    angle : numpy.ndarray
+        Angles in radians (any shape; a scalar works too).
+
+    Returns
+    -------
+    numpy.ndarray
+        The same headings, float, of the input's shape.
     """
     a = np.asarray(angle, float)
     far = np.isfinite(a) & (np.abs(a) > DIRECT_ANGLE)
