@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from .core.kernel import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
+from .core.kernels import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
 from .core.problems import PROBLEMS
 
 METHODS = ("dp", "lp", "lp-joint", "rbf")

@@ -1,7 +1,7 @@
 """Tables of large sites: the blocked DP of a model straight into a chunked table (issue 13).
 
 :func:`solve_chunked` is :func:`reach_ros.model.solve` for tables that outgrow memory: the
-same crop to the continue set, the blocked DP (:mod:`reach_ros.core.blocked`) on Dask, and
+same crop to the continue set, the blocked DP (:mod:`reach_ros.core.solvers.blocked`) on Dask, and
 each stage written into a chunked table (:mod:`reach_ros.core.chunked`) that is published
 only when complete. :func:`reach_ros.limits.choose_engine` decides between it and the
 in-memory DP by size.
@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.blocked import connect, solve_blocked
 from .core.chunked import ChunkedTable, ChunkedTableWriter
-from .core.dp import ProgressFn
 from .core.problems import Problem, check_horizon
+from .core.solvers.blocked import connect, solve_blocked
+from .core.solvers.dp import ProgressFn
 from .core.tables import base_metadata
 from .frames import interface_actions
 from .model import Model, _cropped_kernel, problem_crop, table_metadata
@@ -52,9 +52,9 @@ def solve_chunked(
     horizon : int or None
         N (default: the configured one).
     scheduler : str or None
-        ``compute.scheduler`` (:func:`reach_ros.core.blocked.connect`).
+        ``compute.scheduler`` (:func:`reach_ros.core.solvers.blocked.connect`).
     block : int
-        DP block side in cells (0: :func:`reach_ros.core.blocked.auto_block`).
+        DP block side in cells (0: :func:`reach_ros.core.solvers.blocked.auto_block`).
     chunk : int
         Table chunk side in cells.
     value_dtype : str
@@ -75,7 +75,7 @@ def solve_chunked(
     ------
     ValueError
         ``bounds.mode`` asks for sound bounds (not computed blockwise), or the kernel has no
-        finite reach; :class:`reach_ros.core.blocked.SchedulerError`,
+        finite reach; :class:`reach_ros.core.solvers.blocked.SchedulerError`,
         :class:`reach_ros.core.chunked.TableStoreError` as their names say.
     """
     if model.config["bounds.mode"] != "none":

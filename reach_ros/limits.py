@@ -94,7 +94,7 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
     cells, horizon, n_actions : int
         The problem's size.
     memory : int or None
-        Available bytes (default: :func:`reach_ros.core.lp.available_memory`).
+        Available bytes (default: :func:`reach_ros.core.resources.available_memory`).
 
     Returns
     -------
@@ -106,7 +106,7 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
         raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
     if engine != "auto":
         return engine
-    from .core.lp import available_memory
+    from .core.resources import available_memory
 
     avail = available_memory() if memory is None else memory
     if avail is None:
@@ -158,7 +158,8 @@ BLOCKED_FIXED_BYTES = 2**30
 
 
 def blocked_bytes(cells: int, n_actions: int) -> int:
-    """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
+    """Estimated peak bytes of the blocked DP of one problem
+    (:mod:`reach_ros.core.solvers.blocked`).
 
     Parameters
     ----------

@@ -4,7 +4,7 @@
 ``solve`` computes one problem's :class:`ValueTable` by the configured method, reusing the
 model's kernel. Where the problem's continue set (grown by the kernel's reach) covers only
 part of the grid, ``solve`` works on that box alone and embeds the table back
-(:mod:`reach_ros.core.crop`): the same values and policies, for every solver and both path
+(:mod:`reach_ros.core.solvers.crop`): the same values and policies, for every solver and both path
 semantics.
 """
 
@@ -18,19 +18,15 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, ReachConfig, parse_polygon
-from .core.crop import Crop, crop_to_continue_set
-from .core.dp import solve_dp
 from .core.grid import Grid, heading_grid
-from .core.kernel import (
+from .core.kernels import (
     SPARSE_BACKEND_MAX_CELLS,
     Kernel,
     StencilKernel,
     SweptStencilKernel,
     build_kernel,
 )
-from .core.lp import LPSettings
 from .core.problems import Problem
-from .core.rbf import RBFSettings
 from .core.regions import (
     Box,
     HeadingWindow,
@@ -43,6 +39,10 @@ from .core.regions import (
     erode,
     inflate,
 )
+from .core.solvers.crop import Crop, crop_to_continue_set
+from .core.solvers.dp import solve_dp
+from .core.solvers.lp import LPSettings
+from .core.solvers.rbf import RBFSettings
 from .core.systems import HeadingRobot, System, Unicycle, double_integrator
 from .core.tables import ValueTable
 from .frames import interface_actions
@@ -335,13 +335,13 @@ def solve(
         table = solve_dp(problem, kernel, safe_mask, target_mask, n, actions=actions,
                          metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
-        from .core.lp import solve_lp
+        from .core.solvers.lp import solve_lp
 
         settings = replace(model.lp_settings, joint=(method == "lp-joint"))
         table = solve_lp(problem, kernel, safe_mask, target_mask, n, settings,
                          actions=actions, metadata=meta, progress=progress)
     else:
-        from .core.rbf import solve_rbf
+        from .core.solvers.rbf import solve_rbf
 
         table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
                           grid, n, model.rbf_settings, actions=actions, metadata=meta,

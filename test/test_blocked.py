@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reach_ros.core.blocked import (
+from reach_ros.core.problems import PROBLEMS
+from reach_ros.core.solvers.blocked import (
     SchedulerError,
     block_kernel,
     connect,
@@ -13,9 +14,8 @@ from reach_ros.core.blocked import (
     plan_blocks,
     solve_blocked,
 )
-from reach_ros.core.dp import solve_dp
-from reach_ros.core.policy import PolicyPass, settle_candidates, stage_candidates
-from reach_ros.core.problems import PROBLEMS
+from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.policy import PolicyPass, settle_candidates, stage_candidates
 from reach_ros.experiments.common import paper_config
 from reach_ros.large import solve_chunked
 from reach_ros.limits import check_grid, choose_engine

@@ -19,12 +19,13 @@ from reach_ros.core.bounds import (
     interval_masses,
     solve_bounds,
 )
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import StencilKernel, _heading_arcs, quadrature_kernel
+from reach_ros.core.kernels import StencilKernel, quadrature_kernel
+from reach_ros.core.kernels.quadrature import _heading_arcs
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.core.regions import Box, Polygon, Union, cell_classes, erode, inflate
 from reach_ros.core.simulate import rollout
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import (
     CallableSystem,
     HeadingRobot,
@@ -237,7 +238,7 @@ def di_problem():
 
 
 def test_linear_gaussian_one_step_bound_brackets_the_expectation_at_every_start_point():
-    from reach_ros.core.bounds_linear import LinearBoundOperator
+    from reach_ros.core.bounds.linear import LinearBoundOperator
 
     grid, _, _ = di_problem()
     settings = BoundSettings(2, 64)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reach_ros.core.crop import crop_to_continue_set
 from reach_ros.core.grid import Grid
+from reach_ros.core.solvers.crop import crop_to_continue_set
 from reach_ros.experiments.bench_maps import bordered_map, map_config
 from reach_ros.model import build_model, problem_crop, solve
 

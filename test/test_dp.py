@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import SparseKernel, quadrature_kernel
+from reach_ros.core.kernels import SparseKernel, quadrature_kernel
 from reach_ros.core.problems import PROBLEMS, Problem
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import HeadingRobot
 
 

@@ -7,12 +7,19 @@ import numpy as np
 import pytest
 
 from reach_ros.config import ConfigError, load_params_file, validate
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid, axis_description, heading_grid
-from reach_ros.core.heading import HeadingStencilKernel, heading_stencil_kernel, planar_mask
-from reach_ros.core.kernel import KernelError, build_kernel, monte_carlo_kernel, validate_kernel
+from reach_ros.core.kernels import (
+    HeadingStencilKernel,
+    KernelError,
+    build_kernel,
+    heading_stencil_kernel,
+    monte_carlo_kernel,
+    planar_mask,
+    validate_kernel,
+)
 from reach_ros.core.regions import Box, HeadingWindow, Planar
 from reach_ros.core.simulate import rollout
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import Unicycle
 from reach_ros.core.tables import ValueTable
 from reach_ros.model import build_model, solve
@@ -165,7 +172,7 @@ def test_unicycle_config_gives_yaw_tables_that_save_their_axes(small_room, tmp_p
     loaded = ValueTable.load(table.save(tmp_path / "u.npz"))
     assert loaded.grid == model.grid and np.array_equal(loaded.values, table.values)
     # the DP agrees with the same DP on the kernel's stacked CSR matrices
-    from reach_ros.core.kernel import SparseKernel
+    from reach_ros.core.kernels import SparseKernel
 
     csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
     ref = solve_dp("reach_avoid_max", csr, model.safe_mask, model.target_mask, 30)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import (
+from reach_ros.core.kernels import (
     SparseKernel,
     build_kernel,
     monte_carlo_kernel,

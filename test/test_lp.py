@@ -17,12 +17,12 @@ import pytest
 import scipy.sparse as sp
 
 from reach_ros.config import load_params_file
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.highs import highs_solve
-from reach_ros.core.kernel import SparseKernel, build_kernel
-from reach_ros.core.lp import LPError, estimate_joint_size, solve_lp
+from reach_ros.core.kernels import SparseKernel, build_kernel
 from reach_ros.core.problems import PROBLEMS, Problem
+from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.highs import highs_solve
+from reach_ros.core.solvers.lp import LPError, estimate_joint_size, solve_lp
 from reach_ros.core.systems import double_integrator
 from reach_ros.core.tables import ValueTable
 from reach_ros.frames import interface_actions

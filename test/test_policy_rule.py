@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reach_ros.core.policy import q_spread, select_policy
+from reach_ros.core.solvers.policy import q_spread, select_policy
 
 
 def _reference_rule(q, further, cont, maximise, tie_tol, sooner):

@@ -4,7 +4,7 @@
   100 x 100 cell centres) falls as the lattice grows from 5 x 5 to 20 x 20 centres.
 * The Q-form policy is better than a random policy in simulation, and close to the DP's where
   the DP value is high (on a horizon where the approximation is not saturated; see the module
-  docstring of reach_ros.core.rbf for why 20-step RBF values are biased towards 1).
+  docstring of reach_ros.core.solvers.rbf for why 20-step RBF values are biased towards 1).
 * On a 1-D system whose value functions the basis resolves, all six problems match the DP and
   the policies attain the DP value.
 """
@@ -18,20 +18,20 @@ import numpy as np
 import pytest
 
 from reach_ros.config import load_params_file
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import build_kernel
-from reach_ros.core.lp import LPError
+from reach_ros.core.kernels import build_kernel
 from reach_ros.core.problems import PROBLEMS, Problem
-from reach_ros.core.rbf import (
+from reach_ros.core.regions import Box
+from reach_ros.core.simulate import rollout
+from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.lp import LPError
+from reach_ros.core.solvers.rbf import (
     GaussianRBF,
     fit_rbf,
     problem_regions,
     sample_inputs,
     solve_rbf,
 )
-from reach_ros.core.regions import Box
-from reach_ros.core.simulate import rollout
 from reach_ros.core.systems import LinearGaussian
 from reach_ros.core.tables import ValueTable
 from reach_ros.frames import interface_actions

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import monte_carlo_kernel
+from reach_ros.core.kernels import monte_carlo_kernel
 from reach_ros.core.regions import Box
 from reach_ros.core.simulate import rollout
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import CallableSystem
 
 

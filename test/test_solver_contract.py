@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from reach_ros.core.dp import dp_step, solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import (
+from reach_ros.core.kernels import (
     KernelError,
     SparseKernel,
     StencilKernel,
     quadrature_kernel,
     stencil_kernel,
 )
-from reach_ros.core.lp import solve_lp
-from reach_ros.core.policy import extract_policies
 from reach_ros.core.problems import PROBLEMS, Problem
+from reach_ros.core.solvers.dp import dp_step, solve_dp
+from reach_ros.core.solvers.lp import solve_lp
+from reach_ros.core.solvers.policy import extract_policies
 from reach_ros.core.systems import HeadingRobot
 
 

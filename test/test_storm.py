@@ -15,7 +15,7 @@ import pytest
 
 from reach_ros.config import load_params_file
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import monte_carlo_kernel
+from reach_ros.core.kernels import monte_carlo_kernel
 from reach_ros.core.problems import PROBLEMS
 from reach_ros.core.regions import Box
 from reach_ros.core.systems import double_integrator
@@ -149,7 +149,7 @@ def test_storm_agrees_on_a_monte_carlo_kernel_of_another_system(integrator):
 @needs_storm
 def test_the_check_distinguishes_the_problems(room25):
     """Storm's max and min values differ from each other (so agreement is informative)."""
-    from reach_ros.core.dp import solve_dp
+    from reach_ros.core.solvers.dp import solve_dp
     from reach_ros.experiments.storm import build_storm_mdp, storm_values
 
     model = build_storm_mdp(room25.kernel, room25.safe_mask, room25.target_mask)

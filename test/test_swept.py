@@ -6,12 +6,12 @@ from scipy.special import ndtr, ndtri
 
 from reach_ros.cli import main
 from reach_ros.config import ConfigError, load_params_file
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import build_kernel
+from reach_ros.core.kernels import build_kernel
 from reach_ros.core.motion import path_cells, path_clear, segment_cells, segment_cells_2d
 from reach_ros.core.regions import Box, Polygon, Union, erode, inflate
 from reach_ros.core.simulate import rollout
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import HeadingRobot, double_integrator
 from reach_ros.model import build_model, solve, table_key
 from reach_ros.ros.plan import Planner
@@ -262,7 +262,7 @@ def test_plans_never_cross_an_inflated_obstacle(served_room):
 
 
 def test_dp_and_lp_agree_on_a_swept_kernel(repo_root):
-    from reach_ros.core.lp import solve_lp
+    from reach_ros.core.solvers.lp import solve_lp
 
     cfg = load_params_file(repo_root / "config" / "paper_room.yaml").replace(
         **{"grid.resolution": 5.0, "robot.radius": 0.0, "kernel.method": "quadrature"})

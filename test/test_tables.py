@@ -6,9 +6,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from reach_ros.core.dp import solve_dp
 from reach_ros.core.grid import Grid
-from reach_ros.core.kernel import quadrature_kernel
+from reach_ros.core.kernels import quadrature_kernel
+from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.systems import HeadingRobot
 from reach_ros.core.tables import TABLE_KEYS, TableFormatError, ValueTable
 from reach_ros.frames import interface_actions

@@ -12,10 +12,10 @@ import sys
 import time
 
 from ..config import METHODS, ConfigError, load_params_file
-from ..core.blocked import SchedulerError
 from ..core.chunked import TableStoreError
-from ..core.lp import LPError
 from ..core.problems import PROBLEMS
+from ..core.solvers.blocked import SchedulerError
+from ..core.solvers.lp import LPError
 from ..large import solve_chunked
 from ..limits import check_grid
 from ..mapio import MapFormatError

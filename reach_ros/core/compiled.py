@@ -11,7 +11,7 @@ single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
   and :func:`blocked_cells`: the sound bounds' stencil product over window extremes (for every
   action, or for each cell's candidate actions), the choice of the candidates, the robust
   policy step and the blocked mass (:mod:`reach_ros.core.bounds`);
-* :func:`policy_cells`: the policy rule of :func:`reach_ros.core.policy.select_policy` cell
+* :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy` cell
   by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
 
@@ -191,7 +191,7 @@ def spread_cells(lo, hi, q, qmax, qmin):  # pragma: no cover - compiled
 @njit(nogil=True, cache=True)
 def policy_cells(lo, hi, q, further, sooner, has_sooner, qmax, qmin, fmax, fmin, cont, sign,
                  tie_tol, policy):  # pragma: no cover - compiled
-    """Cells ``lo..hi-1`` of :func:`reach_ros.core.policy.select_policy`'s rule.
+    """Cells ``lo..hi-1`` of :func:`reach_ros.core.solvers.policy.select_policy`'s rule.
 
     Parameters
     ----------

@@ -40,7 +40,7 @@ class System:
     actions: np.ndarray
     translation_invariant: bool = False
     #: True where only the (x, y) part is translation invariant and the rest (yaw) is not:
-    #: the heading stencil kernel (:mod:`reach_ros.core.heading`) applies
+    #: the heading stencil kernel (:mod:`reach_ros.core.kernels.heading`) applies
     planar_invariant: bool = False
 
     #: True where one chord from x to x' is the exact motion (``substeps`` is then ignored)
@@ -136,7 +136,7 @@ class Unicycle(System):
     theta = omega t and the robot has moved by the arc's chord, v t sinc(theta / 2) in the
     direction yaw + theta / 2 (the straight segment v t (cos yaw, sin yaw) when omega = 0,
     with no division by the turn rate). The state is translation invariant in (x, y) and
-    rotates with yaw, which the heading stencil kernel uses (:mod:`reach_ros.core.heading`).
+    rotates with yaw, which the heading stencil kernel uses (:mod:`reach_ros.core.kernels.heading`).
     """
 
     speeds: tuple[float, ...] = (0.0, 0.25, 0.5)

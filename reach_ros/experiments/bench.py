@@ -15,8 +15,8 @@ import tracemalloc
 from functools import partial
 
 from ..config import ReachConfig
-from ..core.dp import solve_dp
-from ..core.kernel import SparseKernel, build_kernel
+from ..core.kernels import SparseKernel, build_kernel
+from ..core.solvers.dp import solve_dp
 from ..model import build_model
 from .common import PAPER_SECONDS, Row, cold_and_warm, measure, paper_config, paper_params_file
 

@@ -34,8 +34,8 @@ QUICK_CASES = ((0.5, 36), (0.5, 72))
 def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dict:
     """One case in this process: seconds of kernel build, DP and baseline DP, peak RSS."""
     from ..core.compiled import warm_up
-    from ..core.dp import solve_dp
-    from ..core.kernel import SparseKernel
+    from ..core.kernels import SparseKernel
+    from ..core.solvers.dp import solve_dp
     from ..model import build_model
 
     warm_up()  # the compiled loops' first-call load is not part of either DP's time

@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ReachConfig, load_params_file
-from ..core.dp import solve_dp
-from ..core.lp import solve_lp
-from ..core.rbf import solve_rbf
+from ..core.solvers.dp import solve_dp
+from ..core.solvers.lp import solve_lp
+from ..core.solvers.rbf import solve_rbf
 from ..core.tables import ValueTable
 from ..frames import interface_actions
 from ..model import Model, build_model

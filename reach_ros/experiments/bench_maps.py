@@ -5,7 +5,7 @@ or occupied around a small free region. :func:`bordered_map` makes such a map sy
 free room with walls and a target in the middle of a large unknown border. :func:`bench_map`
 times the reach-avoid DP on it cold (fresh model, kernel build plus first solve) and warm
 (second solve), with and without the crop to the continue set's box
-(:mod:`reach_ros.core.crop`), and checks that both give the same table.
+(:mod:`reach_ros.core.solvers.crop`), and checks that both give the same table.
 """
 
 from __future__ import annotations

@@ -37,10 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, ReachConfig, load_params_file
-from ..core.dp import solve_dp
 from ..core.grid import Grid
-from ..core.kernel import monte_carlo_kernel
+from ..core.kernels import monte_carlo_kernel
 from ..core.problems import PROBLEMS
+from ..core.solvers.dp import solve_dp
 from ..core.tables import ValueTable
 from ..model import Model, build_model, solve
 from .common import PAPER_SECONDS, cold_and_warm, paper_params_file, two_norm_errors
@@ -312,7 +312,8 @@ def solve_grid(
 
 def solve_rbf_table(cfg: ReachConfig, centres: int, eval_cells: int, sampling: RbfSampling,
                     problem: str, horizon: int) -> ValueTable:
-    """RBFn solved by the stage-wise RBF LP (``reach_ros.core.rbf``), evaluated on a grid."""
+    """RBFn solved by the stage-wise RBF LP (``reach_ros.core.solvers.rbf``), evaluated on a
+    grid."""
     model = build_model(rbf_config(cfg, centres, eval_cells, sampling))
     return solve(model, problem, horizon, "rbf")
 

@@ -47,9 +47,9 @@ from types import ModuleType
 import numpy as np
 import scipy.sparse as sp
 
-from ..core.dp import solve_dp
-from ..core.kernel import Kernel, SparseKernel
+from ..core.kernels import Kernel, SparseKernel
 from ..core.problems import PROBLEMS, Problem
+from ..core.solvers.dp import solve_dp
 
 STORM_INSTALL_HINT = (
     "stormpy is not installed; install the optional 'bench' extra with "

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from ..cache import TableCache
 from ..config import ConfigError, ReachConfig
 from ..core.chunked import ChunkedTable
-from ..core.kernel import Kernel
+from ..core.kernels import Kernel
 from ..core.tables import ValueTable
 from ..large import solve_chunked
 from ..limits import configured_engine

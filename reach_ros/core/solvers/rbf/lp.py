@@ -12,8 +12,8 @@ import highspy
 import numpy as np
 import scipy.sparse as sp
 
+from ...problems import Problem
 from ..highs import HighsModel, HighsResult
-from ..problems import Problem
 
 __all__ = ["DROP_BELOW", "RBF_TOLERANCE", "build_models", "solve_stage"]
 
@@ -41,7 +41,7 @@ def build_models(prob: Problem, form: str, phi: np.ndarray, chosen: np.ndarray, 
     phi : numpy.ndarray
         Features of the sampled states, ``(states, n_features)``.
     chosen : numpy.ndarray
-        Sampled action indices per state (:func:`reach_ros.core.rbf.sample_inputs`).
+        Sampled action indices per state (:func:`reach_ros.core.solvers.rbf.sample_inputs`).
     m : int
         Number of actions.
     time_limit : float

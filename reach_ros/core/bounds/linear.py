@@ -30,8 +30,8 @@ import numpy as np
 from scipy import sparse
 from scipy.special import ndtr, ndtri
 
-from .grid import Grid
-from .systems import DoubleIntegrator, LinearGaussian
+from ..grid import Grid
+from ..systems import DoubleIntegrator, LinearGaussian
 
 __all__ = ["NOISE_RANGE", "PATH_PIECES", "LinearBoundOperator", "noise_boxes"]
 

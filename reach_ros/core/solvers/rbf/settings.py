@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kernel import PATH_SEMANTICS
+from ...kernels import PATH_SEMANTICS
 from .approximation import FORMS
 
 __all__ = ["RBFSettings"]
@@ -15,7 +15,7 @@ __all__ = ["RBFSettings"]
 
 @dataclass(frozen=True)
 class RBFSettings:
-    """What :func:`reach_ros.core.rbf.fit_rbf` and :func:`reach_ros.core.rbf.solve_rbf` fit.
+    """What :func:`.fit_rbf` and :func:`.solve_rbf` (:mod:`reach_ros.core.solvers.rbf`) fit.
 
     Parameters
     ----------
@@ -38,7 +38,7 @@ class RBFSettings:
     time_limit : float
         Seconds per HiGHS run.
     path : str
-        Path semantics, ``"landing"`` or ``"swept"`` (:func:`reach_ros.core.rbf.solve_rbf`).
+        Path semantics, ``"landing"`` or ``"swept"`` (:func:`reach_ros.core.solvers.rbf.solve_rbf`).
     substeps : int
         States of ``system.path`` per step checked under swept semantics.
     tie_tol : float

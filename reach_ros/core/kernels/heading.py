@@ -18,7 +18,7 @@ the (x, y) projection, so a draw's motion (``system.path`` with ``substeps`` exa
 the arc, joined by chords) crosses a set of (x, y) cells; the kernel is the landing stencil
 applied to ``1_trav v`` minus a sparse correction that holds, for the cells near untraversable
 ones, the mass of the draws whose crossed set meets an untraversable cell (or leaves the
-grid), as :class:`reach_ros.core.kernel.SweptStencilKernel` does in 2-D.
+grid), as :class:`reach_ros.core.kernels.swept.SweptStencilKernel` does in 2-D.
 """
 
 from __future__ import annotations
@@ -27,20 +27,20 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter, maximum_filter1d
 
-from .grid import Grid
-from .kernel import (
+from ..grid import Grid
+from ..motion import path_offsets
+from ..systems import System
+from .base import (
     KERNEL_TOL,
     PATH_SEMANTICS,
     ROUNDOFF_FLOOR,
     START_RULES,
     Kernel,
     KernelError,
-    _check_entries,
-    _unique_rows,
-    swept_matrix,
+    check_entries,
+    unique_rows,
 )
-from .motion import path_offsets
-from .systems import System
+from .swept import swept_matrix
 
 __all__ = ["HeadingStencilKernel", "heading_stencil_kernel", "planar_mask"]
 
@@ -146,7 +146,7 @@ class HeadingStencilKernel(Kernel):
         """Raise :class:`KernelError` unless every (action, yaw bin) stencil is sub-stochastic
         (a row holds a subset of its stencil; the swept correction only removes mass)."""
         for a, w in enumerate(self.weights):
-            _check_entries(w, f"the stencil of action {a}")
+            check_entries(w, f"the stencil of action {a}")
         planes = np.repeat(np.arange(len(self._plane_ptr) - 1), np.diff(self._plane_ptr))
         sums = np.bincount(planes, weights=self._entry_w, minlength=len(self._plane_ptr) - 1)
         if sums.size and sums.max() > 1.0 + KERNEL_TOL:
@@ -154,7 +154,7 @@ class HeadingStencilKernel(Kernel):
             n_yaw = self.grid.counts[2]
             raise KernelError(f"malformed kernel: the stencil of action {worst // n_yaw} in yaw "
                               f"bin {worst % n_yaw} sums to {sums.max():.6g} > 1")
-        _check_entries(self._correction.data, "the swept correction")
+        check_entries(self._correction.data, "the swept correction")
 
     def expectation(self, values: np.ndarray) -> np.ndarray:
         """``Q[a] = 1_trav (S_a (1_trav v) - C_a (1_trav v))``, shaped ``(m, n_yaw, n_y, n_x)``
@@ -163,7 +163,7 @@ class HeadingStencilKernel(Kernel):
         Computed only in the box of (x, y) cells within :attr:`reach` of the support of v and
         only on rows with a nonzero source within reach: elsewhere every term is exactly 0.
         """
-        from . import compiled
+        from .. import compiled
 
         n_yaw, ny, nx = self.grid.shape
         v = np.asarray(values, float).reshape(self.grid.shape)
@@ -273,7 +273,7 @@ def heading_stencil_kernel(
 
     Valid for dynamics whose (x, y) displacement, yaw change and swept motion do not depend on
     the (x, y) position (the unicycle, :class:`reach_ros.core.systems.Unicycle`); then it is
-    the per-pair Monte Carlo kernel (:func:`reach_ros.core.kernel.monte_carlo_kernel`) with
+    the per-pair Monte Carlo kernel (:func:`reach_ros.core.kernels.sampled.monte_carlo_kernel`) with
     common random numbers across the (x, y) cells of each yaw bin.
 
     Parameters
@@ -370,7 +370,7 @@ def _swept_correction(grid: Grid, motions: list, trav: np.ndarray, share: float,
     packed = np.concatenate(packed)
     words = -(-packed.shape[1] // 8)
     packed = np.pad(packed, ((0, 0), (0, 8 * words - packed.shape[1])))
-    sets, set_id = _unique_rows(np.ascontiguousarray(packed).view(np.uint64))
+    sets, set_id = unique_rows(np.ascontiguousarray(packed).view(np.uint64))
     # occupancy[s, j]: set s holds window cell j = (dy + reach) * side + dx + reach
     occupancy = np.unpackbits(np.ascontiguousarray(sets).view(np.uint8), axis=1)[:, : side * side]
     # candidates: traversable cells within reach of an untraversable one (off the grid counts)

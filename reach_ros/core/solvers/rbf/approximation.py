@@ -2,7 +2,7 @@
 
 docs/rbf.md, "Forms": the value form reads the policy off a one-step look-ahead of the
 fitted V (common noise draws for every cell, action and stage); the Q-form reads it off the
-fitted Q. Both go through the one policy rule of :mod:`reach_ros.core.policy`.
+fitted Q. Both go through the one policy rule of :mod:`reach_ros.core.solvers.policy`.
 """
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..grid import Grid
+from ...grid import Grid
+from ...problems import Problem
+from ...regions import Box, Nothing, Region
+from ...systems import System
+from ...tables import ValueTable
 from ..policy import extract_policies
-from ..problems import Problem
-from ..regions import Box, Nothing, Region
-from ..systems import System
-from ..tables import ValueTable
 from .basis import CHUNK_ENTRIES, GaussianRBF
 
 __all__ = ["FORMS", "RBFApproximation", "problem_regions"]
@@ -236,7 +236,7 @@ class RBFApproximation:
         """Values and policies on the cell centres of ``grid`` as a :class:`ValueTable`.
 
         Cells follow the grid masks (V = 1 on target cells, 0 outside the continue cells);
-        the policy is :func:`reach_ros.core.policy.extract_policies` of every stage's Q (the
+        the policy is :func:`reach_ros.core.solvers.policy.extract_policies` of every stage's Q (the
         DP's rule, tie-breaks included). Q is the fitted Q-function (Q-form; for k = 0
         the tie-break uses Q_0 itself) or the look-ahead of the fitted V (value form, see
         :meth:`lookahead`).

@@ -7,14 +7,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..grid import Grid
+from ...grid import Grid
+from ...motion import path_clear
+from ...problems import Problem, as_problem
+from ...regions import Region
+from ...systems import System
+from ...tables import ValueTable, base_metadata
 from ..highs import highs_version
-from ..motion import path_clear
-from ..problems import Problem, as_problem
-from ..regions import Region
 from ..settings import resolve_settings
-from ..systems import System
-from ..tables import ValueTable, base_metadata
 from .fit import MotionFn, ProgressFn, fit_rbf
 from .lp import RBF_TOLERANCE
 from .settings import RBFSettings
@@ -71,7 +71,7 @@ def solve_rbf(
     -------
     ValueTable
         Method ``"rbf"``, the settings under ``metadata["rbf"]`` and the HiGHS statistics
-        under ``metadata["solver"]``. :class:`reach_ros.core.highs.LPError` if an LP is not
+        under ``metadata["solver"]``. :class:`reach_ros.core.solvers.highs.LPError` if an LP is not
         solved to optimality, ``ValueError`` for bad settings.
     """
     cfg = resolve_settings(RBFSettings, settings, overrides)

@@ -18,7 +18,7 @@ and where all actions tie at all three stages. The pass streams: it holds two st
 running sum, never all N.
 
 The same rule in two halves, for solvers that cannot keep Q_k until Q_{k-1} exists (the
-blocked DP, :mod:`reach_ros.core.blocked`): :func:`stage_candidates` applies rules 1 and 2 as
+blocked DP, :mod:`.blocked`): :func:`stage_candidates` applies rules 1 and 2 as
 soon as Q_k and the running sum are known and keeps only the candidate set (:class:`Candidates`,
 a few bytes per cell instead of m floats); :func:`settle_candidates` applies rule 3 and the
 -1 rule with Q_{k-1}. ``settle_candidates(stage_candidates(Q_k, ...), Q_{k-1})`` equals
@@ -50,7 +50,7 @@ def q_spread(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ``(max over actions, min over actions)``, each shaped like the grid (one compiled
         pass, :func:`reach_ros.core.compiled.spread_cells`).
     """
-    from . import compiled
+    from .. import compiled
 
     flat = _cells(q)
     qmax, qmin = np.empty(flat.shape[1]), np.empty(flat.shape[1])
@@ -101,7 +101,7 @@ def select_policy(
     numpy.ndarray
         Action indices (int16, grid-shaped), -1 where no action matters (module docstring).
     """
-    from . import compiled
+    from .. import compiled
 
     qmax, qmin = stats if stats is not None else q_spread(q)
     fmax, fmin = stats_further if stats_further is not None else q_spread(q_further)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..regions import Region
+from ...regions import Region
 
 __all__ = ["sample_inputs", "sample_states"]
 

@@ -39,12 +39,12 @@ to far better than 1e-7); any model status other than optimal raises :class:`LPE
 
 The policy is read from the tight constraints: the Q-function of stage k is the constraint's
 kernel term (row activity), and an action is tight where its Q attains V_k within ``tie_tol``.
-The policy is then extracted by :func:`reach_ros.core.policy.extract_policies`, the same rule
+The policy is then extracted by :func:`.policy.extract_policies`, the same rule
 (with the same "sooner" and "further" tie-breaks) as the DP's, so LP and DP policies agree
 wherever their values agree to ``tie_tol``. ``tie_tol`` defaults to 1e-9, above the LP's
 solution accuracy, so that actions the DP finds exactly tied are also tied here.
 
-HiGHS itself lives in :mod:`reach_ros.core.highs`; ``LPError`` is re-exported here.
+HiGHS itself lives in :mod:`reach_ros.core.solvers.highs`; ``LPError`` is re-exported here.
 
 Values are clipped to [0, 1] after each solve only to remove solver round-off (the amount is
 recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-off.
@@ -52,7 +52,6 @@ recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-o
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -61,18 +60,18 @@ import highspy
 import numpy as np
 import scipy.sparse as sp
 
+from ..kernels import Kernel, validate_kernel
+from ..problems import Problem, as_problem, check_horizon, problem_sets
+from ..resources import available_memory
+from ..tables import ValueTable, base_metadata
 from .highs import FEASIBILITY_TOL, HighsResult, LPError, highs_solve, highs_version
-from .kernel import Kernel, validate_kernel
 from .policy import extract_policies
-from .problems import Problem, as_problem, check_horizon, problem_sets
 from .settings import resolve_settings
-from .tables import ValueTable, base_metadata
 
 __all__ = [
     "LPError",
     "LPSettings",
     "ProgressFn",
-    "available_memory",
     "estimate_joint_size",
     "solve_lp",
 ]
@@ -249,28 +248,6 @@ def estimate_joint_size(
     }
 
 
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``, else the
-    physical memory).
-
-    Returns
-    -------
-    int or None
-        The bytes, or None where neither is known.
-    """
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def _check_joint_size(size: dict, max_nonzeros: int) -> None:
     desc = (
         f"the joint LP would have {size['rows']:,} rows, {size['cols']:,} columns and "
@@ -408,7 +385,7 @@ def solve_lp(
     Returns
     -------
     ValueTable
-        Values, policies (the rule of :mod:`reach_ros.core.policy`) and HiGHS statistics
+        Values, policies (the rule of :mod:`reach_ros.core.solvers.policy`) and HiGHS statistics
         under ``metadata["solver"]``; method ``"lp"`` or ``"lp-joint"``.
 
     Raises

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import Grid
-from .problems import Problem
-from .tables import ValueTable
+from ..grid import Grid
+from ..problems import Problem
+from ..tables import ValueTable
 
 __all__ = ["Crop", "crop_to_continue_set"]
 

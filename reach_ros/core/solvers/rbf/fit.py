@@ -7,10 +7,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..problems import Problem, as_problem, check_horizon
-from ..regions import Box, Region
+from ...problems import Problem, as_problem, check_horizon
+from ...regions import Box, Region
+from ...systems import System
 from ..settings import resolve_settings
-from ..systems import System
 from .approximation import RBFApproximation, problem_regions
 from .basis import GaussianRBF, as_counts
 from .lp import build_models, solve_stage

@@ -2,20 +2,20 @@
 
 A stencil kernel reads, for a cell, only the cells within its reach r (landing offsets and,
 under swept semantics, the cells a motion crosses), so one Bellman step (paper section 3,
-eqs. (3)-(6); :func:`reach_ros.core.dp.dp_step`) of a block of the grid needs V_{k+1} only on
-the block grown by r: the overlap scheme of ``dask.array.map_overlap``, here as an explicit
+eqs. (3)-(6); :func:`reach_ros.core.solvers.dp.dp_step`) of a block of the grid needs V_{k+1}
+only on the block grown by r: the overlap scheme of ``dask.array.map_overlap``, here as an explicit
 graph of one task per block and step (a block's task also takes the state its previous task
 left, which ``map_overlap`` cannot express). Each block's kernel is the global kernel on
 the grown block (:func:`block_kernel`; outside the grid V is 0 and nothing is traversable, as
 for the global kernel), built once and kept on the workers.
 
-The policy (:mod:`reach_ros.core.policy`, the one rule of every solver) needs per stage Q_k,
+The policy (:mod:`reach_ros.core.solvers.policy`, the one rule of every solver) needs per stage Q_k,
 Q_{k-1} and the sum of the later stages' Q. A block's task never keeps Q_k past its step: it
 settles mu_{k+1} with it, applies the rule's first two steps to it at once
-(:func:`reach_ros.core.policy.stage_candidates`: the actions within the tolerance of the
+(:func:`reach_ros.core.solvers.policy.stage_candidates`: the actions within the tolerance of the
 optimum, narrowed by the later stages' sum) and folds it into that sum; the next step settles
-mu_k from those candidates and Q_{k-1} (:func:`reach_ros.core.policy.settle_candidates`),
-bit for bit :func:`reach_ros.core.policy.select_policy`'s answer. Values and policies
+mu_k from those candidates and Q_{k-1} (:func:`reach_ros.core.solvers.policy.settle_candidates`),
+bit for bit :func:`reach_ros.core.solvers.policy.select_policy`'s answer. Values and policies
 therefore equal the in-memory DP's (the same float64 arithmetic per cell; only an FFT's
 round-off, which depends on the tiling, differs at 1e-16, and can pick another of two actions
 that tie exactly).
@@ -36,9 +36,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..grid import Grid
+from ..kernels import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
+from ..problems import Problem, as_problem, check_horizon, problem_sets
 from .dp import ProgressFn, bellman_value
-from .grid import Grid
-from .kernel import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
 from .policy import (
     ALL_TIED,
     Candidates,
@@ -46,7 +47,6 @@ from .policy import (
     settle_candidates,
     stage_candidates,
 )
-from .problems import Problem, as_problem, check_horizon, problem_sets
 
 __all__ = [
     "Block",
@@ -173,7 +173,7 @@ def kernel_halo(kernel: Kernel) -> int:
 
 
 def _uses_sparse(kernel: StencilKernel) -> bool:
-    from .kernel import SPARSE_BACKEND_MAX_CELLS
+    from ..kernels import SPARSE_BACKEND_MAX_CELLS
 
     return kernel.backend == "sparse" or (
         kernel.backend == "auto" and kernel.grid.n_cells <= SPARSE_BACKEND_MAX_CELLS)
@@ -226,8 +226,8 @@ def block_step(
     """One Bellman step on a block and the policy of the stage before it, a pure function.
 
     Q_k lives only inside the call: the step folds it into what the tie rule
-    (:mod:`reach_ros.core.policy`) still needs of it, the candidates of stage k
-    (:func:`reach_ros.core.policy.stage_candidates`, a few bytes per cell) and the running
+    (:mod:`reach_ros.core.solvers.policy`) still needs of it, the candidates of stage k
+    (:func:`reach_ros.core.solvers.policy.stage_candidates`, a few bytes per cell) and the running
     sum sum_{i>=k} Q_i (m floats per cell, exact, so the rule's comparisons are unchanged).
     The sum stays None while V_{k+1} has been 0 on the grown block at every step so far
     (the expectation of a zero V is exactly 0, so every Q so far is 0 on the block): a sum
@@ -260,8 +260,8 @@ def block_step(
     tuple
         ``(V_k, mu_{k+1} or None, (candidates of stage k, sum_{i>=k} Q_i or None) or None)``
         on the block, with ``Q_k = E[V_{k+1}]`` per action
-        (:func:`reach_ros.core.dp.dp_step`, eqs. (3)-(6)) and mu equal to
-        :func:`reach_ros.core.policy.select_policy`'s, as :class:`PolicyPass` streams it.
+        (:func:`reach_ros.core.solvers.dp.dp_step`, eqs. (3)-(6)) and mu equal to
+        :func:`reach_ros.core.solvers.policy.select_policy`'s, as :class:`PolicyPass` streams it.
     """
     sooner = None if pending is None else pending[1]
     if sooner is None and not v_grown.any():

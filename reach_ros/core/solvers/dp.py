@@ -3,7 +3,7 @@
 :func:`dp_step` is the pure Bellman step ``(V_{k+1}, sets, kernel) -> (V_k, Q_k)`` with no
 hidden state, so that the same step can run on tiles, another array library or a distributed
 engine (docs/design.md, "Performance shape"). :func:`solve_dp` is a loop over it from
-k = N-1 down to 0, and a separate policy pass (:class:`reach_ros.core.policy.PolicyPass`, the
+k = N-1 down to 0, and a separate policy pass (:class:`.policy.PolicyPass`, the
 one tie-breaking rule of every solver) reads the time-varying policy off the Q-functions as
 they stream by.
 """
@@ -14,10 +14,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .kernel import Kernel, validate_kernel
+from ..kernels import Kernel, validate_kernel
+from ..problems import Problem, as_problem, check_horizon, problem_sets
+from ..tables import ValueTable, base_metadata
 from .policy import PolicyPass
-from .problems import Problem, as_problem, check_horizon, problem_sets
-from .tables import ValueTable, base_metadata
 
 __all__ = ["ProgressFn", "bellman_value", "dp_step", "solve_dp"]
 
@@ -102,7 +102,7 @@ def solve_dp(
     metadata : dict or None
         Extra metadata merged into the table's.
     tie_tol : float
-        Tie tolerance of the policy rule (:mod:`reach_ros.core.policy`).
+        Tie tolerance of the policy rule (:mod:`reach_ros.core.solvers.policy`).
     progress : callable or None
         ``progress(done, total)`` after each stage.
 
@@ -114,7 +114,7 @@ def solve_dp(
     Raises
     ------
     ValueError
-        A bad problem name, horizon or mask shape; :class:`reach_ros.core.kernel.KernelError`
+        A bad problem name, horizon or mask shape; :class:`reach_ros.core.kernels.KernelError`
         for a malformed kernel.
     """
     prob = as_problem(problem)

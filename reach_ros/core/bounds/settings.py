@@ -1,0 +1,204 @@
+"""What a sound-bound solve is asked for and whether it can be certified.
+
+:class:`BoundSettings` (the lattice, the heading intervals, the screened candidates), the
+rounding margins every operator applies, and the checks run before any work:
+:func:`check_bounds_system` (which systems have a certificate), :func:`bound_memory_bytes` and
+:func:`check_bounds` (the memory a solve needs against what is available).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..grid import Grid
+from ..resources import available_memory
+from ..systems import DoubleIntegrator, HeadingRobot, LinearGaussian, System
+from .linear import noise_boxes
+
+__all__ = [
+    "BOUND_MODES",
+    "BoundError",
+    "BoundSettings",
+    "bound_memory_bytes",
+    "check_bounds",
+    "check_bounds_system",
+]
+
+
+#: the ``bounds`` parameter: none, the lower bound only, or both bounds
+BOUND_MODES = ("none", "lower", "both")
+
+
+#: relative outward rounding of every displacement (sin/cos within 1 ulp, two products)
+ROUND_REL = 8 * np.finfo(float).eps
+
+
+#: relative margin applied to every stencil product (k eps for k <= 10^4 terms is ~1e-12)
+PRODUCT_MARGIN = 1e-11
+
+
+#: absolute margin on each interval's normal mass (ndtr is accurate to ~1e-16)
+MASS_MARGIN = 1e-14
+
+
+class BoundError(ValueError):
+    """Bounds cannot be certified for this system, or would not fit in memory."""
+
+
+@dataclass(frozen=True)
+class BoundSettings:
+    """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
+    computed on), ``intervals`` n_I (of the heading) and ``candidates`` k (the actions per
+    cell computed on the lattice after screening on the half lattice; 0: every action)."""
+
+    subboxes: int = 4
+    intervals: int = 2880
+    candidates: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("subboxes", "intervals", "candidates"):
+            v = getattr(self, name)
+            low = 0 if name == "candidates" else 1
+            if isinstance(v, bool) or int(v) != v or v < low:
+                kind = "non-negative" if low == 0 else "positive"
+                raise ValueError(f"bounds.{name} must be a {kind} integer, got {v!r}")
+
+    def lattice(self, grid: Grid) -> Grid:
+        """The sub-box lattice of ``grid``: same origin, ``subboxes`` times finer per axis."""
+        s = self.subboxes
+        return Grid(grid.origin, tuple(r / s for r in grid.resolution),
+                    tuple(c * s for c in grid.counts))
+
+
+def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot | LinearGaussian:
+    """The system, or :class:`BoundError` where no certificate exists here: user callables
+    (no model to certify), and swept semantics for a linear-Gaussian system whose motion
+    within the step is not known (only the double integrator's is).
+
+    Parameters
+    ----------
+    system : System
+        The system a bound is asked for.
+    path : str
+        ``landing`` or ``swept``.
+
+    Returns
+    -------
+    HeadingRobot or LinearGaussian
+        The same object, when it can be certified.
+    """
+    if isinstance(system, HeadingRobot):
+        return system
+    if isinstance(system, LinearGaussian):
+        if path == "swept" and not isinstance(system, DoubleIntegrator):
+            raise BoundError("swept bounds need the motion within a step, which a generic "
+                             "linear-Gaussian system does not define (the double integrator "
+                             "does); use safety.path: landing or bounds.mode: none")
+        if system.state_dim != 2:
+            raise BoundError(f"linear-Gaussian bounds need a 2-D state, got {system.state_dim}")
+        return system
+    name = type(system).__name__
+    if name == "CallableSystem":
+        raise BoundError("bounds cannot be certified for a user-defined (callable) system: "
+                         "its dynamics are opaque; set bounds.mode: none")
+    raise BoundError(f"sound bounds are implemented for the heading robot and linear-Gaussian "
+                     f"systems, not for {name}; set bounds.mode: none")
+
+
+def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,
+                       swept: bool, both: bool = True, reach: int = 0) -> int:
+    """Estimated peak bytes of :func:`solve_bounds`: both value tables and the policy, the
+    blocked mass (swept), the Q arrays of a step on the lattice and the operators' tables.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid of the tables.
+    n_actions : int
+        Number of actions.
+    horizon : int
+        N.
+    settings : BoundSettings
+        Sub-boxes and heading intervals.
+    swept : bool
+        Whether the blocked mass of swept semantics is stored.
+    both : bool
+        Whether V_up is computed too.
+    reach : int
+        The stencil's reach in lattice cells (the heading robot's step), 0 where unknown.
+
+    Returns
+    -------
+    int
+        Estimated bytes.
+    """
+    n = grid.n_cells
+    n_lattice = settings.subboxes ** 2 * n
+    tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
+    blocked = n_actions * n_lattice * 8 * (1 if swept else 0)
+    # every action's Q on the lattice (the last step's tie-break pass; a screened step holds
+    # fewer), the screen's and the companion's Q on the half lattice, the window extremes
+    # (float32, a few shapes) and the lattice values and sets
+    work = 2 * n_actions * n_lattice * 8 + 16 * n_lattice * 8
+    # the stencil weights and the footprint bit sets of the blocked mass (one bit per interval
+    # and offset within reach, and their boolean build array)
+    ops = 2 * n_actions * settings.intervals * 8 + settings.intervals * (2 * reach + 1) ** 2
+    return int(tables + blocked + work + ops)
+
+
+def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
+                 path: str, mode: str, memory: int | None = None
+                 ) -> tuple[HeadingRobot | LinearGaussian, int]:
+    """Every refusal of :func:`solve_bounds`, before any work (issue 9, "Bad input").
+
+    Raises :class:`BoundError` for a system that cannot be certified, a bad mode or path, or
+    a need above 70 % of ``memory`` (default: the available memory).
+
+    Parameters
+    ----------
+    system : System
+        The system to certify.
+    grid : Grid
+        The grid of the tables.
+    horizon : int
+        N.
+    settings : BoundSettings
+        Sub-boxes and heading intervals.
+    path : str
+        ``landing`` or ``swept``.
+    mode : str
+        ``lower`` or ``both``.
+    memory : int, optional
+        Bytes available (default: measured).
+
+    Returns
+    -------
+    robot : HeadingRobot or LinearGaussian
+        The system, certified.
+    need : int
+        Estimated peak bytes.
+    """
+    if path not in ("landing", "swept"):
+        raise BoundError(f"path must be 'landing' or 'swept', got {path!r}")
+    robot = check_bounds_system(system, path)
+    if mode not in ("lower", "both"):
+        raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
+    if grid.ndim != 2:
+        raise BoundError(f"sound bounds need a 2-D grid, got {grid.ndim} axes")
+    reach = 0
+    if isinstance(robot, HeadingRobot):
+        reach = int(np.ceil(robot.step_length / min(settings.lattice(grid).resolution))) + 2
+    need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
+                              mode == "both", reach)
+    if isinstance(robot, LinearGaussian):
+        # the two sparse operators: at most one entry per (cell, action, noise box)
+        n_z = len(noise_boxes(robot, settings.lattice(grid), settings.intervals)[2])
+        need += 2 * 16 * robot.n_actions * settings.subboxes ** 2 * grid.n_cells * n_z
+    avail = available_memory() if memory is None else memory
+    if avail is not None and need > 0.7 * avail:
+        raise BoundError(f"the bound computation needs about {need / 2**20:,.0f} MiB, more than "
+                         f"70 % of the {avail / 2**20:,.0f} MiB available; use larger cells, "
+                         "fewer bounds.subboxes or bounds.mode: none")
+    return robot, need
