@@ -55,7 +55,7 @@ from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
 from ..model import build_grid, build_regions, resolve_path
-from . import entry
+from . import signals
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, shorten
 from .headings import HEADINGS, heading_markers, is_heading_grid
@@ -135,7 +135,7 @@ class ReachServing:
 
     # -- construction ---------------------------------------------------------------------
     def _init_serving(self, files: ParamsFiles | None, fatal_start_up: bool) -> None:
-        self.started = entry.STARTED or time.time()
+        self.started = signals.STARTED or time.time()
         self.fatal: str | None = None
         self._fatal_start_up = fatal_start_up
         self._files = files or ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
@@ -614,7 +614,7 @@ class ReachNode(ReachServing, Node):
 
 def run_node(make, argv: Sequence[str] | None, name: str) -> int:
     """Check the parameters files, init rclpy, make the node, spin, and close quietly."""
-    entry.install(name)
+    signals.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
         files = check_params_files(args)
@@ -622,18 +622,18 @@ def run_node(make, argv: Sequence[str] | None, name: str) -> int:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     rclpy.init(args=args)
-    entry.set_phase("running")
+    signals.set_phase("running")
     try:
         node = make(files)
     except (ConfigError, MapFormatError, OSError) as exc:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         print(f"{name}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     except Exception:
         if rclpy.ok():
             raise
-        entry.set_phase("closing")  # a signal ended the context while the node was made
+        signals.set_phase("closing")  # a signal ended the context while the node was made
         rclpy.try_shutdown()
         return 0
     try:
@@ -646,7 +646,7 @@ def run_node(make, argv: Sequence[str] | None, name: str) -> int:
         if node.context.ok():
             raise
     finally:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         node.close()
         rclpy.try_shutdown()
     if node.fatal:
