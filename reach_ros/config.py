@@ -29,9 +29,10 @@ import yaml
 
 from .core.kernels import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
 from .core.problems import PROBLEMS
+from .core.systems import SYSTEMS, system_spec
 
 METHODS = ("dp", "lp", "lp-joint", "rbf")
-SYSTEM_TYPES = ("heading_robot", "double_integrator", "unicycle")
+SYSTEM_TYPES = tuple(SYSTEMS)
 NODE_NAME = "reach_node"
 #: beyond this many intermediate states per step the path check costs more than it resolves
 MAX_SUBSTEPS = 1000
@@ -141,7 +142,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Heading robot: standard deviation of the heading noise, radians.", minimum=0.0),
     _p("system.num_actions", "int", 18, "Heading robot: number of evenly spaced headings.",
        minimum=1, maximum=3600),
-    _p("system.dt", "double", 0.5, "Double integrator and unicycle: time step, seconds.",
+    _p("system.dt", "double", 0.5,
+       "Double integrator, unicycle and point robot: time step, seconds.",
        minimum=1e-9),
     _p("system.speeds", "double_array", [0.0, 0.25, 0.5],
        "Unicycle: forward speeds of the action set, m/s (actions: speeds x turn_rates)."),
@@ -156,6 +158,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Double integrator: the finite set of accelerations, m/s^2."),
     _p("system.noise_std", "double", 0.1, "Double integrator: acceleration noise std, m/s^2.",
        minimum=0.0),
+    _p("system.velocities", "double_array", [0.5, 0.0, 0.0, 0.5, -0.5, 0.0, 0.0, -0.5, 0.0, 0.0],
+       "Point robot: the velocity actions, flat [vx, vy, ...] in m/s (map frame), each held for "
+       "system.dt.", multiple_of=2),
+    _p("system.velocity_noise_std", "double", 0.1,
+       "Point robot: standard deviation of each velocity component's noise (held over a "
+       "step), m/s.", minimum=0.0),
     _p("kernel.method", "string", "auto",
        "Kernel: auto (stencil where translation invariant), stencil, monte_carlo, quadrature.",
        choices=KERNEL_METHODS),
@@ -414,24 +422,7 @@ def validate(
             except ValueError as exc:
                 raise ConfigError(source, name, f"polygons as 'x1 y1; x2 y2; ...' ({exc})",
                                   text) from None
-    if params["system.type"] != "heading_robot" and params["kernel.method"] == "quadrature":
-        raise ConfigError(source, "kernel.method", "quadrature only with system.type heading_robot",
-                          params["kernel.method"])
-    if params["system.type"] == "double_integrator" and params["kernel.method"] == "stencil":
-        raise ConfigError(source, "kernel.method",
-                          "stencil only for translation-invariant dynamics (heading_robot, "
-                          "unicycle)", params["kernel.method"])
-    if params["system.type"] == "unicycle":
-        if params["method"] == "rbf":
-            raise ConfigError(source, "method", "dp, lp or lp-joint with system.type unicycle "
-                              "(the RBF approximation is planar)", "rbf")
-        if params["bounds.mode"] != "none":
-            raise ConfigError(source, "bounds.mode", "none with system.type unicycle (sound "
-                              "bounds are certified for planar systems only)",
-                              params["bounds.mode"])
-        for name in ("system.speeds", "system.turn_rates"):
-            if not params[name]:
-                raise ConfigError(source, name, "a non-empty list of numbers", params[name])
+    _check_system_support(params, source)
     if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
         raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
                           "(the robust policy is computed with the bounds)", "robust")
@@ -442,6 +433,26 @@ def validate(
                           f"horizons in [0, {params['horizon']}] that include default_horizon "
                           f"({params['default_horizon']}) unless it is the full horizon", keep)
     return ReachConfig(params, source, base_dir or Path.cwd())
+
+
+def _check_system_support(params: dict[str, Any], source: str) -> None:
+    """Refuse what the configured system does not support (its declared capabilities)."""
+    spec = system_spec(params["system.type"])
+    caps = spec.capabilities
+    system = f"system.type {spec.name}"
+    if params["kernel.method"] not in caps.kernel_methods:
+        raise ConfigError(source, "kernel.method",
+                          f"one of {', '.join(caps.kernel_methods)} with {system}",
+                          params["kernel.method"])
+    if params["method"] == "rbf" and caps.no_rbf:
+        raise ConfigError(source, "method", f"dp, lp or lp-joint with {system} ({caps.no_rbf})",
+                          "rbf")
+    if params["bounds.mode"] != "none" and caps.no_bounds:
+        raise ConfigError(source, "bounds.mode", f"none with {system} ({caps.no_bounds})",
+                          params["bounds.mode"])
+    for name in spec.nonempty:
+        if not params[name]:
+            raise ConfigError(source, name, "a non-empty list of numbers", params[name])
 
 
 def bounded_spec(spec: ParamSpec, bound: float) -> ParamSpec:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.systems import HeadingRobot, System
+from .core.systems import System
 from .core.tables import ActionUnits
 
 __all__ = ["heading_to_yaw", "interface_actions", "yaw_to_heading"]
@@ -28,10 +28,12 @@ def yaw_to_heading(yaw: np.ndarray) -> np.ndarray:
 def interface_actions(system: System) -> tuple[np.ndarray, ActionUnits]:
     """The action list as tables and ROS interfaces publish it, and its units.
 
-    The heading robot's commanded headings become yaw in radians; any other system's inputs
+    A system whose actions are headings (``capabilities.action_units`` yaw, the heading robot)
+    has them converted from the paper's heading to yaw in radians; any other system's inputs
     are published as they are, shape (m, input dimension).
     """
     actions = np.asarray(system.actions, float).reshape(system.n_actions, -1)
-    if isinstance(system, HeadingRobot):
-        return heading_to_yaw(actions), ActionUnits.YAW_RAD
-    return actions, ActionUnits.INPUT
+    units = system.capabilities.action_units
+    if units is ActionUnits.YAW_RAD:
+        return heading_to_yaw(actions), units
+    return actions, units

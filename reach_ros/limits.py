@@ -14,6 +14,7 @@ import os
 from collections.abc import Sequence
 
 from .config import ConfigError, ReachConfig
+from .core.systems import system_spec
 
 #: refuse tables whose estimate exceeds this fraction of the machine's memory
 MEMORY_FRACTION = 0.7
@@ -27,7 +28,7 @@ def grid_counts(cfg: ReachConfig) -> tuple[int, ...]:
     """Cells per axis of the configured grid (as :func:`reach_ros.model.build_grid`)."""
     res = cfg["grid.resolution"]
     counts = tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         counts += (int(cfg["grid.yaw_bins"]),)
     return counts
 
@@ -41,11 +42,7 @@ def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> in
 
 
 def _actions(cfg: ReachConfig) -> int:
-    if cfg["system.type"] == "heading_robot":
-        return int(cfg["system.num_actions"])
-    if cfg["system.type"] == "unicycle":
-        return len(cfg["system.speeds"]) * len(cfg["system.turn_rates"])
-    return len(cfg["system.accelerations"])
+    return system_spec(cfg["system.type"]).count_actions(cfg)
 
 
 def physical_memory() -> int | None:
@@ -135,15 +132,14 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
     Raises
     ------
     ConfigError
-        ``compute.engine: blocked`` for a unicycle.
+        ``compute.engine: blocked`` for a system without the blocked DP (the unicycle).
     """
     engine = cfg["compute.engine"]
-    if cfg["system.type"] == "unicycle":
-        # the blocked DP and chunked tables are (x, y) only: (x, y, yaw) tables stay in memory
+    why = system_spec(cfg["system.type"]).capabilities.refusal("blocked_dp")
+    if why is not None:
         if engine == "blocked":
             raise ConfigError(cfg.source, "compute.engine",
-                              "auto or memory for system.type unicycle (the blocked DP "
-                              "computes (x, y) tables only)")
+                              f"auto or memory for system.type {cfg['system.type']} ({why})")
         return "memory"
     if cfg["method"] != "dp" or (engine == "auto" and cfg["bounds.mode"] != "none"):
         return "memory"

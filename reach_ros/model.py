@@ -43,10 +43,10 @@ from .core.solvers.crop import Crop, crop_to_continue_set
 from .core.solvers.dp import solve_dp
 from .core.solvers.lp import LPSettings
 from .core.solvers.rbf import RBFSettings
-from .core.systems import HeadingRobot, System, Unicycle, double_integrator
+from .core.systems import System, system_spec
 from .core.tables import ValueTable
 from .frames import interface_actions
-from .limits import check_grid
+from .limits import check_grid, grid_counts
 from .mapio import OccupancyMap, load_map_yaml
 
 Progress = Callable[[int, int], None]
@@ -88,26 +88,18 @@ def rbf_settings(cfg: ReachConfig) -> RBFSettings:
 
 
 def build_grid(cfg: ReachConfig) -> Grid:
-    """The (x, y) grid, or the (x, y, yaw) grid of a unicycle (``grid.yaw_bins``)."""
+    """The (x, y) grid, or the (x, y, yaw) grid of a system with a heading axis
+    (``grid.yaw_bins``); the cell counts are :func:`reach_ros.limits.grid_counts`'s."""
     res = cfg["grid.resolution"]
-    counts = [max(1, int(round(s / res))) for s in cfg["grid.size"]]
-    planar = Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
-    if cfg["system.type"] == "unicycle":
+    planar = Grid(tuple(cfg["grid.origin"]), (res, res), grid_counts(cfg)[:2])
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         return heading_grid(planar, cfg["grid.yaw_bins"])
     return planar
 
 
 def build_system(cfg: ReachConfig) -> System:
-    if cfg["system.type"] == "heading_robot":
-        return HeadingRobot(
-            cfg["system.step_length"], cfg["system.heading_noise_std"], cfg["system.num_actions"]
-        )
-    if cfg["system.type"] == "unicycle":
-        return Unicycle(tuple(cfg["system.speeds"]), tuple(cfg["system.turn_rates"]),
-                        cfg["system.dt"], cfg["system.speed_noise_std"],
-                        cfg["system.turn_rate_noise_std"])
-    return double_integrator(cfg["system.dt"], tuple(cfg["system.accelerations"]),
-                             cfg["system.noise_std"])
+    """The configured model, built by its :class:`reach_ros.core.systems.SystemSpec`."""
+    return system_spec(cfg["system.type"]).build(cfg)
 
 
 def _boxes(flat: list[float], source: str, name: str) -> list[Region]:
@@ -152,8 +144,8 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     room's outer boundary where no safe_set is given) shrinks by r, the map's non-free cells
     grow by r on the map raster, and obstacles grow by r (docs/design.md, "Footprint"). Under
     swept semantics T is cut to A, since the robot cannot stand where it would collide.
-    For a unicycle both are :class:`Planar` (evaluated on x, y) and T also asks for
-    ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
+    For a system with a heading axis both are :class:`Planar` (evaluated on x, y) and T also
+    asks for ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
     """
     grid = (grid or build_grid(cfg)).planar()
     radius = cfg["robot.radius"]
@@ -172,7 +164,7 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
     if cfg["safety.path"] == "swept" and target_parts:
         target = target & safe
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         safe, target = Planar(safe), Planar(target)
         if target_parts and cfg["target.yaw_tolerance"] < np.pi:
             target = target & HeadingWindow(cfg["target.yaw"], cfg["target.yaw_tolerance"])

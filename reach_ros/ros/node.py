@@ -51,6 +51,7 @@ from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
 from ..core.grid import axis_description
 from ..core.problems import Problem
+from ..core.systems import system_spec
 from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
@@ -191,7 +192,7 @@ class ReachServing:
         else:
             self.state.settings = _settings(cfg)
         topics = list(TOPICS)
-        if cfg["system.type"] == "unicycle":
+        if system_spec(cfg["system.type"]).capabilities.heading_axis:
             topics = [(name, OccupancyGrid) for name in HEADING_TOPICS] + topics[2:]
         if cfg["bounds.mode"] != "none":
             topics += [(name, OccupancyGrid) for name in CERTIFIED_TOPICS]

@@ -73,9 +73,10 @@ class BoundSettings:
 
 
 def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot | LinearGaussian:
-    """The system, or :class:`BoundError` where no certificate exists here: user callables
-    (no model to certify), and swept semantics for a linear-Gaussian system whose motion
-    within the step is not known (only the double integrator's is).
+    """The system, or :class:`BoundError` where no certificate exists here: a system whose
+    capabilities refuse bounds (user callables: no model to certify), and swept semantics for
+    a linear-Gaussian system whose motion within the step is not known (only the double
+    integrator's is).
 
     Parameters
     ----------
@@ -89,8 +90,10 @@ def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot |
     HeadingRobot or LinearGaussian
         The same object, when it can be certified.
     """
-    if isinstance(system, HeadingRobot):
-        return system
+    why = system.capabilities.refusal("bounds")
+    if why is not None:
+        raise BoundError(f"bounds cannot be certified for {type(system).__name__} ({why}); "
+                         "set bounds.mode: none")
     if isinstance(system, LinearGaussian):
         if path == "swept" and not isinstance(system, DoubleIntegrator):
             raise BoundError("swept bounds need the motion within a step, which a generic "
@@ -99,12 +102,10 @@ def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot |
         if system.state_dim != 2:
             raise BoundError(f"linear-Gaussian bounds need a 2-D state, got {system.state_dim}")
         return system
-    name = type(system).__name__
-    if name == "CallableSystem":
-        raise BoundError("bounds cannot be certified for a user-defined (callable) system: "
-                         "its dynamics are opaque; set bounds.mode: none")
-    raise BoundError(f"sound bounds are implemented for the heading robot and linear-Gaussian "
-                     f"systems, not for {name}; set bounds.mode: none")
+    if isinstance(system, HeadingRobot):
+        return system
+    raise BoundError(f"sound bounds have no operator for {type(system).__name__}, which "
+                     "declares them available; set bounds.mode: none")
 
 
 def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,

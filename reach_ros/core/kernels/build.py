@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..grid import Grid
-from ..systems import HeadingRobot, System
+from ..systems import System
 from .base import Kernel
 from .heading import heading_stencil_kernel
 from .quadrature import quadrature_kernel
@@ -72,7 +72,9 @@ def build_kernel(
         return monte_carlo_kernel(system, grid, samples, seed, path, traversable, substeps,
                                   start)
     if method == "quadrature":
-        if not isinstance(system, HeadingRobot):
-            raise ValueError("the quadrature kernel is defined for the heading robot only")
+        if method not in system.capabilities.kernel_methods:
+            raise ValueError(f"the quadrature kernel is not available for "
+                             f"{type(system).__name__} (its kernels: "
+                             f"{', '.join(system.capabilities.kernel_methods)})")
         return quadrature_kernel(system, grid, path, traversable, start, start_points)
     raise ValueError(f"unknown kernel method {method!r}; expected one of {KERNEL_METHODS}")
