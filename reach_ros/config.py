@@ -265,7 +265,7 @@ PARAMETERS += (
     _p("cache_max_mb", "double", 1024.0,
        "Size bound of the table cache in MiB (least recently used files are evicted); 0: none.",
        minimum=0.0),
-    # large sites (issue 13; docs/design.md, "Chunked tables and the blocked DP")
+    # large sites (docs/design.md, "Chunked tables and the blocked DP")
     _p("compute.engine", "string", "auto",
        "DP engine: in memory into a .npz table, blocked on Dask into a chunked .zarr table, or "
        "auto (blocked when the in-memory DP would need more than half the available memory).",

@@ -314,7 +314,7 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
-    bounds = _bounds_request(model, n)  # refused before any work (issue 9, "Bad input")
+    bounds = _bounds_request(model, n)  # refused before any work
     meta = table_metadata(model, problem)
     box = problem_crop(model, problem) if crop else None
     grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \

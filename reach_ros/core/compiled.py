@@ -1,7 +1,7 @@
 """Compiled loops of the DP's hot paths (numba, ``nogil``), run on a pool of threads.
 
-Two loops are compiled here because numpy's and scipy's generic kernels are memory-bound or
-single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
+Eight loops are compiled here, in three groups, because numpy's and scipy's generic kernels are
+memory-bound or single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
 
 * :func:`stencil_planes`: the heading stencil kernel's expectation (paper section 4.1,
   ``Q_k(u, c) = sum_c' T(c' | c, u) V_{k+1}(c')`` with T a per-(action, yaw bin) stencil of
@@ -11,8 +11,8 @@ single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
   and :func:`blocked_cells`: the sound bounds' stencil product over window extremes (for every
   action, or for each cell's candidate actions), the choice of the candidates, the robust
   policy step and the blocked mass (:mod:`reach_ros.core.bounds`);
-* :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy` cell
-  by cell (the same comparisons in the same order, so the same actions), and
+* :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy`
+  cell by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
 
 Every function takes plain arrays and releases the GIL, so :func:`run_split` runs one call per

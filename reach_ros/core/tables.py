@@ -6,7 +6,7 @@ Layout (docs/design.md, section 3): ``values[k]`` is V_k, k = 0..N, shaped like 
 
 Files are ``.npz`` with exactly the keys ``values``, ``policy``, ``actions``, ``safe_mask``,
 ``target_mask`` and ``metadata`` (a JSON string). Tables with sound bounds
-(issue 9) also hold the optional ``values_lower``, ``values_upper`` and ``policy_robust``;
+(docs/bounds.md) also hold the optional ``values_lower``, ``values_upper`` and ``policy_robust``;
 files without them load as before. Writes are atomic (temporary file in the same
 directory, fsync, rename), so a crash mid-write never leaves a half file under the final name.
 """
@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
-#: optional members (issue 9): sound bounds V_low / V_up and the robust policy that attains them
+#: optional members: sound bounds V_low / V_up and the robust policy that attains them
 OPTIONAL_KEYS = ("values_lower", "values_upper", "policy_robust")
 
 
@@ -121,7 +121,7 @@ class ValueTable:
     target_mask: np.ndarray
     metadata: dict = field(default_factory=dict)
     action_units: ActionUnits | None = None
-    #: certified bounds (issue 9, :mod:`reach_ros.core.bounds`), shaped like ``values``
+    #: certified bounds (:mod:`reach_ros.core.bounds`), shaped like ``values``
     values_lower: np.ndarray | None = None
     values_upper: np.ndarray | None = None
     #: the robust policy (shaped like ``policy``) that the lower bound's guarantee is for

@@ -31,7 +31,7 @@ def interval_masses(robot: HeadingRobot, n_intervals: int) -> tuple[np.ndarray, 
     """Wrapped-normal masses of the heading intervals, ``(low, up)`` each ``(n_I, m)``.
 
     ``p_I(u) = sum_k Phi((b - u + 2 pi k)/sigma) - Phi((a - u + 2 pi k)/sigma)`` over the wraps
-    within 8 sigma (issue 9, item 1); ``low`` subtracts :data:`MASS_MARGIN` and clips at 0 (the
+    within 8 sigma; ``low`` subtracts :data:`MASS_MARGIN` and clips at 0 (the
     wraps left out only lower the total, sound for a lower bound), ``up`` adds it and adds the
     mass beyond the wraps (2 Phi(-8 sigma / sigma) per side, bounded by 1e-15) to every
     interval. For sigma = 0 the interval holding u gets mass 1.
@@ -139,7 +139,7 @@ class HeadingBoundOperator:
     @classmethod
     def build(cls, robot: HeadingRobot, grid: Grid, settings: BoundSettings | None = None
               ) -> HeadingBoundOperator:
-        """Precompute the stencils (issue 9, item 1) for ``robot`` on the sub-box lattice of
+        """Precompute the stencils for ``robot`` on the sub-box lattice of
         ``grid`` (:meth:`BoundSettings.lattice`)."""
         if grid.ndim != 2:
             raise BoundError("the heading robot's bounds need a 2-D grid")

@@ -1,5 +1,5 @@
-"""Sound bounds for linear-Gaussian systems (issue 9, item 1: "the same argument over the image
-box of B").
+"""Sound bounds for linear-Gaussian systems: the heading robot's argument over the image box
+of B.
 
 For x' = A x + B u + w with w = L z, z ~ N(0, I) (L the Cholesky factor of the noise
 covariance), split every noise axis into intervals of rigorous normal mass (within

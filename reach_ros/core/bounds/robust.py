@@ -210,7 +210,7 @@ def solve_bounds(
     memory: int | None = None,
     tie_tol: float = 1e-12,
 ) -> BoundTables:
-    """Robust DP for V_low and V_up (issue 9, item 2), for all six problems.
+    """Robust DP for V_low and V_up, for all six problems.
 
     ``V_low,N = 1`` on the cells wholly in the final set; ``V_low,k = 1_ones + 1_cont *
     opt_u Q_low`` with the certain cell classes, and the same for V_up with the possible ones.

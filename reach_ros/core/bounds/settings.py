@@ -152,7 +152,7 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
 def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
                  path: str, mode: str, memory: int | None = None
                  ) -> tuple[HeadingRobot | LinearGaussian, int]:
-    """Every refusal of :func:`solve_bounds`, before any work (issue 9, "Bad input").
+    """Every refusal of :func:`solve_bounds`, before any work (docs/bounds.md).
 
     Raises :class:`BoundError` for a system that cannot be certified, a bad mode or path, or
     a need above 70 % of ``memory`` (default: the available memory).

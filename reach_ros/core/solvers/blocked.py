@@ -1,4 +1,4 @@
-"""The DP on blocks with halos, on Dask (threads, or a ``distributed`` cluster; issue 13).
+"""The DP on blocks with halos, on Dask (threads, or a ``distributed`` cluster).
 
 A stencil kernel reads, for a cell, only the cells within its reach r (landing offsets and,
 under swept semantics, the cells a motion crosses), so one Bellman step (paper section 3,

@@ -27,6 +27,7 @@ except ImportError:  # pragma: no cover - another highspy layout
 
 __all__ = [
     "FEASIBILITY_TOL",
+    "HIGHS_INF",
     "HighsModel",
     "HighsResult",
     "LPError",
@@ -36,6 +37,8 @@ __all__ = [
     "highs_version",
 ]
 
+#: HiGHS's infinity (a row or column bound this large is no bound)
+HIGHS_INF = highspy.kHighsInf
 #: HiGHS feasibility tolerances; the default 1e-7 leaves joint-LP values ~3e-7 off the DP.
 FEASIBILITY_TOL = 1e-10
 #: Matrix entries below this are dropped by HiGHS (its default, 1e-9, is too coarse here).
@@ -160,7 +163,7 @@ class HighsModel:
         self.nnz = int(a.nnz)
         self.label = label
         cost = _finite_array("cost", cost, self.n_col, allow_inf=False)
-        inf = highspy.kHighsInf
+        inf = HIGHS_INF
         cl = np.full(self.n_col, -inf) if col_lower is None else _finite_array(
             "col_lower", col_lower, self.n_col, allow_inf=True)
         cu = np.full(self.n_col, inf) if col_upper is None else _finite_array(

@@ -56,7 +56,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import highspy
 import numpy as np
 import scipy.sparse as sp
 
@@ -64,7 +63,7 @@ from ..kernels import Kernel, validate_kernel
 from ..problems import Problem, as_problem, check_horizon, problem_sets
 from ..resources import available_memory
 from ..tables import ValueTable, base_metadata
-from .highs import FEASIBILITY_TOL, HighsResult, LPError, highs_solve, highs_version
+from .highs import FEASIBILITY_TOL, HIGHS_INF, HighsResult, LPError, highs_solve, highs_version
 from .policy import extract_policies
 from .settings import resolve_settings
 
@@ -279,7 +278,7 @@ def _stage_matrix(m: int, nc: int) -> sp.csr_matrix:
 
 def _bounds(rhs: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
     """``>= rhs`` for max-problems (the LP minimises), ``<= rhs`` for min-problems."""
-    inf = np.full(rhs.shape, highspy.kHighsInf)
+    inf = np.full(rhs.shape, HIGHS_INF)
     return (rhs, inf) if maximise else (-inf, rhs)
 
 

@@ -8,12 +8,11 @@ change, and HiGHS warm-starts from the previous basis.
 
 from __future__ import annotations
 
-import highspy
 import numpy as np
 import scipy.sparse as sp
 
 from ...problems import Problem
-from ..highs import HighsModel, HighsResult
+from ..highs import HIGHS_INF, HighsModel, HighsResult
 
 __all__ = ["DROP_BELOW", "RBF_TOLERANCE", "build_models", "solve_stage"]
 
@@ -53,7 +52,7 @@ def build_models(prob: Problem, form: str, phi: np.ndarray, chosen: np.ndarray, 
         ``(state indices of its rows, model)`` per LP. The objective is the sample average of
         the fitted function over its rows (uniform c on the continue set), scaled to max 1.
     """
-    inf = np.full(1, highspy.kHighsInf)
+    inf = np.full(1, HIGHS_INF)
     groups: list[np.ndarray] = []
     if form == "q":
         for a in range(m):
@@ -106,7 +105,7 @@ def solve_stage(models: Models, prob: Problem, form: str, r: np.ndarray, chosen:
         HiGHS statistics.
     """
     M = n_features
-    inf = highspy.kHighsInf
+    inf = HIGHS_INF
     stats = {"k": k, "objective": 0.0, "iterations": 0, "seconds": 0.0, "status": set()}
     if form == "q":
         coeffs = np.zeros((M, m))
