@@ -18,10 +18,10 @@ import numpy as np
 from .core.chunked import ChunkedTable, ChunkedTableWriter
 from .core.problems import Problem, check_horizon
 from .core.solvers.blocked import connect, solve_blocked
-from .core.solvers.dp import ProgressFn
+from .core.solvers.instance import Progress
 from .core.tables import base_metadata
 from .frames import interface_actions
-from .model import Model, _cropped_kernel, problem_crop, table_metadata
+from .model import Model, problem_instance, table_metadata
 
 __all__ = ["solve_chunked"]
 
@@ -36,7 +36,7 @@ def solve_chunked(
     chunk: int = 512,
     value_dtype: str = "float32",
     keep_horizons: list[int] | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     workers: int | None = None,
 ) -> ChunkedTable:
     """Solve ``problem`` by the blocked DP into the chunked table ``path``.
@@ -84,11 +84,7 @@ def solve_chunked(
     n = check_horizon(model.config["horizon"] if horizon is None else horizon)
     prob = Problem(problem)
     actions, _ = interface_actions(model.system)
-    box = problem_crop(model, problem)
-    kernel, safe, target = model.kernel, model.safe_mask, model.target_mask
-    if box is not None:
-        kernel = _cropped_kernel(model, box)
-        safe, target = box.cut(model.safe_mask), box.cut(model.target_mask)
+    inst, box = problem_instance(model, problem, n)
     meta = base_metadata(model.grid, problem, n, method="dp-blocked")
     meta["kernel"] = model.kernel.to_dict()
     meta.update(table_metadata(model, problem))
@@ -113,8 +109,8 @@ def solve_chunked(
     t0 = time.perf_counter()
     try:
         with connect(scheduler, workers) as runner:
-            info = solve_blocked(prob, kernel, safe, target, n, write, runner, block=block,
-                                 progress=progress)
+            info = solve_blocked(inst.problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                                 n, write, runner, block=block, progress=progress)
         writer.metadata["blocked"] = info
         writer.metadata["compute_seconds"] = time.perf_counter() - t0
         writer.metadata["kernel_seconds"] = model.kernel_seconds

@@ -11,7 +11,6 @@ semantics.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from .core.regions import (
 )
 from .core.solvers.crop import Crop, crop_to_continue_set
 from .core.solvers.dp import solve_dp
+from .core.solvers.instance import ProblemInstance, Progress
 from .core.solvers.lp import LPSettings
 from .core.solvers.rbf import RBFSettings
 from .core.systems import System, system_spec
@@ -48,8 +48,6 @@ from .core.tables import ValueTable
 from .frames import interface_actions
 from .limits import check_grid, grid_counts
 from .mapio import OccupancyMap, load_map_yaml
-
-Progress = Callable[[int, int], None]
 
 
 @dataclass
@@ -295,6 +293,23 @@ def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
     return kernel
 
 
+def problem_instance(model: Model, problem: str, horizon: int, crop: bool = True
+                     ) -> tuple[ProblemInstance, Crop | None]:
+    """What the solvers work on for ``problem``: the whole grid, or (with ``crop``)
+    :func:`problem_crop`'s box with the model's kernel on it and the masks cut to it.
+
+    The one place both solve paths (:func:`solve` in memory,
+    :func:`reach_ros.large.solve_chunked` blocked) take their instance from; the crop is
+    returned to embed the result back into the whole grid (None: no crop).
+    """
+    box = problem_crop(model, problem) if crop else None
+    if box is None:
+        return ProblemInstance.of(problem, model.kernel, model.safe_mask, model.target_mask,
+                                  horizon), None
+    return ProblemInstance.of(problem, _cropped_kernel(model, box), box.cut(model.safe_mask),
+                              box.cut(model.target_mask), horizon), box
+
+
 def solve(
     model: Model,
     problem: str,
@@ -316,28 +331,25 @@ def solve(
     actions, _ = interface_actions(model.system)
     bounds = _bounds_request(model, n)  # refused before any work
     meta = table_metadata(model, problem)
-    box = problem_crop(model, problem) if crop else None
-    grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \
-        model.target_mask
-    if box is not None:
-        grid, kernel = box.grid, _cropped_kernel(model, box)
-        safe_mask, target_mask = box.cut(model.safe_mask), box.cut(model.target_mask)
+    inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
     if method == "dp":
-        table = solve_dp(problem, kernel, safe_mask, target_mask, n, actions=actions,
-                         metadata=meta, progress=progress)
+        table = solve_dp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, actions=actions, metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
         from .core.solvers.lp import solve_lp
 
         settings = replace(model.lp_settings, joint=(method == "lp-joint"))
-        table = solve_lp(problem, kernel, safe_mask, target_mask, n, settings,
-                         actions=actions, metadata=meta, progress=progress)
+        table = solve_lp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, settings, actions=actions, metadata=meta,
+                         progress=progress)
     else:
         from .core.solvers.rbf import solve_rbf
 
         table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
-                          grid, n, model.rbf_settings, actions=actions, metadata=meta,
-                          progress=progress, box=(model.grid.origin, model.grid.upper))
+                          inst.grid, inst.horizon, model.rbf_settings, actions=actions,
+                          metadata=meta, progress=progress,
+                          box=(model.grid.origin, model.grid.upper))
     if box is not None:
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0

@@ -105,6 +105,27 @@ def test_find_cycle_reports_a_function_level_cycle(tmp_path):
     assert find_cycle(import_graph(pkg)) is None
 
 
+def private_imports(root: Path = ROOT) -> list[str]:
+    """``module: name`` for every private (underscore) name a module imports from another
+    module of the package (a private name is that module's own business)."""
+    modules = module_names(root)
+    found = []
+    for module, path in modules.items():
+        is_package = path.name == "__init__.py"
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if not _resolve(module, is_package, node).startswith(PACKAGE):
+                continue
+            found += [f"{module}: {a.name}" for a in node.names
+                      if a.name.startswith("_") and not a.name.startswith("__")]
+    return found
+
+
+def test_no_module_imports_another_modules_private_name():
+    assert private_imports() == []
+
+
 def test_reach_ros_has_no_import_cycle():
     graph = import_graph()
     assert len(graph) > 50  # the whole package was read

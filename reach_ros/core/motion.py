@@ -129,7 +129,7 @@ def path_cells(grid: Grid, path: np.ndarray) -> np.ndarray:
     return np.concatenate(parts, axis=1)
 
 
-def _box_counts(table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def box_counts(table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Sums over the cell boxes ``lo..hi`` (inclusive, state-axis order) of a summed-area table
     (``table`` has one leading zero per array axis)."""
     d = lo.shape[1]
@@ -176,7 +176,7 @@ def path_clear(grid: Grid, traversable: np.ndarray, path: np.ndarray) -> np.ndar
     blocked = np.pad((~trav).astype(np.int64), [(1, 0)] * trav.ndim)
     for axis in range(trav.ndim):
         blocked = np.cumsum(blocked, axis=axis)
-    inside = _box_counts(blocked, lo[rows].astype(np.int64), hi[rows].astype(np.int64))
+    inside = box_counts(blocked, lo[rows].astype(np.int64), hi[rows].astype(np.int64))
     clear[rows[inside == 0]] = True
     hard = rows[inside > 0]
     if hard.size:

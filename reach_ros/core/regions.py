@@ -468,7 +468,7 @@ def _occupancy_classes(region: OccupancyRegion, lo: np.ndarray, hi: np.ndarray
     table = np.pad(free, [(1, 0)] * free.ndim)
     for axis in range(free.ndim):
         table = np.cumsum(table, axis=axis)
-    from .motion import _box_counts
+    from .motion import box_counts as _box_counts
 
     n_free = _box_counts(table, f, g)
     size = np.prod(g - f + 1, axis=1)

@@ -39,7 +39,8 @@ import numpy as np
 from ..grid import Grid
 from ..kernels import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
 from ..problems import Problem, as_problem, check_horizon, problem_sets
-from .dp import ProgressFn, bellman_value
+from .dp import bellman_value
+from .instance import Progress
 from .policy import (
     ALL_TIED,
     Candidates,
@@ -463,7 +464,7 @@ def solve_blocked(
     runner: ThreadRunner | ClusterRunner,
     block: int = 0,
     tie_tol: float = 1e-12,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
 ) -> dict:
     """V_0..V_N and mu_0..mu_{N-1} by the blocked DP, handed stage by stage to ``writer``.
 

@@ -10,18 +10,15 @@ they stream by.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from ..kernels import Kernel, validate_kernel
 from ..problems import Problem, as_problem, check_horizon, problem_sets
 from ..tables import ValueTable, base_metadata
+from .instance import Progress
 from .policy import PolicyPass
 
-__all__ = ["ProgressFn", "bellman_value", "dp_step", "solve_dp"]
-
-ProgressFn = Callable[[int, int], None]
+__all__ = ["bellman_value", "dp_step", "solve_dp"]
 
 
 def bellman_value(best: np.ndarray, ones: np.ndarray, cont: np.ndarray) -> np.ndarray:
@@ -83,7 +80,7 @@ def solve_dp(
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
     tie_tol: float = 1e-12,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
 ) -> ValueTable:
     """Value tables V_0..V_N and policies mu_0..mu_{N-1} by dynamic programming.
 

@@ -53,7 +53,6 @@ recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-o
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,18 +63,17 @@ from ..problems import Problem, as_problem, check_horizon, problem_sets
 from ..resources import available_memory
 from ..tables import ValueTable, base_metadata
 from .highs import FEASIBILITY_TOL, HIGHS_INF, HighsResult, LPError, highs_solve, highs_version
+from .instance import Progress
 from .policy import extract_policies
 from .settings import resolve_settings
 
 __all__ = [
     "LPError",
     "LPSettings",
-    "ProgressFn",
     "estimate_joint_size",
     "solve_lp",
 ]
 
-ProgressFn = Callable[[int, int], None]
 
 #: Peak memory of the joint LP is planned as BYTES_PER_NONZERO per constraint nonzero plus
 #: BYTES_PER_ROW per row and column (scipy assembly, HiGHS's row- and column-wise copies,
@@ -283,7 +281,7 @@ def _bounds(rhs: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
-                     progress: ProgressFn | None):
+                     progress: Progress | None):
     values = np.empty((horizon + 1, g.final.size))
     values[horizon] = g.final
     qs: list[np.ndarray] = [np.empty(0)] * horizon
@@ -305,7 +303,7 @@ def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
 
 
 def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: int,
-                 kernel: Kernel, safe_mask, target_mask, progress: ProgressFn | None):
+                 kernel: Kernel, safe_mask, target_mask, progress: Progress | None):
     size = estimate_joint_size(g.prob, kernel, safe_mask, target_mask, horizon)
     _check_joint_size(size, max_nonzeros)
     m, nc, n_stage = g.n_actions, g.nc, horizon
@@ -354,7 +352,7 @@ def solve_lp(
     *,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     **overrides,
 ) -> ValueTable:
     """V_0..V_N and mu_0..mu_{N-1} as the optimum of the paper's LP (stage-wise or joint).

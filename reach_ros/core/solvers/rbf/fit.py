@@ -10,6 +10,7 @@ import numpy as np
 from ...problems import Problem, as_problem, check_horizon
 from ...regions import Box, Region
 from ...systems import System
+from ..instance import Progress
 from ..settings import resolve_settings
 from .approximation import RBFApproximation, problem_regions
 from .basis import GaussianRBF, as_counts
@@ -17,9 +18,8 @@ from .lp import build_models, solve_stage
 from .sampling import sample_inputs, sample_states
 from .settings import RBFSettings
 
-__all__ = ["MotionFn", "ProgressFn", "fit_rbf"]
+__all__ = ["MotionFn", "fit_rbf"]
 
-ProgressFn = Callable[[int, int], None]
 #: ``motion(x, u, w)``: 1 where the motion of a sampled transition stays clear, 0 where it fails
 MotionFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -34,7 +34,7 @@ def fit_rbf(
     horizon: int,
     settings: RBFSettings | None = None,
     *,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     motion: MotionFn | None = None,
     **overrides,
 ) -> RBFApproximation:

@@ -14,8 +14,9 @@ from ...regions import Region
 from ...systems import System
 from ...tables import ValueTable, base_metadata
 from ..highs import highs_version
+from ..instance import Progress
 from ..settings import resolve_settings
-from .fit import MotionFn, ProgressFn, fit_rbf
+from .fit import MotionFn, fit_rbf
 from .lp import RBF_TOLERANCE
 from .settings import RBFSettings
 
@@ -33,7 +34,7 @@ def solve_rbf(
     *,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     box: tuple[Sequence[float], Sequence[float]] | None = None,
     **overrides,
 ) -> ValueTable:
