@@ -26,7 +26,7 @@ def build_kernel(
     """Build the kernel by ``method``; ``auto`` takes the stencil path where it applies.
 
     Systems invariant in (x, y) only (``planar_invariant``, the unicycle) take the per-yaw-bin
-    stencil of :func:`reach_ros.core.heading.heading_stencil_kernel` for ``auto`` and
+    stencil of :func:`reach_ros.core.kernels.heading.heading_stencil_kernel` for ``auto`` and
     ``stencil``.
     ``path`` is the path semantics (``landing`` or ``swept``); a swept kernel needs
     ``traversable``, the gridded safe set its motions must stay in. ``start`` says where in
