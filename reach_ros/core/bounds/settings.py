@@ -29,16 +29,10 @@ __all__ = [
 
 #: the ``bounds`` parameter: none, the lower bound only, or both bounds
 BOUND_MODES = ("none", "lower", "both")
-
-
 #: relative outward rounding of every displacement (sin/cos within 1 ulp, two products)
 ROUND_REL = 8 * np.finfo(float).eps
-
-
 #: relative margin applied to every stencil product (k eps for k <= 10^4 terms is ~1e-12)
 PRODUCT_MARGIN = 1e-11
-
-
 #: absolute margin on each interval's normal mass (ndtr is accurate to ~1e-16)
 MASS_MARGIN = 1e-14
 

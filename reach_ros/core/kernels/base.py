@@ -30,23 +30,14 @@ __all__ = [
 
 #: expectations below this (absolute) are FFT round-off and are flushed to exactly 0
 ROUNDOFF_FLOOR = 1e-14
-
-
 #: grids up to this many cells apply a stencil kernel as a stacked CSR mat-vec
 SPARSE_BACKEND_MAX_CELLS = 4096
-
-
+#: path semantics: the motion must stay in traversable cells (swept), or only x' counts
 PATH_SEMANTICS = ("swept", "landing")
-
-
 #: where a transition starts inside its cell: uniform over the cell, or the paper's centre
 START_RULES = ("cell", "centre")
-
-
 #: how a :class:`StencilKernel` applies its stencil
 BACKENDS = ("auto", "fft", "sparse")
-
-
 #: tolerance of the kernel checks (row sums at most one, entries non-negative)
 KERNEL_TOL = 1e-9
 
