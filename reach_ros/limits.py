@@ -15,6 +15,7 @@ import os
 from collections.abc import Sequence
 
 from .config import ConfigError, ReachConfig
+from .core.systems import system_spec
 
 #: refuse tables whose estimate exceeds this fraction of the machine's memory
 MEMORY_FRACTION = 0.7
@@ -28,7 +29,7 @@ def grid_counts(cfg: ReachConfig) -> tuple[int, ...]:
     """Cells per axis of the configured grid (as :func:`reach_ros.model.build_grid`)."""
     res = cfg["grid.resolution"]
     counts = tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         counts += (int(cfg["grid.yaw_bins"]),)
     return counts
 
@@ -42,11 +43,7 @@ def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> in
 
 
 def _actions(cfg: ReachConfig) -> int:
-    if cfg["system.type"] == "heading_robot":
-        return int(cfg["system.num_actions"])
-    if cfg["system.type"] == "unicycle":
-        return len(cfg["system.speeds"]) * len(cfg["system.turn_rates"])
-    return len(cfg["system.accelerations"])
+    return system_spec(cfg["system.type"]).count_actions(cfg)
 
 
 def physical_memory() -> int | None:
@@ -102,7 +99,7 @@ def engine_decision(engine: str, cells: int, horizon: int, n_actions: int,
     cells, horizon, n_actions : int
         The problem's size.
     memory : int or None
-        Available bytes (default: :func:`reach_ros.core.lp.available_memory`).
+        Available bytes (default: :func:`reach_ros.core.resources.available_memory`).
 
     Returns
     -------
@@ -116,7 +113,7 @@ def engine_decision(engine: str, cells: int, horizon: int, n_actions: int,
         raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
     if engine != "auto":
         return engine, f"compute.engine is {engine}"
-    from .core.lp import available_memory
+    from .core.resources import available_memory
 
     need = in_memory_bytes(cells, horizon, n_actions)
     avail = available_memory() if memory is None else memory
@@ -168,16 +165,15 @@ def configured_decision(cfg: ReachConfig, cells: int,
     Raises
     ------
     ConfigError
-        ``compute.engine: blocked`` for a unicycle.
+        ``compute.engine: blocked`` for a system without the blocked DP (the unicycle).
     """
     engine = cfg["compute.engine"]
-    if cfg["system.type"] == "unicycle":
-        # the blocked DP and chunked tables are (x, y) only: (x, y, yaw) tables stay in memory
+    why = system_spec(cfg["system.type"]).capabilities.refusal("blocked_dp")
+    if why is not None:
         if engine == "blocked":
             raise ConfigError(cfg.source, "compute.engine",
-                              "auto or memory for system.type unicycle (the blocked DP "
-                              "computes (x, y) tables only)")
-        return "memory", "heading tables ((x, y, yaw)) are computed in memory"
+                              f"auto or memory for system.type {cfg['system.type']} ({why})")
+        return "memory", f"{cfg['system.type']} tables are computed in memory ({why})"
     if cfg["method"] != "dp":
         return "memory", f"method {cfg['method']} has no blocked form"
     if engine == "auto" and cfg["bounds.mode"] != "none":
@@ -201,7 +197,8 @@ BLOCKED_FIXED_BYTES = 2**30
 
 
 def blocked_bytes(cells: int, n_actions: int) -> int:
-    """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
+    """Estimated peak bytes of the blocked DP of one problem
+    (:mod:`reach_ros.core.solvers.blocked`).
 
     Parameters
     ----------

@@ -4,33 +4,28 @@
 ``solve`` computes one problem's :class:`ValueTable` by the configured method, reusing the
 model's kernel. Where the problem's continue set (grown by the kernel's reach) covers only
 part of the grid, ``solve`` works on that box alone and embeds the table back
-(:mod:`reach_ros.core.crop`): the same values and policies, for every solver and both path
+(:mod:`reach_ros.core.solvers.crop`): the same values and policies, for every solver and both path
 semantics.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .config import ConfigError, ReachConfig, parse_polygon
-from .core.crop import Crop, crop_to_continue_set, describe_crop
-from .core.dp import solve_dp
 from .core.grid import Grid, heading_grid
-from .core.kernel import (
+from .core.kernels import (
     SPARSE_BACKEND_MAX_CELLS,
     Kernel,
     StencilKernel,
     SweptStencilKernel,
     build_kernel,
 )
-from .core.lp import LPSettings
 from .core.problems import Problem
-from .core.rbf import RBFSettings
 from .core.regions import (
     Box,
     HeadingWindow,
@@ -43,13 +38,16 @@ from .core.regions import (
     erode,
     inflate,
 )
-from .core.systems import HeadingRobot, System, Unicycle, double_integrator
+from .core.solvers.crop import Crop, crop_to_continue_set, describe_crop
+from .core.solvers.dp import solve_dp
+from .core.solvers.instance import ProblemInstance, Progress
+from .core.solvers.lp import LPSettings
+from .core.solvers.rbf import RBFSettings
+from .core.systems import System, system_spec
 from .core.tables import ValueTable
 from .frames import interface_actions
-from .limits import SizeError, check_grid, check_inflation, configured_decision
+from .limits import SizeError, check_grid, check_inflation, configured_decision, grid_counts
 from .mapio import OccupancyMap, load_map_yaml
-
-Progress = Callable[[int, int], None]
 
 
 @dataclass
@@ -90,26 +88,18 @@ def rbf_settings(cfg: ReachConfig) -> RBFSettings:
 
 
 def build_grid(cfg: ReachConfig) -> Grid:
-    """The (x, y) grid, or the (x, y, yaw) grid of a unicycle (``grid.yaw_bins``)."""
+    """The (x, y) grid, or the (x, y, yaw) grid of a system with a heading axis
+    (``grid.yaw_bins``); the cell counts are :func:`reach_ros.limits.grid_counts`'s."""
     res = cfg["grid.resolution"]
-    counts = [max(1, int(round(s / res))) for s in cfg["grid.size"]]
-    planar = Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
-    if cfg["system.type"] == "unicycle":
+    planar = Grid(tuple(cfg["grid.origin"]), (res, res), grid_counts(cfg)[:2])
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         return heading_grid(planar, cfg["grid.yaw_bins"])
     return planar
 
 
 def build_system(cfg: ReachConfig) -> System:
-    if cfg["system.type"] == "heading_robot":
-        return HeadingRobot(
-            cfg["system.step_length"], cfg["system.heading_noise_std"], cfg["system.num_actions"]
-        )
-    if cfg["system.type"] == "unicycle":
-        return Unicycle(tuple(cfg["system.speeds"]), tuple(cfg["system.turn_rates"]),
-                        cfg["system.dt"], cfg["system.speed_noise_std"],
-                        cfg["system.turn_rate_noise_std"])
-    return double_integrator(cfg["system.dt"], tuple(cfg["system.accelerations"]),
-                             cfg["system.noise_std"])
+    """The configured model, built by its :class:`reach_ros.core.systems.SystemSpec`."""
+    return system_spec(cfg["system.type"]).build(cfg)
 
 
 def _boxes(flat: list[float], source: str, name: str) -> list[Region]:
@@ -209,8 +199,8 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     room's outer boundary where no safe_set is given) shrinks by r, the map's non-free cells
     grow by r on the map raster, and obstacles grow by r (docs/design.md, "Footprint"). Under
     swept semantics T is cut to A, since the robot cannot stand where it would collide.
-    For a unicycle both are :class:`Planar` (evaluated on x, y) and T also asks for
-    ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
+    For a system with a heading axis both are :class:`Planar` (evaluated on x, y) and T also
+    asks for ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
     """
     grid = (grid or build_grid(cfg)).planar()
     radius = cfg["robot.radius"]
@@ -235,7 +225,7 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
     if cfg["safety.path"] == "swept" and target_parts:
         target = target & safe
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         safe, target = Planar(safe), Planar(target)
         if target_parts and cfg["target.yaw_tolerance"] < np.pi:
             target = target & HeadingWindow(cfg["target.yaw"], cfg["target.yaw_tolerance"])
@@ -382,6 +372,23 @@ def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
     return kernel
 
 
+def problem_instance(model: Model, problem: str, horizon: int, crop: bool = True
+                     ) -> tuple[ProblemInstance, Crop | None]:
+    """What the solvers work on for ``problem``: the whole grid, or (with ``crop``)
+    :func:`problem_crop`'s box with the model's kernel on it and the masks cut to it.
+
+    The one place both solve paths (:func:`solve` in memory,
+    :func:`reach_ros.large.solve_chunked` blocked) take their instance from; the crop is
+    returned to embed the result back into the whole grid (None: no crop).
+    """
+    box = problem_crop(model, problem) if crop else None
+    if box is None:
+        return ProblemInstance.of(problem, model.kernel, model.safe_mask, model.target_mask,
+                                  horizon), None
+    return ProblemInstance.of(problem, _cropped_kernel(model, box), box.cut(model.safe_mask),
+                              box.cut(model.target_mask), horizon), box
+
+
 def solve(
     model: Model,
     problem: str,
@@ -401,30 +408,27 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
-    bounds = _bounds_request(model, n)  # refused before any work (issue 9, "Bad input")
+    bounds = _bounds_request(model, n)  # refused before any work
     meta = table_metadata(model, problem)
-    box = problem_crop(model, problem) if crop else None
-    grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \
-        model.target_mask
-    if box is not None:
-        grid, kernel = box.grid, _cropped_kernel(model, box)
-        safe_mask, target_mask = box.cut(model.safe_mask), box.cut(model.target_mask)
+    inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
     if method == "dp":
-        table = solve_dp(problem, kernel, safe_mask, target_mask, n, actions=actions,
-                         metadata=meta, progress=progress)
+        table = solve_dp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, actions=actions, metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
-        from .core.lp import solve_lp
+        from .core.solvers.lp import solve_lp
 
         settings = replace(model.lp_settings, joint=(method == "lp-joint"))
-        table = solve_lp(problem, kernel, safe_mask, target_mask, n, settings,
-                         actions=actions, metadata=meta, progress=progress)
+        table = solve_lp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, settings, actions=actions, metadata=meta,
+                         progress=progress)
     else:
-        from .core.rbf import solve_rbf
+        from .core.solvers.rbf import solve_rbf
 
         table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
-                          grid, n, model.rbf_settings, actions=actions, metadata=meta,
-                          progress=progress, box=(model.grid.origin, model.grid.upper))
+                          inst.grid, inst.horizon, model.rbf_settings, actions=actions,
+                          metadata=meta, progress=progress,
+                          box=(model.grid.origin, model.grid.upper))
     if box is not None:
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0

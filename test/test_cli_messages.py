@@ -84,8 +84,8 @@ def test_reproduce_console_has_no_bare_booleans():
 
 def test_a_joint_lp_over_the_limit_says_which_horizon_fits(capsys):
     from reach_ros.config import load_params_file
-    from reach_ros.core.lp import estimate_joint_size
     from reach_ros.core.problems import Problem
+    from reach_ros.core.solvers.lp import estimate_joint_size
     from reach_ros.model import build_model
 
     params = str(REPO / "config" / "paper_room.yaml")

@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from reach_ros.cli import main as cli_main
-from reach_ros.core.crop import crop_summary, describe_crop
+from reach_ros.core.solvers.crop import crop_summary, describe_crop
 from reach_ros.experiments.bench_maps import bordered_map, map_config
 from reach_ros.model import build_model, describe_problem_crop, problem_crop, solve
 from reach_ros.ros.worker import Worker

@@ -15,11 +15,11 @@ import time
 from pathlib import Path
 
 from ..config import METHODS, ConfigError, load_params_file
-from ..core.blocked import SchedulerError
 from ..core.chunked import TableStoreError
-from ..core.crop import crop_summary
-from ..core.lp import LPError
 from ..core.problems import PROBLEMS
+from ..core.solvers.blocked import SchedulerError
+from ..core.solvers.crop import crop_summary
+from ..core.solvers.lp import LPError
 from ..large import solve_chunked
 from ..limits import check_grid, configured_decision
 from ..mapio import MapFormatError

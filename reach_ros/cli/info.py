@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..core.crop import crop_summary
+from ..core.solvers.crop import crop_summary
 from ..core.tables import TableFormatError, ValueTable
 
 

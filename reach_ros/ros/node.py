@@ -51,9 +51,10 @@ from visualization_msgs.msg import MarkerArray
 
 from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
-from ..core.crop import crop_summary
 from ..core.grid import axis_description
 from ..core.problems import Problem
+from ..core.solvers.crop import crop_summary
+from ..core.systems import system_spec
 from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
@@ -207,7 +208,7 @@ class ReachServing:
         else:
             self.state.settings = _settings(cfg)
         topics = list(TOPICS)
-        if cfg["system.type"] == "unicycle":
+        if system_spec(cfg["system.type"]).capabilities.heading_axis:
             topics = [(name, OccupancyGrid) for name in HEADING_TOPICS] + topics[2:]
         if cfg["bounds.mode"] != "none":
             topics += [(name, OccupancyGrid) for name in CERTIFIED_TOPICS]

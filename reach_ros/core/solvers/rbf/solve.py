@@ -7,15 +7,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..grid import Grid
+from ...grid import Grid
+from ...motion import path_clear
+from ...problems import Problem, as_problem
+from ...regions import Region
+from ...systems import System
+from ...tables import ValueTable, base_metadata
 from ..highs import highs_version
-from ..motion import path_clear
-from ..problems import Problem, as_problem
-from ..regions import Region
+from ..instance import Progress
 from ..settings import resolve_settings
-from ..systems import System
-from ..tables import ValueTable, base_metadata
-from .fit import MotionFn, ProgressFn, fit_rbf
+from .fit import MotionFn, fit_rbf
 from .lp import RBF_TOLERANCE
 from .settings import RBFSettings
 
@@ -33,7 +34,7 @@ def solve_rbf(
     *,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     box: tuple[Sequence[float], Sequence[float]] | None = None,
     **overrides,
 ) -> ValueTable:
@@ -71,7 +72,7 @@ def solve_rbf(
     -------
     ValueTable
         Method ``"rbf"``, the settings under ``metadata["rbf"]`` and the HiGHS statistics
-        under ``metadata["solver"]``. :class:`reach_ros.core.highs.LPError` if an LP is not
+        under ``metadata["solver"]``. :class:`reach_ros.core.solvers.highs.LPError` if an LP is not
         solved to optimality, ``ValueError`` for bad settings.
     """
     cfg = resolve_settings(RBFSettings, settings, overrides)

@@ -39,12 +39,12 @@ to far better than 1e-7); any model status other than optimal raises :class:`LPE
 
 The policy is read from the tight constraints: the Q-function of stage k is the constraint's
 kernel term (row activity), and an action is tight where its Q attains V_k within ``tie_tol``.
-The policy is then extracted by :func:`reach_ros.core.policy.extract_policies`, the same rule
+The policy is then extracted by :func:`.policy.extract_policies`, the same rule
 (with the same "sooner" and "further" tie-breaks) as the DP's, so LP and DP policies agree
 wherever their values agree to ``tie_tol``. ``tie_tol`` defaults to 1e-9, above the LP's
 solution accuracy, so that actions the DP finds exactly tied are also tied here.
 
-HiGHS itself lives in :mod:`reach_ros.core.highs`; ``LPError`` is re-exported here.
+HiGHS itself lives in :mod:`reach_ros.core.solvers.highs`; ``LPError`` is re-exported here.
 
 Values are clipped to [0, 1] after each solve only to remove solver round-off (the amount is
 recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-off.
@@ -52,32 +52,28 @@ recorded as ``metadata["solver"]["max_clip"]``), as the DP clips its FFT round-o
 
 from __future__ import annotations
 
-import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
-import highspy
 import numpy as np
 import scipy.sparse as sp
 
-from .highs import FEASIBILITY_TOL, HighsResult, LPError, highs_solve, highs_version
-from .kernel import Kernel, validate_kernel
+from ..kernels import Kernel, validate_kernel
+from ..problems import Problem, as_problem, check_horizon, problem_sets
+from ..resources import available_memory
+from ..tables import ValueTable, base_metadata
+from .highs import FEASIBILITY_TOL, HIGHS_INF, HighsResult, LPError, highs_solve, highs_version
+from .instance import Progress
 from .policy import extract_policies
-from .problems import Problem, as_problem, check_horizon, problem_sets
 from .settings import resolve_settings
-from .tables import ValueTable, base_metadata
 
 __all__ = [
     "LPError",
     "LPSettings",
-    "ProgressFn",
-    "available_memory",
     "estimate_joint_size",
     "solve_lp",
 ]
 
-ProgressFn = Callable[[int, int], None]
 
 #: Peak memory of the joint LP is planned as BYTES_PER_NONZERO per constraint nonzero plus
 #: BYTES_PER_ROW per row and column (scipy assembly, HiGHS's row- and column-wise copies,
@@ -249,28 +245,6 @@ def estimate_joint_size(
     }
 
 
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``, else the
-    physical memory).
-
-    Returns
-    -------
-    int or None
-        The bytes, or None where neither is known.
-    """
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def _joint_horizon_that_fits(size: dict, horizon: int, max_nonzeros: int,
                              avail: int | None) -> int:
     """The longest horizon whose joint LP stays within ``max_nonzeros`` and the memory check,
@@ -320,12 +294,12 @@ def _stage_matrix(m: int, nc: int) -> sp.csr_matrix:
 
 def _bounds(rhs: np.ndarray, maximise: bool) -> tuple[np.ndarray, np.ndarray]:
     """``>= rhs`` for max-problems (the LP minimises), ``<= rhs`` for min-problems."""
-    inf = np.full(rhs.shape, highspy.kHighsInf)
+    inf = np.full(rhs.shape, HIGHS_INF)
     return (rhs, inf) if maximise else (-inf, rhs)
 
 
 def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
-                     progress: ProgressFn | None):
+                     progress: Progress | None):
     values = np.empty((horizon + 1, g.final.size))
     values[horizon] = g.final
     qs: list[np.ndarray] = [np.empty(0)] * horizon
@@ -347,7 +321,7 @@ def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
 
 
 def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: int,
-                 kernel: Kernel, safe_mask, target_mask, progress: ProgressFn | None):
+                 kernel: Kernel, safe_mask, target_mask, progress: Progress | None):
     size = estimate_joint_size(g.prob, kernel, safe_mask, target_mask, horizon)
     _check_joint_size(size, max_nonzeros, horizon)
     m, nc, n_stage = g.n_actions, g.nc, horizon
@@ -396,7 +370,7 @@ def solve_lp(
     *,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     **overrides,
 ) -> ValueTable:
     """V_0..V_N and mu_0..mu_{N-1} as the optimum of the paper's LP (stage-wise or joint).
@@ -426,7 +400,7 @@ def solve_lp(
     Returns
     -------
     ValueTable
-        Values, policies (the rule of :mod:`reach_ros.core.policy`) and HiGHS statistics
+        Values, policies (the rule of :mod:`reach_ros.core.solvers.policy`) and HiGHS statistics
         under ``metadata["solver"]``; method ``"lp"`` or ``"lp-joint"``.
 
     Raises

@@ -1,5 +1,5 @@
-"""Sound bounds for linear-Gaussian systems (issue 9, item 1: "the same argument over the image
-box of B").
+"""Sound bounds for linear-Gaussian systems: the heading robot's argument over the image box
+of B.
 
 For x' = A x + B u + w with w = L z, z ~ N(0, I) (L the Cholesky factor of the noise
 covariance), split every noise axis into intervals of rigorous normal mass (within
@@ -30,8 +30,8 @@ import numpy as np
 from scipy import sparse
 from scipy.special import ndtr, ndtri
 
-from .grid import Grid
-from .systems import DoubleIntegrator, LinearGaussian
+from ..grid import Grid
+from ..systems import DoubleIntegrator, LinearGaussian
 
 __all__ = ["NOISE_RANGE", "PATH_PIECES", "LinearBoundOperator", "noise_boxes"]
 
