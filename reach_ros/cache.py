@@ -17,26 +17,44 @@ Writing is atomic: :meth:`ValueTable.save` writes a temporary file and renames i
 staging directory ``.staging-<pid>`` of this process; the finished file is then renamed into
 place. A crash leaves at most that staging directory, which :meth:`TableCache.clean_stale`
 removes at the next start (its process is gone), along with temporaries of older versions
-(``.*.tmp`` in the cache directory, after ``stale_after`` seconds).
+(``.<table>.<random>.tmp`` in the cache directory, after ``stale_after`` seconds). Files and
+directories are created as ``open()`` and ``mkdir()`` create them (0666 / 0777 less the
+umask), so that other users of the machine can read the tables.
+
+What the cache owns. The directory may be shared with other files (a user's folder): the cache
+reads, evicts and cleans only the names it writes itself (:func:`owned_kind`): tables
+``<problem>-<64 hex digits>.npz`` / ``.zarr`` and their ``.corrupt`` copies, staging
+directories ``.staging-<digits>``, and the temporaries of those tables
+(``.<table>.<random>.tmp``, ``.<table>.zarr.<pid>.<random>.tmp``, ``.<table>.zarr.old-<pid>``);
+everything else is never touched, and symbolic links are never followed.
 
 Chunked tables (issue 13, :mod:`reach_ros.core.chunked`) live beside them as
 ``<dir>/<problem>-<key>.zarr`` directories, written in place by
 :func:`reach_ros.large.solve_chunked` (a temporary directory ``.<name>.<pid>.*.tmp``, published by
-a rename; :meth:`TableCache.clean_stale` removes those of dead writers) and read by
+a rename; :meth:`TableCache.clean_stale` removes those of dead writers, and puts back an
+older table that a writer killed between the two renames of the publication had set aside) and
+read by
 :meth:`TableCache.load_chunked`: the store must be complete, every chunk must pass its CRC
 (:meth:`reach_ros.core.chunked.ChunkedTable.verify`) and the metadata and masks must match as
 for ``.npz``; a defective store is moved aside like a file, so it is recomputed, not served.
 
-Size. With ``max_bytes``, :meth:`TableCache.trim` evicts the least recently used files (by
-modification time; a hit touches its file) until the directory fits, never the files of the
-tables being served.
+The blocked engine needs a writable directory for its chunked tables; where the cache
+directory is not writable, :meth:`TableCache.chunked_directory_for_writing` falls back (once,
+logged) to a temporary directory of this process, removed by :meth:`TableCache.close`.
+
+Size. With ``max_bytes``, :meth:`TableCache.trim` evicts the least recently used tables (by
+modification time; a hit touches its file) until the cache's own files fit, never the tables
+named in ``keep`` and never a chunked table open in this process
+(:func:`reach_ros.core.chunked.open_table_paths`: one still being served).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
+import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Iterable
@@ -44,8 +62,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.chunked import ChunkedTable
-from .core.tables import OPTIONAL_KEYS, TABLE_KEYS, TableFormatError, ValueTable
+from .core.chunked import ChunkedTable, open_table_paths
+from .core.problems import PROBLEMS
+from .core.tables import (
+    OPTIONAL_KEYS,
+    TABLE_KEYS,
+    TableFormatError,
+    ValueTable,
+    create_temp_dir,
+)
 
 Log = Callable[[str], None]
 _LOGGER = logging.getLogger(__name__)
@@ -54,6 +79,28 @@ MAX_METADATA_CHARS = 1 << 20
 #: suffix of files moved aside
 CORRUPT_SUFFIX = ".corrupt"
 _STAGING = ".staging-"
+
+_TABLE = rf"(?:{'|'.join(PROBLEMS)})-[0-9a-f]{{64}}"
+#: the names the cache writes, by kind (matched against the whole name)
+_OWNED = {
+    "table": re.compile(rf"{_TABLE}\.(?:npz|zarr)"),
+    "corrupt": re.compile(rf"{_TABLE}\.(?:npz|zarr){re.escape(CORRUPT_SUFFIX)}"),
+    "staging": re.compile(rf"{re.escape(_STAGING)}(?P<pid>[0-9]+)"),
+    "file_tmp": re.compile(rf"\.{_TABLE}\.npz\.[A-Za-z0-9_]+\.tmp"),
+    "store_tmp": re.compile(rf"\.{_TABLE}\.zarr\.(?P<pid>[0-9]+)\.[A-Za-z0-9_]+\.tmp"),
+    "store_aside": re.compile(rf"\.(?P<table>{_TABLE}\.zarr)\.old-(?P<pid>[0-9]+)"),
+}
+
+
+def owned_kind(name: str) -> tuple[str, re.Match] | None:
+    """What a directory entry called ``name`` is, if the cache wrote it: its kind (a key of
+    the patterns above) and the match; None for anything else, which the cache never
+    touches."""
+    for kind, pattern in _OWNED.items():
+        match = pattern.fullmatch(name)
+        if match is not None:
+            return kind, match
+    return None
 
 
 def default_cache_dir() -> Path:
@@ -142,14 +189,47 @@ class TableCache:
         self._log = log or _LOGGER.warning
         self.max_bytes = max_bytes or None
         self.stale_after = stale_after
+        self._fallback: Path | None = None
 
     def path(self, problem: str, key: str) -> Path:
         """Where the table of ``problem`` with cache key ``key`` lives."""
         return self.directory / f"{problem}-{key}.npz"
 
     def chunked_path(self, problem: str, key: str) -> Path:
-        """Where the chunked table of ``problem`` with cache key ``key`` lives."""
-        return self.directory / f"{problem}-{key}.zarr"
+        """Where the chunked table of ``problem`` with cache key ``key`` lives (in the
+        temporary directory once the cache directory proved unwritable)."""
+        return (self._fallback or self.directory) / f"{problem}-{key}.zarr"
+
+    def chunked_path_for_writing(self, problem: str, key: str) -> Path:
+        """Where the blocked engine writes the chunked table of ``problem`` with cache key
+        ``key``: in the cache directory if a directory can be made there, else (logged,
+        once) in a temporary directory of this process, so that the blocked engine runs
+        without a writable cache as ``.npz`` tables do; :meth:`close` removes it."""
+        if self._fallback is None:
+            reason = self._unwritable_reason(f".{problem}-{key}.zarr.{os.getpid()}.")
+            if reason is not None:
+                self._fallback = create_temp_dir(Path(tempfile.gettempdir()), "reach_ros-tables-")
+                self._log(f"cache: {self.directory} is not writable ({reason}); chunked "
+                          f"tables of this run go to the temporary directory {self._fallback}"
+                          " (removed at shutdown)")
+        return self.chunked_path(problem, key)
+
+    def _unwritable_reason(self, prefix: str) -> str | None:
+        """Why no directory can be made in the cache directory, or None if one can (tried
+        with a temporary store's name, which :meth:`clean_stale` removes if it is left)."""
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            create_temp_dir(self.directory, prefix, ".tmp").rmdir()
+        except OSError as exc:
+            return exc.strerror or str(exc)
+        return None
+
+    def close(self) -> None:
+        """Remove the temporary directory of chunked tables, if one was needed; the tables
+        in it must no longer be served."""
+        if self._fallback is not None:
+            shutil.rmtree(self._fallback, ignore_errors=True)
+            self._fallback = None
 
     # -- reading --------------------------------------------------------------------------
     def load(
@@ -184,9 +264,10 @@ class TableCache:
         """The cached chunked table, or None on a miss or a defective store (reason logged;
         an incomplete, inconsistent or corrupt store is moved aside)."""
         path = self.chunked_path(problem, key)
+        grid_shape = None if safe_mask is None else tuple(np.shape(safe_mask))
 
         def open_table() -> ChunkedTable:
-            table = ChunkedTable(path)
+            table = ChunkedTable(path, grid_shape=grid_shape)
             if horizon is not None and table.horizon != horizon:
                 raise TableFormatError(f"horizon {table.horizon}, expected {horizon}")
             if n_actions is not None and len(table.actions) != n_actions:
@@ -264,69 +345,84 @@ class TableCache:
 
     # -- housekeeping ---------------------------------------------------------------------
     def clean_stale(self) -> list[Path]:
-        """Remove what crashed writers left: staging directories and chunked tables'
-        temporary stores of processes that are gone, and old ``.*.tmp`` files; the paths
-        removed."""
+        """Remove what crashed writers of this cache left (module docstring, "What the cache
+        owns"): staging directories and chunked tables' temporary stores of processes that
+        are gone, old temporary files, and tables set aside by a publication that was cut
+        short (put back where the table itself is missing); the paths removed. Nothing else
+        in the directory is touched, and no entry stops the others from being cleaned."""
         removed: list[Path] = []
         try:
-            entries = list(self.directory.iterdir())
+            entries = sorted(self.directory.iterdir())
         except OSError:
             return removed
-        now = time.time()
         for entry in entries:
-            name = entry.name
             try:
-                if name.startswith(_STAGING) and entry.is_dir():
-                    pid = name[len(_STAGING):]
-                    if not pid.isdigit() or not _pid_alive(int(pid)):
-                        shutil.rmtree(entry)
-                        removed.append(entry)
-                elif name.startswith(".") and name.endswith(".tmp") and entry.is_file():
-                    if now - entry.stat().st_mtime > self.stale_after:
-                        entry.unlink()
-                        removed.append(entry)
-                elif name.startswith(".") and name.endswith(".tmp") and entry.is_dir():
-                    # a chunked table's temporary store: ".<name>.zarr.<pid>.<random>.tmp"
-                    pid = name.split(".")[-3]
-                    if pid.isdigit() and not _pid_alive(int(pid)):
-                        shutil.rmtree(entry)
-                        removed.append(entry)
-            except OSError as exc:
-                self._log(f"cache: cannot remove stale {entry} ({exc})")
+                if self._clean_entry(entry):
+                    removed.append(entry)
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as exc:  # noqa: BLE001 - one odd entry must not stop a start-up
+                self._log(f"cache: cannot remove stale {entry} ({type(exc).__name__}: {exc})")
         if removed:
             self._log(f"cache: removed {len(removed)} stale temporary file(s) left by an "
                       f"interrupted write: {', '.join(p.name for p in removed[:5])}")
         return removed
 
+    def _clean_entry(self, entry: Path) -> bool:
+        """Remove ``entry`` if it is a leftover of a crashed writer of this cache; whether it
+        was removed."""
+        owned = owned_kind(entry.name)
+        if owned is None or entry.is_symlink():
+            return False
+        kind, match = owned
+        if kind == "file_tmp":
+            if entry.is_file() and time.time() - entry.stat().st_mtime > self.stale_after:
+                entry.unlink()
+                return True
+            return False
+        if kind not in ("staging", "store_tmp", "store_aside") or not entry.is_dir() \
+                or _pid_alive(int(match["pid"])):
+            return False
+        if kind == "store_aside":
+            table = entry.with_name(match["table"])
+            if not table.exists():
+                os.replace(entry, table)  # the last published table, checked when loaded
+                self._log(f"cache: put back {table.name}, set aside by a publication that "
+                          "did not finish")
+                return False
+        shutil.rmtree(entry)
+        return True
+
     def files(self) -> list[tuple[Path, int, float]]:
         """(path, bytes, mtime) of the cached and moved-aside tables (``.npz`` files and
-        chunked ``.zarr`` directories)."""
+        chunked ``.zarr`` directories) of the cache directory and of its temporary one; only
+        names the cache writes, no symbolic links."""
         out = []
-        try:
-            entries = list(self.directory.iterdir())
-        except OSError:
-            return out
-        for entry in entries:
-            if entry.name.endswith((".npz", ".npz" + CORRUPT_SUFFIX)):
+        for directory in dict.fromkeys(d for d in (self.directory, self._fallback) if d):
+            try:
+                entries = list(directory.iterdir())
+            except OSError:
+                continue
+            for entry in entries:
+                owned = owned_kind(entry.name)
+                if owned is None or owned[0] not in ("table", "corrupt") or entry.is_symlink():
+                    continue
                 try:
                     st = entry.stat()
+                    size = sum(f.stat().st_size for f in entry.rglob("*") if f.is_file()) \
+                        if entry.is_dir() else st.st_size
                 except OSError:
                     continue
-                out.append((entry, st.st_size, st.st_mtime))
-            elif entry.name.endswith((".zarr", ".zarr" + CORRUPT_SUFFIX)) and entry.is_dir():
-                try:
-                    size = sum(f.stat().st_size for f in entry.rglob("*") if f.is_file())
-                    out.append((entry, size, entry.stat().st_mtime))
-                except OSError:
-                    continue
+                out.append((entry, size, st.st_mtime))
         return out
 
     def trim(self, keep: Iterable[Path] = ()) -> list[Path]:
-        """Evict least recently used files until the cache fits ``max_bytes``; never ``keep``.
+        """Evict least recently used tables until the cache fits ``max_bytes``; never
+        ``keep`` and never a chunked table open in this process (one being served).
         Moved-aside files go first. The paths evicted."""
         if self.max_bytes is None:
             return []
-        keep_set = {Path(p) for p in keep}
+        keep_set = {Path(p).absolute() for p in keep} | open_table_paths()
         files = self.files()
         total = sum(size for _, size, _ in files)
         evicted: list[Path] = []
@@ -334,7 +430,7 @@ class TableCache:
         for path, size, _ in order:
             if total <= self.max_bytes:
                 break
-            if path in keep_set:
+            if path.absolute() in keep_set:
                 continue
             try:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()

@@ -236,10 +236,10 @@ def _fake(store: TableCache, name: str, size: int, age: float) -> Path:
 def test_trim_evicts_least_recently_used_first_and_never_the_tables_in_use(small, tmp_path):
     model, table = small
     store = TableCache(tmp_path / "c", log=lambda m: None, max_bytes=10_000)
-    old = _fake(store, "reach_avoid_max-old.npz", 4000, 300)
-    mid = _fake(store, "reach_avoid_max-mid.npz", 4000, 200)
-    new = _fake(store, "reach_avoid_max-new.npz", 4000, 100)
-    corrupt = _fake(store, "x.npz.corrupt", 1000, 1)
+    old = _fake(store, f"reach_avoid_max-{'1' * 64}.npz", 4000, 300)
+    mid = _fake(store, f"reach_avoid_max-{'2' * 64}.npz", 4000, 200)
+    new = _fake(store, f"reach_avoid_max-{'3' * 64}.npz", 4000, 100)
+    corrupt = _fake(store, f"reach_avoid_max-{'4' * 64}.npz.corrupt", 1000, 1)
     in_use = store.store("reach_avoid_max", table_key(model, "reach_avoid_max"), table)
     os.utime(in_use, (0, 0))  # the oldest of all, but in use
     evicted = store.trim(keep=[in_use])
@@ -270,13 +270,13 @@ def test_stale_temporaries_are_removed_at_start_up(tmp_path):
     store = TableCache(tmp_path / "c", log=lambda m: None, stale_after=600)
     dead = store.directory / ".staging-999999999"
     dead.mkdir(parents=True)
-    (dead / ".x.npz.abc.tmp").write_bytes(b"\0" * 1000)
+    (dead / f".reach_avoid_max-{'5' * 64}.npz.abc.tmp").write_bytes(b"\0" * 1000)
     mine = store.directory / f".staging-{os.getpid()}"  # left by a previous life of this pid
     mine.mkdir()
     alive = store.directory / f".staging-{os.getppid()}"  # a live writer: kept
     alive.mkdir()
-    old_tmp = _fake(store, ".reach_avoid_max-k.npz.q1.tmp", 100, 3600)
-    fresh_tmp = _fake(store, ".reach_avoid_max-k.npz.q2.tmp", 100, 1)
+    old_tmp = _fake(store, f".reach_avoid_max-{'6' * 64}.npz.q1.tmp", 100, 3600)
+    fresh_tmp = _fake(store, f".reach_avoid_max-{'7' * 64}.npz.q2.tmp", 100, 1)
     removed = store.clean_stale()
     assert set(removed) == {dead, mine, old_tmp}
     assert alive.exists() and fresh_tmp.exists()

@@ -128,8 +128,8 @@ def test_a_crashed_chunked_write_is_cleaned_at_the_next_start(model, tmp_path):
     from reach_ros.core.chunked import ChunkedTableWriter
 
     cache = TableCache(tmp_path)
-    writer = ChunkedTableWriter(tmp_path / "x.zarr", model.grid, 2, [[0.0]], model.safe_mask,
-                                model.target_mask, {})
+    writer = ChunkedTableWriter(cache.chunked_path("reach_avoid_max", "0" * 64), model.grid, 2,
+                                [[0.0]], model.safe_mask, model.target_mask, {})
     dead = writer.tmp.with_name(writer.tmp.name.replace(f".{os.getpid()}.", ".999999999."))
     writer.tmp.rename(dead)  # as if its writer had died
     assert cache.clean_stale() == [dead] and list(tmp_path.iterdir()) == []

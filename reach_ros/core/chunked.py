@@ -16,7 +16,11 @@ final name, its checksums recorded as chunks are written, and published by a ren
 every stage is in (:meth:`ChunkedTableWriter.publish`); readers refuse a store without the
 ``complete`` mark. Every chunk is checked against its CRC when read
 (:class:`ChunkedTable`), so a corrupt or missing chunk raises :class:`TableFormatError`
-instead of being served; :meth:`ChunkedTable.verify` checks them all.
+instead of being served; :meth:`ChunkedTable.verify` checks them all. Opening a table checks
+every declared shape and chunk shape against its metadata's grid (and the caller's grid)
+*before* anything is read, so a forged ``zarr.json`` cannot make the reader allocate more than
+the table it claims to be. The tables open in a process are known
+(:func:`open_table_paths`), so that cache eviction spares those being served.
 """
 
 from __future__ import annotations
@@ -24,8 +28,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import threading
+import weakref
 import zlib
 from collections import OrderedDict
 from collections.abc import Iterable
@@ -34,7 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from .grid import Grid
-from .tables import ActionUnits, TableFormatError, ValueTable, stage_index, table_summary
+from .tables import (
+    ActionUnits,
+    TableFormatError,
+    ValueTable,
+    create_temp_dir,
+    stage_index,
+    table_summary,
+)
 
 __all__ = [
     "CHUNKED_FORMAT",
@@ -42,6 +53,7 @@ __all__ = [
     "ChunkedTableWriter",
     "FLOAT32_TOLERANCE",
     "TableStoreError",
+    "open_table_paths",
     "round_down_float32",
     "write_chunked",
 ]
@@ -51,6 +63,29 @@ CHUNKED_FORMAT = "reach_ros.chunked/1"
 #: largest difference V - stored V of a float32 table (values in [0, 1], rounded down)
 FLOAT32_TOLERANCE = 2.0**-24
 _VALUE_DTYPES = ("float32", "float64")
+#: chunk sides up to this are accepted on any grid (the default); larger ones up to the grid's
+#: longer side (the writer clamps to that), so a chunk never decodes to more than its table
+_SMALL_CHUNK = 512
+#: most actions a table may declare (the policy's int16 indices)
+_MAX_ACTIONS = int(np.iinfo(np.int16).max)
+#: the chunked tables open in this process (the node's served ones among them)
+_OPEN: weakref.WeakSet = weakref.WeakSet()
+
+
+def open_table_paths() -> set[Path]:
+    """The absolute paths of the :class:`ChunkedTable` objects alive in this process.
+
+    Returns
+    -------
+    set of pathlib.Path
+        Tables that something (a served snapshot, a query in flight) still reads lazily.
+    """
+    return {table.path.absolute() for table in list(_OPEN)}
+
+
+def _chunk_cap(shape: tuple[int, ...]) -> int:
+    """The largest chunk side accepted for a grid of ``shape``."""
+    return max(_SMALL_CHUNK, *shape)
 
 
 class TableStoreError(OSError):
@@ -135,7 +170,8 @@ class ChunkedTableWriter:
         if int(chunk) < 1:
             raise ValueError(f"chunk must be a positive cell count, got {chunk!r}")
         self.path = Path(path)
-        self.grid, self.horizon, self.chunk = grid, int(horizon), int(chunk)
+        self.grid, self.horizon = grid, int(horizon)
+        self.chunk = min(int(chunk), _chunk_cap(grid.shape))
         self.value_dtype = np.dtype(value_dtype)
         self.stages = self._stages(keep_horizons)
         self._slot = {k: i for i, k in enumerate(self.stages)}
@@ -146,8 +182,8 @@ class ChunkedTableWriter:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # the writer's pid in the name: a cache start-up removes those of dead writers
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.{os.getpid()}.",
-                                             suffix=".tmp", dir=self.path.parent))
+            self.tmp = create_temp_dir(self.path.parent, f".{self.path.name}.{os.getpid()}.",
+                                       ".tmp")
         except OSError as exc:
             raise TableStoreError(f"cannot write a chunked table under {self.path.parent}: "
                                   f"{exc.strerror or exc}") from exc
@@ -342,7 +378,8 @@ class ChunkedTable:
     values_upper = None
     policy_robust = None
 
-    def __init__(self, path: str | os.PathLike, cache_bytes: int = 256 * 2**20):
+    def __init__(self, path: str | os.PathLike, cache_bytes: int = 256 * 2**20,
+                 grid_shape: tuple[int, ...] | None = None):
         import zarr
 
         self.path = Path(path)
@@ -358,10 +395,17 @@ class ChunkedTable:
                 or attrs.get("complete") is not True:
             raise TableFormatError(f"{self.path}: not a complete {CHUNKED_FORMAT} table")
         self._arrays = arrays
-        self._crcs = attrs["checksums"]
-        self.metadata = dict(attrs["metadata"])
-        self.stages = [int(k) for k in attrs["stages"]]
-        self.chunk = int(attrs["chunk"])
+        try:
+            self._crcs = dict(attrs["checksums"])
+            self.metadata = dict(attrs["metadata"])
+            self.stages = [int(k) for k in attrs["stages"]]
+            self.chunk = int(attrs["chunk"])
+            n = int(attrs["horizon"])
+            shape = Grid.from_dict(self.metadata["grid"]).shape
+        except (KeyError, TypeError, ValueError) as exc:
+            raise TableFormatError(f"{self.path}: unreadable chunked table attributes "
+                                   f"({type(exc).__name__}: {exc})") from exc
+        self._check_structure(n, shape, grid_shape)
         self._slot = {k: i for i, k in enumerate(self.stages)}
         self._cache: OrderedDict = OrderedDict()
         self._lock = threading.Lock()  # the node's service threads share one table
@@ -372,31 +416,67 @@ class ChunkedTable:
         self.safe_mask = self._read_small("safe_mask").astype(bool)
         self.target_mask = self._read_small("target_mask").astype(bool)
         self.action_units = ActionUnits(self.metadata.get("action_units", ActionUnits.INDEX))
-        self._validate(attrs)
+        _OPEN.add(self)
 
-    def _validate(self, attrs: dict) -> None:
-        n = int(attrs["horizon"])
-        shape = Grid.from_dict(self.metadata["grid"]).shape
-        vals, pol = self._arrays["values"], self._arrays["policy"]
-        problems = []
-        if vals.shape != (len(self.stages), *shape) or vals.dtype.name not in _VALUE_DTYPES:
-            problems.append(f"values {vals.shape} {vals.dtype}")
-        if pol.shape != (n, *shape) or pol.dtype.kind != "i":
-            problems.append(f"policy {pol.shape} {pol.dtype}")
-        if self.safe_mask.shape != shape or self.target_mask.shape != shape:
-            problems.append("mask shapes")
+    def _check_structure(self, n: int, shape: tuple[int, ...],
+                         grid_shape: tuple[int, ...] | None) -> None:
+        """Refuse a store whose declared shapes, chunks or checksums disagree with its grid
+        ``shape`` and horizon ``n`` (and with ``grid_shape``, the caller's grid), or whose
+        small arrays miss a chunk; reads nothing but the metadata, so that a forged shape
+        is refused before anything is allocated."""
+        problems = self._shape_problems(n, shape)
+        if grid_shape is not None and tuple(grid_shape) != shape:
+            problems.insert(0, f"grid {shape}, expected {tuple(grid_shape)}")
         if not self.stages or self.stages[0] != 0 or any(not 0 <= k <= n for k in self.stages):
             problems.append(f"stages {self.stages[:5]}")
         if int(self.metadata.get("horizon", n)) != n:
             problems.append("horizon")
-        per_stage = len(_chunk_slices(shape, self.chunk))
-        for name, count in (("values", len(self.stages)), ("policy", n)):
-            rows = self._crcs.get(name, [])
-            if len(rows) != count or any(len(r) != per_stage for r in rows):
-                problems.append(f"{name} checksums")
+        if not problems:
+            problems = self._checksum_problems(n, shape)
         if problems:
             raise TableFormatError(f"{self.path}: inconsistent chunked table "
                                    f"({', '.join(problems)}; grid {shape}, N = {n})")
+
+    def _shape_problems(self, n: int, shape: tuple[int, ...]) -> list[str]:
+        """The arrays whose declared dtype, shape or chunk shape is not the table's."""
+        arrays, problems = self._arrays, []
+        big = {"values": ((len(self.stages), *shape), _VALUE_DTYPES),
+               "policy": ((n, *shape), ("int8", "int16"))}
+        if len(shape) != 2 or not 1 <= self.chunk <= _chunk_cap(shape):
+            return [f"grid {shape} with chunk {self.chunk}"]
+        for name, (want, dtypes) in big.items():
+            arr = arrays[name]
+            if arr.shape != want or arr.dtype.name not in dtypes \
+                    or tuple(arr.chunks) != (1, self.chunk, self.chunk):
+                problems.append(f"{name} {arr.shape} {arr.dtype} chunks {arr.chunks}")
+        for name in ("safe_mask", "target_mask"):
+            if arrays[name].shape != shape or arrays[name].dtype != np.bool_:
+                problems.append(f"{name} {arrays[name].shape} {arrays[name].dtype}")
+        acts = arrays["actions"]
+        if acts.ndim != 2 or not 1 <= acts.shape[0] <= _MAX_ACTIONS \
+                or not 1 <= acts.shape[1] <= 16 or acts.dtype.kind != "f":
+            problems.append(f"actions {acts.shape} {acts.dtype}")
+        for name in ("actions", "safe_mask", "target_mask"):
+            arr = arrays[name]
+            if any(c > max(d, 1) for c, d in zip(arr.chunks, arr.shape, strict=True)):
+                problems.append(f"{name} chunks {arr.chunks}")
+        return problems
+
+    def _checksum_problems(self, n: int, shape: tuple[int, ...]) -> list[str]:
+        """The arrays whose checksum lists do not match their chunks."""
+        problems = []
+        per_stage = len(_chunk_slices(shape, self.chunk))
+        for name, count in (("values", len(self.stages)), ("policy", n)):
+            rows = self._crcs.get(name, [])
+            if not isinstance(rows, list) or len(rows) != count \
+                    or any(not isinstance(r, list) or len(r) != per_stage for r in rows):
+                problems.append(f"{name} checksums")
+        for name in ("actions", "safe_mask", "target_mask"):
+            rows = self._crcs.get(name)
+            if not (isinstance(rows, list) and len(rows) == 1 and isinstance(rows[0], list)
+                    and len(rows[0]) == 1):
+                problems.append(f"{name} checksum")
+        return problems
 
     def _read_small(self, name: str) -> np.ndarray:
         arr = self._arrays[name][...]

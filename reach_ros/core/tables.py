@@ -16,7 +16,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
-import tempfile
+import secrets
 import zipfile
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -103,6 +103,34 @@ def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
         "package_version": package_version(),
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
+
+
+def _fresh_name(directory: Path, prefix: str, suffix: str, create) -> Path:
+    """``create(path)`` for a new random ``prefix<hex>suffix`` in ``directory``; the path."""
+    for _ in range(100):
+        path = Path(directory) / f"{prefix}{secrets.token_hex(6)}{suffix}"
+        try:
+            create(path)
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"no free temporary name {prefix}*{suffix} in {directory}")
+
+
+def create_temp_file(directory: Path, prefix: str, suffix: str = "") -> tuple[int, Path]:
+    """A new file in ``directory`` opened for writing, and its path. Unlike
+    :func:`tempfile.mkstemp` (mode 0600) it is created as ``open()`` creates files, 0666 less
+    the umask, so that the table it becomes is readable by the machine's other users."""
+    box: list[int] = []
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    path = _fresh_name(directory, prefix, suffix, lambda p: box.append(os.open(p, flags, 0o666)))
+    return box[0], path
+
+
+def create_temp_dir(directory: Path, prefix: str, suffix: str = "") -> Path:
+    """A new directory in ``directory``, created as ``mkdir()`` creates them (0777 less the
+    umask, unlike :func:`tempfile.mkdtemp`'s 0700), for chunked tables' temporary stores."""
+    return _fresh_name(directory, prefix, suffix, lambda p: os.mkdir(p, 0o777))
 
 
 @dataclass
@@ -236,7 +264,7 @@ class ValueTable:
         """Write the table atomically as ``.npz`` (see module docstring)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = create_temp_file(path.parent, f".{path.name}.", ".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(

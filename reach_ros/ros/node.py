@@ -148,6 +148,7 @@ class ReachServing:
         self._query_executor: SingleThreadedExecutor | None = None
         self._query_thread: ServingThread | None = None
         self._worker: Worker | None = None
+        self._cache: TableCache | None = None
         self._pubs: dict[str, dict[str, Any]] = {}
         self._diag_pub = None
         self._diag_timer = None
@@ -290,6 +291,8 @@ class ReachServing:
             self._diag_timer = None
         self.config = None
         self.state = None
+        if self._cache is not None:
+            self._cache.close()  # its temporary directory of chunked tables, if it needed one
         self._environment = "not configured"
 
     def log_interface(self) -> None:

@@ -212,7 +212,7 @@ class Worker:
             raise ValueError("compute.engine: the blocked DP writes its chunked table into the "
                              "table cache, and this node has none")
         cfg = model.config
-        return solve_chunked(model, problem, self._cache.chunked_path(problem, key),
+        return solve_chunked(model, problem, self._cache.chunked_path_for_writing(problem, key),
                              scheduler=cfg["compute.scheduler"], block=cfg["compute.block"],
                              chunk=cfg["table.chunk"], value_dtype=cfg["table.values_dtype"],
                              keep_horizons=cfg["table.keep_horizons"] or None,
