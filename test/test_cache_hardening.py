@@ -211,9 +211,9 @@ def _forge(zarr_json: Path, **changes) -> None:
 
 
 @pytest.mark.parametrize("array, changes", [
-    ("safe_mask", {"shape": [12000, 12000]}),
-    ("values", {"chunk_shape": [1, 6000, 6000]}),
-    ("actions", {"shape": [3_000_000, 16]}),
+    ("safe_mask", {"shape": [8000, 8000], "chunk_shape": [8000, 8000]}),
+    ("values", {"chunk_shape": [1, 3000, 3000]}),
+    ("actions", {"shape": [1_000_000, 16], "chunk_shape": [1_000_000, 16]}),
 ], ids=["mask-shape", "values-chunk", "actions-shape"])
 def test_a_forged_store_is_refused_before_anything_large_is_allocated(solved, tmp_path,
                                                                        array, changes):
