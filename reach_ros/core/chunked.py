@@ -64,7 +64,8 @@ CHUNKED_FORMAT = "reach_ros.chunked/1"
 FLOAT32_TOLERANCE = 2.0**-24
 _VALUE_DTYPES = ("float32", "float64")
 #: chunk sides up to this are accepted on any grid (the default); larger ones up to the grid's
-#: longer side (the writer clamps to that), so a chunk never decodes to more than its table
+#: longer side (the writer clamps to that), so a forged chunk shape cannot make one chunk
+#: decode to more than max(512, longer side)^2 cells
 _SMALL_CHUNK = 512
 #: most actions a table may declare (the policy's int16 indices)
 _MAX_ACTIONS = int(np.iinfo(np.int16).max)
@@ -367,11 +368,14 @@ class ChunkedTable:
         A published ``.zarr`` table.
     cache_bytes : int
         Bytes of decoded chunks kept in memory.
+    grid_shape : tuple of int or None
+        The grid the caller expects (the model's); None: the table's own metadata decides.
 
     Raises
     ------
     TableFormatError
-        Not a complete chunked table, or its structure is inconsistent.
+        Not a complete chunked table, or its structure is inconsistent (checked before
+        anything is read).
     """
 
     values_lower = None
