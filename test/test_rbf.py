@@ -93,13 +93,27 @@ def test_distance_to_grid100_decreases_with_centres(room100, dp100):
     assert means[-1] < 0.6 * means[0]
 
 
+#: the Q-form tables' horizon: half the paper's 20 steps (the Q form solves one LP per action
+#: and stage, 18 per step); the findings below hold at 10 as at 20 (measured at 10: distance
+#: 36.5 -> 20.2 from 5 x 5 to 10 x 10 centres; success RBF 0.11, random 0.03, DP 0.28)
+N_Q = 10
+
+
+@pytest.fixture(scope="module")
+def dp_q(room100):
+    m = room100
+    return solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, N_Q,
+                    actions=interface_actions(m.system)[0])
+
+
 @pytest.fixture(scope="module")
 def q_tables(room100):
-    """Q-form tables of the paper room, 20 steps, paper sampling sizes, 5 x 5 and 10 x 10."""
+    """Q-form tables of the paper room, :data:`N_Q` steps, paper sampling sizes, 5 x 5 and
+    10 x 10 centres."""
     m = room100
     return {
         c: solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid,
-                     N_PAPER, actions=interface_actions(m.system)[0], centres=(c, c),
+                     N_Q, actions=interface_actions(m.system)[0], centres=(c, c),
                      epsilon=c / 50.0, form="q")
         for c in (5, 10)
     }
@@ -114,14 +128,14 @@ def random_policy_table(table: ValueTable, seed: int) -> ValueTable:
                       dict(table.metadata))
 
 
-def test_q_form_distance_decreases(q_tables, dp100):
-    d5 = np.linalg.norm((q_tables[5].values - dp100.values).reshape(N_PAPER + 1, -1), axis=1)
-    d10 = np.linalg.norm((q_tables[10].values - dp100.values).reshape(N_PAPER + 1, -1), axis=1)
-    assert d10[:N_PAPER].mean() < d5[:N_PAPER].mean()
-    assert np.all(d10[:N_PAPER] <= d5[:N_PAPER] + 1e-9)
+def test_q_form_distance_decreases(q_tables, dp_q):
+    d5 = np.linalg.norm((q_tables[5].values - dp_q.values).reshape(N_Q + 1, -1), axis=1)
+    d10 = np.linalg.norm((q_tables[10].values - dp_q.values).reshape(N_Q + 1, -1), axis=1)
+    assert d10[:N_Q].mean() < d5[:N_Q].mean()
+    assert np.all(d10[:N_Q] <= d5[:N_Q] + 1e-9)
 
 
-def test_q_form_policy_beats_random_policy(room100, q_tables, dp100):
+def test_q_form_policy_beats_random_policy(room100, q_tables, dp_q):
     m = room100
     table = q_tables[10]
     _, _, cont = Problem("reach_avoid_max").sets(m.safe_mask, m.target_mask)
@@ -129,9 +143,9 @@ def test_q_form_policy_beats_random_policy(room100, q_tables, dp100):
     starts = m.grid.centres()[rng.choice(np.flatnonzero(cont.ravel()), 40, replace=False)]
     kw = dict(n_rollouts=300, seed=3, safe_region=m.safe_region, target_region=m.target_region)
     rbf = rollout(table, m.system, starts, **kw).success_rate
-    rnd = rollout(random_policy_table(dp100, 1), m.system, starts, **kw).success_rate
-    dp = rollout(dp100, m.system, starts, **kw).success_rate
-    # measured: RBF 0.12, random 0.04, DP 0.81 (mean over the starts)
+    rnd = rollout(random_policy_table(dp_q, 1), m.system, starts, **kw).success_rate
+    dp = rollout(dp_q, m.system, starts, **kw).success_rate
+    # measured at N_Q = 10: RBF 0.11, random 0.03, DP 0.28 (mean over the starts)
     assert rbf.mean() >= rnd.mean() + 0.03
     assert dp.mean() > rbf.mean()
 
