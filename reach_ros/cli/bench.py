@@ -22,8 +22,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--suite", default="grid,site,lp",
                    help=f"comma-separated suites from {','.join(SUITES)} (default grid,site,lp)")
     p.add_argument("--quick", action="store_true", help="smaller cases, for a smoke run")
+    p.add_argument("--full", action="store_true",
+                   help="physics: the unicycle on its shipped grid (0.25 m x 72 yaw bins; "
+                        "minutes and about 4 GB) instead of the coarse 1 m x 16")
+    p.add_argument("--unicycle-grid", metavar="RES,YAW_BINS", type=_unicycle_grid,
+                   help="physics: the unicycle on this grid, e.g. 0.5,16 (overrides --full)")
     p.add_argument("--json", help="also write the rows as JSON to this file")
     p.set_defaults(func=run)
+
+
+def _unicycle_grid(text: str) -> tuple[float, int]:
+    """``RES,YAW_BINS`` as (metres, bins)."""
+    try:
+        res, bins = text.split(",")
+        out = (float(res), int(bins))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected RES,YAW_BINS (a cell side in metres and a bin count), got {text!r}"
+        ) from None
+    if not (out[0] > 0 and out[1] >= 1):
+        raise argparse.ArgumentTypeError(f"expected a positive resolution and at least one yaw "
+                                         f"bin, got {text!r}")
+    return out
 
 
 def run_node_bench(quick: bool) -> int:
@@ -65,9 +85,14 @@ def run(args: argparse.Namespace) -> int:
 
             new = bench_heading(args.quick)
         elif suite == "physics":
-            from ..experiments.bench_physics import bench_physics
+            from ..experiments.bench_physics import (
+                UNICYCLE_COARSE,
+                UNICYCLE_SHIPPED,
+                bench_physics,
+            )
 
-            new = bench_physics(args.quick)
+            grid = args.unicycle_grid or (UNICYCLE_SHIPPED if args.full else UNICYCLE_COARSE)
+            new = bench_physics(args.quick, grid)
         elif suite == "lp":
             from ..experiments.bench_lp import bench_lp_rbf
 

@@ -7,6 +7,11 @@ cell, drives the served time-indexed policy, and every straight 3 m motion is ch
 the true inflated walls every 5 cm (:func:`reach_ros.core.simulate.rollout`). Per horizon it
 reports the share of sampled cells where the served V exceeds the empirical success by more
 than 0.02, the mean and the worst (empirical - V), and the mean's standard error.
+
+For the differential drive (``config/unicycle_room.yaml``) the served table is measured
+against the independent simulator of :mod:`reach_ros.experiments.unicycle_truth` on a
+chosen grid (default the README's coarse 1 m x 16 yaw bins; ``--full`` the shipped
+0.25 m x 72).
 """
 
 from __future__ import annotations
@@ -55,8 +60,30 @@ def physical_gap(served: ReachConfig, truth: Model, horizon: int, starts: np.nda
             "mean_gap_se": float(se), "starts": int(len(starts))}
 
 
-def bench_physics(quick: bool = False) -> list[Row]:
-    """The table of issue 8 for both models, horizons 10, 17, 25, 40 (quick: 10, 25)."""
+#: the unicycle grid (resolution m, yaw bins) of the README's coarse example and as shipped
+UNICYCLE_COARSE = (1.0, 16)
+UNICYCLE_SHIPPED = (0.25, 72)
+
+
+def bench_physics(quick: bool = False, unicycle_grid: tuple[float, int] = UNICYCLE_COARSE
+                  ) -> list[Row]:
+    """The paper room's table for both models, horizons 10, 17, 25, 40 (quick: 10, 25), then
+    the unicycle's table on ``unicycle_grid`` (150 pairs x 300 rollouts; quick: 40 x 100)."""
+    return bench_paper_room(quick) + bench_unicycle_room(quick, unicycle_grid)
+
+
+def bench_unicycle_room(quick: bool = False,
+                        unicycle_grid: tuple[float, int] = UNICYCLE_COARSE) -> list[Row]:
+    """The differential drive's served table against its continuous simulator."""
+    from .unicycle_truth import bench_unicycle
+
+    pairs, rollouts = (40, 100) if quick else (150, 300)
+    resolution, yaw_bins = unicycle_grid
+    return bench_unicycle(resolution, yaw_bins, pairs=pairs, rollouts=rollouts)
+
+
+def bench_paper_room(quick: bool = False) -> list[Row]:
+    """The paper room's served and paper models against the continuous heading robot."""
     served = paper_config()
     truth = build_model(served)
     paper = served.with_paper_semantics()
