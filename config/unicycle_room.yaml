@@ -24,8 +24,16 @@
       dt: 0.5
       speeds: [0.0, 0.25, 0.5]
       turn_rates: [-1.0, -0.5, 0.0, 0.5, 1.0]
-      speed_noise_std: 0.05
-      turn_rate_noise_std: 0.1
+      # Gaussian noise held over a step, growing with the command (slip scales with the
+      # wheels' speeds): std(speed) = speed_noise_std + speed_noise_per_speed |v|,
+      # std(turn rate) = turn_rate_noise_std + turn_rate_noise_per_turn_rate |omega|
+      #                  + turn_rate_noise_per_speed |v|; no floor, so a robot at rest stays
+      # put. At 0.5 m/s straight: 0.05 m/s and 0.1 rad/s.
+      speed_noise_std: 0.0
+      speed_noise_per_speed: 0.1
+      turn_rate_noise_std: 0.0
+      turn_rate_noise_per_turn_rate: 0.1
+      turn_rate_noise_per_speed: 0.2
       # exact points of each arc joined by chords for the swept check
       substeps: 8
     kernel:

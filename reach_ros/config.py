@@ -150,11 +150,23 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Unicycle: forward speeds of the action set, m/s (actions: speeds x turn_rates)."),
     _p("system.turn_rates", "double_array", [-1.0, -0.5, 0.0, 0.5, 1.0],
        "Unicycle: turn rates of the action set, rad/s (counter-clockwise positive)."),
-    _p("system.speed_noise_std", "double", 0.05,
-       "Unicycle: standard deviation of the speed noise (held over a step), m/s.", minimum=0.0),
-    _p("system.turn_rate_noise_std", "double", 0.1,
-       "Unicycle: standard deviation of the turn-rate noise (held over a step), rad/s.",
-       minimum=0.0),
+    _p("system.speed_noise_std", "double", 0.0,
+       "Unicycle: floor of the speed noise's standard deviation (held over a step), m/s; the "
+       "std is this + speed_noise_per_speed |v|, so 0 (the default) means no drift at rest.",
+       minimum=0.0, maximum=10.0),
+    _p("system.speed_noise_per_speed", "double", 0.1,
+       "Unicycle: growth of the speed noise's std with the commanded |speed| (m/s per m/s).",
+       minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_std", "double", 0.0,
+       "Unicycle: floor of the turn-rate noise's standard deviation (held over a step), "
+       "rad/s; the std is this + turn_rate_noise_per_turn_rate |omega| + "
+       "turn_rate_noise_per_speed |v|.", minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_per_turn_rate", "double", 0.1,
+       "Unicycle: growth of the turn-rate noise's std with the commanded |turn rate| (rad/s "
+       "per rad/s).", minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_per_speed", "double", 0.2,
+       "Unicycle: growth of the turn-rate noise's std with the commanded |speed| (rad/s per "
+       "m/s: heading drift while driving).", minimum=0.0, maximum=100.0),
     _p("system.accelerations", "double_array", [-1.0, 0.0, 1.0],
        "Double integrator: the finite set of accelerations, m/s^2."),
     _p("system.noise_std", "double", 0.1, "Double integrator: acceleration noise std, m/s^2.",

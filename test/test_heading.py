@@ -121,7 +121,7 @@ def test_heading_stencil_matches_per_pair_monte_carlo_within_sampling_error(path
 def test_heading_stencil_wraps_around_at_plus_minus_pi():
     grid = _small_grid(12)
     robot = Unicycle(speeds=(0.0,), turn_rates=(1.0, -1.0), dt=0.5, turn_rate_noise_std=0.0,
-                     speed_noise_std=0.0)
+                     speed_noise_std=0.0, turn_rate_noise_per_turn_rate=0.0)
     kernel = heading_stencil_kernel(robot, grid, 2000, 0, "landing")
     left, right = kernel.matrices()
     n_xy = 80

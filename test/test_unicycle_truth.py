@@ -27,7 +27,9 @@ WALL_ROOM = """
     horizon: 12
     default_horizon: 12
     grid: {{origin: [0.0, 0.0], size: [8.0, 6.0], resolution: 1.0, yaw_bins: 8}}
-    system: {{type: unicycle, speed_noise_std: {speed_std}, turn_rate_noise_std: {turn_std}}}
+    system: {{type: unicycle, speed_noise_std: {speed_std}, turn_rate_noise_std: {turn_std},
+              speed_noise_per_speed: 0.0, turn_rate_noise_per_turn_rate: 0.0,
+              turn_rate_noise_per_speed: 0.0}}
     kernel: {{samples: 200}}
     robot: {{radius: 0.25}}
     obstacles: {{boxes: [5.0, 0.0, 6.0, 4.0]}}
@@ -122,12 +124,12 @@ def test_rollouts_of_one_straight_step_succeed_with_the_normal_cdf_probability(t
 
 
 def test_command_noise_reads_the_configured_standard_deviations(tmp_path):
-    cfg = _room(tmp_path, speed_std=0.05, turn_std=0.1)
-    sv, sw = command_noise_std(cfg, np.array([[0.5, 1.0], [0.25, 0.0]]))
-    expected_v = [cfg["system.speed_noise_std"]
-                  + cfg.params.get("system.speed_noise_per_speed", 0.0) * v for v in (0.5, 0.25)]
-    np.testing.assert_allclose(sv, expected_v)
-    assert (sw >= cfg["system.turn_rate_noise_std"]).all()
+    cfg = _room(tmp_path, speed_std=0.05, turn_std=0.1).replace(
+        **{"system.speed_noise_per_speed": 0.1, "system.turn_rate_noise_per_turn_rate": 0.2,
+           "system.turn_rate_noise_per_speed": 0.4})
+    sv, sw = command_noise_std(cfg, np.array([[0.5, 1.0], [0.25, 0.0], [0.0, 0.0]]))
+    np.testing.assert_allclose(sv, [0.1, 0.075, 0.05])
+    np.testing.assert_allclose(sw, [0.5, 0.2, 0.1])
 
 
 def test_physics_table_of_a_small_room_has_every_statistic(tmp_path):

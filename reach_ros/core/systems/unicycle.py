@@ -14,7 +14,11 @@ import numpy as np
 
 from .base import Capabilities, System, SystemSpec
 
-__all__ = ["Unicycle"]
+__all__ = ["NOISE_FIELDS", "Unicycle"]
+
+#: the noise model's parameters (:class:`Unicycle`), each ``system.<name>`` in the schema
+NOISE_FIELDS = ("speed_noise_std", "turn_rate_noise_std", "speed_noise_per_speed",
+                "turn_rate_noise_per_turn_rate", "turn_rate_noise_per_speed")
 
 
 def _wrap_yaw(yaw: np.ndarray) -> np.ndarray:
@@ -27,13 +31,24 @@ class Unicycle(System):
     """A differential-drive robot: state (x, y, yaw) with REP 103 yaw, actions (speed, turn rate).
 
     Every action (v, omega) is a pair of the ``speeds`` x ``turn_rates`` lists, held for ``dt``
-    seconds; the realised speed and turn rate are v + w_v and omega + w_omega with
-    w_v ~ N(0, ``speed_noise_std``), w_omega ~ N(0, ``turn_rate_noise_std``), both held over
-    the step. The motion is the exact unicycle arc: after time t the yaw has turned by
-    theta = omega t and the robot has moved by the arc's chord, v t sinc(theta / 2) in the
-    direction yaw + theta / 2 (the straight segment v t (cos yaw, sin yaw) when omega = 0,
-    with no division by the turn rate). The state is translation invariant in (x, y) and
-    rotates with yaw, which the heading stencil kernel uses (:mod:`reach_ros.core.kernels.heading`).
+    seconds; the realised speed and turn rate are v + w_v and omega + w_omega, both held over
+    the step, with independent normal noise whose standard deviation grows with the command
+    (:meth:`noise_std`):
+
+        std(w_v)     = speed_noise_std + speed_noise_per_speed |v|
+        std(w_omega) = turn_rate_noise_std + turn_rate_noise_per_turn_rate |omega|
+                       + turn_rate_noise_per_speed |v|
+
+    Wheel slip and motor error scale with the wheels' speeds, so a robot commanded to stand
+    still does not move (the floors ``*_noise_std`` default to 0), one driving straight drifts
+    in heading as well as in speed, and one turning in place drifts in turn rate. The
+    draws of :meth:`sample_noise` are standard normal; the dynamics scale them by the
+    command's standard deviations. The motion is the exact unicycle arc: after time t the yaw
+    has turned by theta = omega t and the robot has moved by the arc's chord,
+    v t sinc(theta / 2) in the direction yaw + theta / 2 (the straight segment
+    v t (cos yaw, sin yaw) when omega = 0, with no division by the turn rate). The state is
+    translation invariant in (x, y) and rotates with yaw, which the heading stencil kernel uses
+    (:mod:`reach_ros.core.kernels.heading`).
     """
 
     capabilities: ClassVar[Capabilities] = Capabilities(
@@ -45,8 +60,11 @@ class Unicycle(System):
     speeds: tuple[float, ...] = (0.0, 0.25, 0.5)
     turn_rates: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
     dt: float = 0.5
-    speed_noise_std: float = 0.05
-    turn_rate_noise_std: float = 0.1
+    speed_noise_std: float = 0.0
+    turn_rate_noise_std: float = 0.0
+    speed_noise_per_speed: float = 0.1
+    turn_rate_noise_per_turn_rate: float = 0.1
+    turn_rate_noise_per_speed: float = 0.2
     state_dim: int = field(default=3, init=False)
     noise_dim: int = field(default=2, init=False)
     planar_invariant: bool = field(default=True, init=False)
@@ -60,7 +78,7 @@ class Unicycle(System):
                                  f"{arr.tolist()}")
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be positive, got {self.dt}")
-        for name in ("speed_noise_std", "turn_rate_noise_std"):
+        for name in NOISE_FIELDS:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -69,15 +87,24 @@ class Unicycle(System):
         v, w = np.meshgrid(speeds, rates, indexing="ij")
         self.actions = np.stack([v.ravel(), w.ravel()], axis=1)
 
+    def noise_std(self, u: np.ndarray) -> np.ndarray:
+        """Standard deviations (speed, turn rate) of the noise of each command ``u`` (n, 2)."""
+        u = np.abs(np.asarray(u, float).reshape(-1, 2))
+        speed = self.speed_noise_std + self.speed_noise_per_speed * u[:, 0]
+        turn = (self.turn_rate_noise_std + self.turn_rate_noise_per_turn_rate * u[:, 1]
+                + self.turn_rate_noise_per_speed * u[:, 0])
+        return np.stack([speed, turn], axis=1)
+
     def sample_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        return np.stack([rng.normal(0.0, self.speed_noise_std, n),
-                         rng.normal(0.0, self.turn_rate_noise_std, n)], axis=1)
+        """Standard normal draws (n, 2); the dynamics scale them by :meth:`noise_std`."""
+        return rng.standard_normal((n, 2))
 
     def _at(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States at times ``t`` (T,) along the arcs: ``(T, n, 3)``."""
         x = np.asarray(x, float).reshape(-1, 3)
         u = np.asarray(u, float).reshape(len(x), 2)
         w = np.asarray(w, float).reshape(len(x), 2)
+        w = w * self.noise_std(u)
         speed = (u[:, 0] + w[:, 0])[None]
         rate = (u[:, 1] + w[:, 1])[None]
         t = np.asarray(t, float)[:, None]
@@ -106,16 +133,15 @@ class Unicycle(System):
             "speeds": list(self.speeds),
             "turn_rates": list(self.turn_rates),
             "dt": self.dt,
-            "speed_noise_std": self.speed_noise_std,
-            "turn_rate_noise_std": self.turn_rate_noise_std,
+            **{name: getattr(self, name) for name in NOISE_FIELDS},
         }
 
 
 SPEC = SystemSpec(
     "unicycle", Unicycle,
     build=lambda p: Unicycle(tuple(p["system.speeds"]), tuple(p["system.turn_rates"]),
-                             p["system.dt"], p["system.speed_noise_std"],
-                             p["system.turn_rate_noise_std"]),
+                             p["system.dt"],
+                             **{name: p[f"system.{name}"] for name in NOISE_FIELDS}),
     count_actions=lambda p: len(p["system.speeds"]) * len(p["system.turn_rates"]),
     nonempty=("system.speeds", "system.turn_rates"),
 )
