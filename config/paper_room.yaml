@@ -30,8 +30,11 @@
     # room, not only when it lands there (docs/design.md, "Path semantics").
     safety:
       path: swept
-    # A robot about 1 m across. With the room's 1 m cells and walls on whole metres, the
-    # inflated boundaries fall on cell edges, so no cell whose centre is free touches a wall.
+    # A robot about 1 m across. With the room's 1 m cells and walls on whole metres the
+    # inflated boundaries fall on cell centres: the cells they cut are unsafe (part free),
+    # and under swept semantics a cell is safe only if all of it is farther than 0.5 m from
+    # every wall and the room's edge (docs/design.md, "Footprint"), which also drops the 6
+    # cells that touch a wall's rounded end.
     robot:
       radius: 0.5
     safe_set:

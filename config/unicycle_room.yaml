@@ -43,7 +43,10 @@
       start: cell
     safety:
       path: swept
-    # a robot about 0.5 m across; walls on whole metres inflate onto 0.25 m cell edges
+    # a robot about 0.5 m across; walls on whole metres inflate onto 0.25 m cell edges, so a
+    # cell is safe (all of it farther than 0.25 m from walls and the room's edge,
+    # docs/design.md "Footprint") exactly when its centre is; on coarser grids the cells an
+    # inflated wall cuts are unsafe
     robot:
       radius: 0.25
     safe_set:

@@ -35,6 +35,7 @@ from .core.regions import (
     Polygon,
     Region,
     Union,
+    cell_classes,
     erode,
     inflate,
 )
@@ -232,6 +233,20 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     return safe, target
 
 
+def gridded_safe_set(safe: Region, grid: Grid, path: str) -> np.ndarray:
+    """The safe set A on the grid, by the rule of docs/design.md, "Footprint".
+
+    Under swept semantics (the physical model served by default) a cell is safe only if the
+    whole open cell lies in A, so that the robot's footprint is collision-free from every start
+    point of a safe cell (boxes exactly, other shapes by a sufficient test; a map's raster by
+    its own inflated cells). Under the paper's landing semantics a cell is safe when its centre
+    is in A, the paper's gridding, which the reproduction keeps.
+    """
+    if path == "swept":
+        return cell_classes(safe, grid)[0]
+    return safe.mask(grid)
+
+
 def _reusable(kernel: Kernel | None, grid: Grid, path: str, safe_mask: np.ndarray
               ) -> Kernel | None:
     """``kernel`` adapted to this map, or None where it must be rebuilt."""
@@ -256,14 +271,14 @@ def build_model(
     grid = build_grid(cfg)
     system = build_system(cfg)
     safe, target = build_regions(cfg, occupancy, grid)
-    safe_mask = safe.mask(grid)
-    target_mask = target.mask(grid)
     path = cfg["safety.path"]
+    safe_mask = gridded_safe_set(safe, grid, path)
+    target_mask = target.mask(grid)
     needs_safe = path == "swept" or any(Problem(p).uses_safe_set for p in cfg["problems"])
     if not safe_mask.any() and cfg["problems"] and needs_safe:
         if cfg["robot.radius"] > 0:
             bare = build_regions(cfg.replace(**{"robot.radius": 0.0}), occupancy, grid)[0]
-            if bare.mask(grid).any():
+            if gridded_safe_set(bare, grid, path).any():
                 raise ConfigError(cfg.source, "robot.radius",
                                   "a radius that leaves at least one free cell after inflating "
                                   "the obstacles", cfg["robot.radius"])

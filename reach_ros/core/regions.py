@@ -472,6 +472,8 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
     if isinstance(region, Complement):
         inner, outer = _classes(region.inner, grid, lo, hi)
         return ~outer, ~inner
+    if isinstance(region, Planar):  # only the cells' (x, y) extent counts
+        return _classes(region.inner, grid, lo[:, :2], hi[:, :2])
     if isinstance(region, (Union, Intersection)):
         parts = [_classes(p, grid, lo, hi) for p in region.parts]
         if isinstance(region, Union):

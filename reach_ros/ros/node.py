@@ -58,7 +58,14 @@ from ..core.systems import system_spec
 from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
-from ..model import build_grid, build_regions, environment_config, overlap_hint, resolve_path
+from ..model import (
+    build_grid,
+    build_regions,
+    environment_config,
+    gridded_safe_set,
+    overlap_hint,
+    resolve_path,
+)
 from . import signals
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, limited, shorten
@@ -622,7 +629,8 @@ class ReachServing:
             safe, _ = build_regions(grid_cfg, occupancy, grid)
         except (InputError, ConfigError) as exc:
             return None, str(exc)
-        if needs_safe_set(cfg["problems"]) and not safe.mask(grid).any():
+        if (needs_safe_set(cfg["problems"])
+                and not gridded_safe_set(safe, grid, cfg["safety.path"]).any()):
             hint = overlap_hint(grid, occupancy)
             return None, ("the map leaves no free cell of the grid in the safe set"
                           + (f" ({hint})" if hint else ""))
