@@ -212,13 +212,17 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
         safe = safe & erode(room, radius)
     if occupancy is not None:
         free = OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
+        whole_cells = cfg["safety.path"] == "swept"  # the rule of gridded_safe_set
+        # whole cells reach half a map cell further: the work is that of the larger radius
+        reach = radius + (0.5 * max(occupancy.grid.resolution[:2])
+                          if whole_cells and radius > 0 else 0.0)
         try:
-            check_inflation(occupancy.grid.counts, occupancy.grid.resolution, radius,
+            check_inflation(occupancy.grid.counts, occupancy.grid.resolution, reach,
                             cfg["max_cells"])
         except SizeError as exc:
             raise ConfigError(cfg.source, "robot.radius", f"a footprint that the map's raster "
                               f"can inflate within max_cells ({exc})", radius) from None
-        safe = safe & free.inflated(radius)
+        safe = safe & free.inflated(radius, whole_cells)
     obstacles = _region(cfg, "obstacles")
     if obstacles:
         safe = safe - inflate(Union(tuple(obstacles)), radius)

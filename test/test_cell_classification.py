@@ -77,3 +77,26 @@ def test_planar_regions_classify_on_the_cells_xy_extent():
     mask = gridded_safe_set(Planar(Box((0.5, 0.0), (3.0, 2.0))), grid, "swept")
     assert mask.shape == grid.shape
     assert mask[:, :2, 1:3].all() and not mask[:, :, 0].any() and not mask[:, 2:, :].any()
+
+
+def test_whole_cell_map_inflation_is_the_square_to_square_distance():
+    from reach_ros.core.grid import Grid
+    from reach_ros.core.regions import OccupancyRegion
+
+    rng = np.random.default_rng(4)
+    rows, cols, res_y, res_x, radius = 9, 11, 0.2, 0.3, 0.45
+    occ = np.where(rng.uniform(size=(rows, cols)) < 0.08, 100, 0).astype(np.int8)
+    region = OccupancyRegion(occ, Grid((0.0, 0.0), (res_x, res_y), (cols, rows)), 50.0)
+    kept = region.inflated(radius, whole_cells=True).free.reshape(rows, cols)
+    blocked_cells = np.argwhere(occ >= 50)
+    expected = np.ones((rows, cols), bool)
+    for i in range(rows):
+        for j in range(cols):
+            # the outside of the map is blocked: the gap to the array's edge
+            edge = min(i * res_y, (rows - 1 - i) * res_y, j * res_x, (cols - 1 - j) * res_x)
+            gaps = [np.hypot(max(abs(i - a) - 1, 0) * res_y, max(abs(j - b) - 1, 0) * res_x)
+                    for a, b in blocked_cells]
+            expected[i, j] = edge >= radius and min(gaps, default=np.inf) >= radius
+    np.testing.assert_array_equal(kept, expected)
+    centre_rule = region.inflated(radius).free.reshape(rows, cols)
+    assert (centre_rule & ~kept).any() and not (kept & ~centre_rule).any()

@@ -340,12 +340,16 @@ class OccupancyRegion(Region):
         idx = self.grid.cell_index(points)
         return np.where(idx >= 0, self.free[np.maximum(idx, 0)], False)
 
-    def inflated(self, radius: float) -> OccupancyRegion:
+    def inflated(self, radius: float, whole_cells: bool = False) -> OccupancyRegion:
         """The free space left when every non-free map cell (and the outside of the map) grows
         by ``radius``: a map cell stays free only if its centre is farther than ``radius``
         from every non-free cell, each taken as the square it covers. This is Nav2's
         inflation of lethal cells with the cell's extent counted, so that a map and the same
-        walls given as boxes inflate alike on a grid aligned with the map.
+        walls given as boxes inflate alike on a grid aligned with the map. With
+        ``whole_cells`` a map cell stays free only if all of its open square is farther than
+        ``radius`` (square-to-square distance at least ``radius``): the swept model's
+        whole-cell rule (:func:`reach_ros.model.gridded_safe_set`) on the map's raster; its
+        reach is one half cell more (:func:`inflation_reach` of ``radius`` + half a cell).
 
         Separable, O(cells x (2 k + 1)) for k = ceil(radius / row resolution + 1/2) rows: the
         distance from a centre to the square of cell (a, b) grows with |b - j| in each row,
@@ -354,7 +358,8 @@ class OccupancyRegion(Region):
         if radius == 0:
             return self
         keep = ~_blocked_within(~self.free.reshape(self.grid.shape),
-                                tuple(reversed(self.grid.resolution)), float(radius))
+                                tuple(reversed(self.grid.resolution)), float(radius),
+                                whole_cells)
         return OccupancyRegion(np.where(keep, 0, 100).astype(np.int8), self.grid, 50.0)
 
 
@@ -399,28 +404,32 @@ def _nearest_blocked_column(blocked: np.ndarray) -> np.ndarray:
     return np.minimum(cols - left, right - cols)
 
 
-def _blocked_within(blocked: np.ndarray, res: tuple[float, float], radius: float
-                    ) -> np.ndarray:
+def _blocked_within(blocked: np.ndarray, res: tuple[float, float], radius: float,
+                    whole_cells: bool = False) -> np.ndarray:
     """Cells whose centre lies within ``radius`` of a blocked cell's square or of the outside
-    of the array (``res`` in array-axis order: rows, columns).
+    of the array (``res`` in array-axis order: rows, columns); with ``whole_cells``, cells
+    whose open square comes closer than ``radius`` to one.
 
     For each row offset o the widest admissible column distance D(o) is found on the
     scalars, with the very expression of the rule (sqrt(gap_y^2 + gap_x^2) <= radius, each
-    gap max(|offset| - 1/2, 0) x resolution), so that the integer test dx <= D(o) over the
-    rows gives the rule's result bit for bit."""
+    gap max(|offset| - 1/2, 0) x resolution; whole cells: < radius, gaps max(|offset| - 1,
+    0) x resolution), so that the integer test dx <= D(o) over the rows gives the rule's
+    result bit for bit."""
     row_res, col_res = float(res[0]), float(res[1])
-    k = inflation_reach(row_res, radius)
-    kx = inflation_reach(col_res, radius)
+    side = 1.0 if whole_cells else 0.5
+    k = inflation_reach(row_res, radius + (side - 0.5) * row_res)
+    kx = inflation_reach(col_res, radius + (side - 0.5) * col_res)
     rows = blocked.shape[0]
     small = np.uint8 if kx + 1 <= np.iinfo(np.uint8).max else np.int32  # less to stream
     nearest = np.minimum(_nearest_blocked_column(blocked), kx + 1).astype(small)
     # the rows beyond the map are the outside: blocked at every column (distance 0)
     padded = np.pad(nearest, [(k, k), (0, 0)], constant_values=0)
-    gap_x = np.maximum(np.arange(kx + 2) - 0.5, 0.0) * col_res
+    gap_x = np.maximum(np.arange(kx + 2) - side, 0.0) * col_res
     out = np.zeros(blocked.shape, bool)
     for offset in range(-k, k + 1):
-        gap_y = max(abs(offset) - 0.5, 0.0) * row_res
-        within = np.flatnonzero(np.sqrt(gap_y * gap_y + gap_x * gap_x) <= radius)
+        gap_y = max(abs(offset) - side, 0.0) * row_res
+        dist = np.sqrt(gap_y * gap_y + gap_x * gap_x)
+        within = np.flatnonzero(dist < radius if whole_cells else dist <= radius)
         if within.size:
             out |= padded[k + offset : k + offset + rows] <= int(within[-1])
     return out
