@@ -1,10 +1,13 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading] [--quick]``.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading,campaign]
+[--quick]``.
 
 Measured numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
 :class:`reach_ros.experiments.common.Row` objects; the node suite runs
-:mod:`reach_ros.experiments.node_latency` in its own process (it starts nodes and DDS).
+:mod:`reach_ros.experiments.node_latency` in its own process (it starts nodes and DDS), the
+campaign suite :mod:`reach_ros.experiments.campaign` (issue 22's hardening campaign: every
+answer of the node checked against offline tables) likewise.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading",
+          "campaign")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,6 +54,12 @@ def run_node_bench(quick: bool) -> int:
     """The node's latency/start-up benchmark, shipped in the package."""
     cmd = [sys.executable, "-m", "reach_ros.experiments.node_latency"]
     return subprocess.call(cmd + (["--calls", "300"] if quick else []))
+
+
+def run_campaign_bench(quick: bool) -> int:
+    """The hardening campaign against the node (its JSON summary and table on stdout)."""
+    cmd = [sys.executable, "-m", "reach_ros.experiments.campaign"]
+    return subprocess.call(cmd + (["--quick"] if quick else []))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,6 +111,11 @@ def run(args: argparse.Namespace) -> int:
             from ..experiments.bench_maps import bench_map
 
             new = bench_map(args.quick)
+        elif suite == "campaign":
+            rc = run_campaign_bench(args.quick)
+            if rc:
+                return rc
+            continue
         else:
             rc = run_node_bench(args.quick)
             if rc:
