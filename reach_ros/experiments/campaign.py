@@ -577,17 +577,26 @@ def phase_kills(run: Run) -> dict:
         wait_ready(proc)
         window = time.monotonic() - t0
         _stop(proc)
-        tally, kills, cache_loads, recomputes, leftovers = Tally(), 0, 0, 0, 0
+        tally, kills, cache_loads, recomputes, leftovers, after_write = Tally(), 0, 0, 0, 0, 0
         for k in range(rounds):
             shutil.rmtree(cache, ignore_errors=True)
             proc = run.spawn(f"kill-{fmt}-{k}", params, cache)
-            proc.wait_for_log(r": computing ", timeout=READY_S)
-            time.sleep(float(run.rng.uniform(0.0, 1.2 * window)))
+            if k % 2:
+                # right after the first or the second table is solved: its .npz is being
+                # written (the memory engine stores a table once solved); a .zarr is then
+                # published, and the next problem's chunks are starting
+                proc.wait_for_log(r": \S+ solved in ", timeout=READY_S, count=1 + (k // 2) % 2)
+                time.sleep(float(run.rng.uniform(0.0, 0.02)))
+            else:  # anywhere in the computation (chunks of a .zarr are written all along)
+                proc.wait_for_log(r": computing ", timeout=READY_S)
+                time.sleep(float(run.rng.uniform(0.0, 1.2 * window)))
             proc.proc.kill()
             proc.proc.wait()
             proc.stop()
             kills += 1
-            leftovers += sum(1 for _ in cache.iterdir()) if cache.exists() else 0
+            left = sum(1 for _ in cache.iterdir()) if cache.exists() else 0
+            leftovers += left
+            after_write += left > 0
             proc = run.node(f"kill-{fmt}-{k}-restart", params, cache)
             try:
                 src = _sources(proc)
@@ -598,7 +607,8 @@ def phase_kills(run: Run) -> dict:
             finally:
                 _stop(proc)
         out[fmt] = {"kills": kills, "kill_window_s": round(window, 2),
-                    "entries_left_by_kills": leftovers, "tables_loaded": cache_loads,
+                    "entries_left_by_kills": leftovers, "kills_after_a_write_began": after_write,
+                    "tables_loaded": cache_loads,
                     "tables_recomputed": recomputes, **tally.summary()}
     return out
 
@@ -839,7 +849,9 @@ def markdown(summary: dict) -> str:
     for fmt in ("npz", "zarr"):
         if "d_kills" in ph:
             d = ph["d_kills"][fmt]
-            row(f"d. kill -9 ({fmt})", d, f"{d['kills']} kills; restarts loaded "
+            row(f"d. kill -9 ({fmt})", d, f"{d['kills']} kills ({d['kills_after_a_write_began']} "
+                f"with the cache written to: {d['entries_left_by_kills']} entries left); restarts "
+                f"loaded "
                 f"{d['tables_loaded']} tables, recomputed {d['tables_recomputed']}")
     for fmt in ("npz", "zarr"):
         if "e_corrupt" in ph:
