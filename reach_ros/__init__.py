@@ -36,6 +36,8 @@ PUBLIC: dict[str, str] = {
     "PROBLEMS": "reach_ros.core.problems",
     "SYSTEMS": "reach_ros.core.systems",
     "rollout": "reach_ros.core.simulate",
+    "ProblemInstance": "reach_ros.core.solvers.instance",
+    "ContinuousInstance": "reach_ros.core.solvers.instance",
 }
 
 __all__ = ["__version__", *PUBLIC]

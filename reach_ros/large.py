@@ -110,8 +110,7 @@ def solve_chunked(
     t0 = time.perf_counter()
     try:
         with connect(scheduler, workers) as runner:
-            info = solve_blocked(inst.problem, inst.kernel, inst.safe_mask, inst.target_mask,
-                                 n, write, runner, block=block, progress=progress)
+            info = solve_blocked(inst, write, runner, block=block, progress=progress)
         writer.metadata["blocked"] = info
         writer.metadata["compute_seconds"] = time.perf_counter() - t0
         writer.metadata["kernel_seconds"] = model.kernel_seconds

@@ -41,7 +41,7 @@ from .core.regions import (
 )
 from .core.solvers.crop import Crop, crop_to_continue_set, describe_crop
 from .core.solvers.dp import solve_dp
-from .core.solvers.instance import ProblemInstance, Progress
+from .core.solvers.instance import ContinuousInstance, ProblemInstance, Progress
 from .core.solvers.lp import LPSettings
 from .core.solvers.rbf import RBFSettings
 from .core.systems import System, system_spec
@@ -71,6 +71,18 @@ class Model:
     cropped_kernels: dict = field(default_factory=dict, repr=False)
     #: what makes the problem trivial (:func:`environment_warnings`), logged and in diagnostics
     warnings: tuple[str, ...] = ()
+
+    def instance(self, problem: str | Problem, horizon: int) -> ProblemInstance:
+        """``problem`` over ``horizon`` steps on the whole grid: what every grid solver takes
+        (:func:`problem_instance` adds the crop that :func:`solve` uses)."""
+        return ProblemInstance.of(problem, self.kernel, self.safe_mask, self.target_mask, horizon)
+
+    def continuous_instance(self, problem: str | Problem, horizon: int) -> ContinuousInstance:
+        """``problem`` over ``horizon`` steps on the continuous system and regions, tabled on
+        the whole grid: what the RBF approximation and the sound bounds take."""
+        return ContinuousInstance.of(
+            problem, self.system, self.safe_region, self.target_region, self.grid, horizon
+        )
 
 
 def lp_settings(cfg: ReachConfig) -> LPSettings:
@@ -432,22 +444,30 @@ def solve(
     inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
     if method == "dp":
-        table = solve_dp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
-                         inst.horizon, actions=actions, metadata=meta, progress=progress)
+        table = solve_dp(inst, actions=actions, metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
         from .core.solvers.lp import solve_lp
 
         settings = replace(model.lp_settings, joint=(method == "lp-joint"))
-        table = solve_lp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
-                         inst.horizon, settings, actions=actions, metadata=meta,
-                         progress=progress)
+        table = solve_lp(inst, settings, actions=actions, metadata=meta, progress=progress)
     else:
         from .core.solvers.rbf import solve_rbf
 
-        table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
-                          inst.grid, inst.horizon, model.rbf_settings, actions=actions,
-                          metadata=meta, progress=progress,
-                          box=(model.grid.origin, model.grid.upper))
+        table = solve_rbf(
+            ContinuousInstance.of(
+                problem,
+                model.system,
+                model.safe_region,
+                model.target_region,
+                inst.grid,
+                inst.horizon,
+            ),
+            model.rbf_settings,
+            actions=actions,
+            metadata=meta,
+            progress=progress,
+            box=(model.grid.origin, model.grid.upper),
+        )
     if box is not None:
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0
@@ -484,9 +504,12 @@ def _attach_bounds(model: Model, problem: str, horizon: int, table: ValueTable,
 
     cfg = model.config
     t0 = time.perf_counter()
-    bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
-                      model.target_region, horizon, path=cfg["safety.path"], settings=settings,
-                      mode=cfg["bounds.mode"])
+    bt = solve_bounds(
+        model.continuous_instance(problem, horizon),
+        path=cfg["safety.path"],
+        settings=settings,
+        mode=cfg["bounds.mode"],
+    )
     # The certified bounds bracket the continuous system; the nominal table is an estimate
     # that can be pessimistic (the cell abstraction re-spreads the robot over each landing
     # cell, the centre rule classifies boundary cells) and then lie below V_low (or above

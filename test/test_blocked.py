@@ -66,11 +66,10 @@ def _assert_same_policy(kernel, values, policy, ref_policy, tie_tol=1e-12):
 def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, problem):
     model = _model(2.0, "swept")
     n = 6
-    ref = solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, n)
+    ref = solve_dp(model.instance(problem, n))
     writer, tables = _collect(n)
     with connect(cluster.scheduler_address) as runner:
-        info = solve_blocked(problem, model.kernel, model.safe_mask, model.target_mask, n,
-                             writer, runner, block=13)
+        info = solve_blocked(model.instance(problem, n), writer, runner, block=13)
     assert info["blocks"] == 4
     values, policy = tables()
     np.testing.assert_allclose(values, ref.values, atol=1e-12, rtol=0)
@@ -81,11 +80,10 @@ def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, pro
 def test_blocked_dp_on_fft_tiles_equals_the_in_memory_dp(path):
     model = _model(0.5, path, horizon=6)  # 100 x 100 cells: both use the FFT backend
     n = 6
-    ref = solve_dp("reach_avoid_max", model.kernel, model.safe_mask, model.target_mask, n)
+    ref = solve_dp(model.instance("reach_avoid_max", n))
     writer, tables = _collect(n)
     with connect(None, workers=2) as runner:
-        solve_blocked("reach_avoid_max", model.kernel, model.safe_mask, model.target_mask, n,
-                      writer, runner, block=40)
+        solve_blocked(model.instance("reach_avoid_max", n), writer, runner, block=40)
     values, policy = tables()
     np.testing.assert_allclose(values, ref.values, atol=1e-12, rtol=0)
     _assert_same_policy(model.kernel, ref.values, policy, ref.policy)

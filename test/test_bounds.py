@@ -26,6 +26,7 @@ from reach_ros.core.problems import PROBLEMS
 from reach_ros.core.regions import Box, Polygon, Union, cell_classes, erode, inflate
 from reach_ros.core.simulate import rollout
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ContinuousInstance, ProblemInstance
 from reach_ros.core.systems import (
     CallableSystem,
     HeadingRobot,
@@ -113,8 +114,14 @@ def test_lower_bound_below_nominal_below_upper_bound_for_all_six_problems(path, 
     trav = safe.mask(grid) if path == "swept" else None
     kernel = quadrature_kernel(ROBOT, grid, path, trav, start=start, start_points=3)
     for problem in PROBLEMS:
-        bt = solve_bounds(problem, ROBOT, grid, safe, target, 6, path=path, settings=settings)
-        nom = solve_dp(problem, kernel, safe.mask(grid), target.mask(grid), 6).values
+        bt = solve_bounds(
+            ContinuousInstance.of(problem, ROBOT, safe, target, grid, 6),
+            path=path,
+            settings=settings,
+        )
+        nom = solve_dp(
+            ProblemInstance.of(problem, kernel, safe.mask(grid), target.mask(grid), 6)
+        ).values
         assert np.all(bt.values_lower <= nom + 1e-4), problem
         assert np.all(nom <= bt.values_upper + 1e-4), problem
         assert bt.policy.shape == (6, *grid.shape)
@@ -124,8 +131,12 @@ def test_rollouts_under_the_robust_policy_never_fall_below_the_lower_bound():
     grid = Grid((0, 0), (1.0, 1.0), (16, 16))
     safe, target = room(16.0)
     n = 8
-    bt = solve_bounds("reach_avoid_max", ROBOT, grid, safe, target, n, path="swept",
-                      settings=BoundSettings(4, 360), mode="lower")
+    bt = solve_bounds(
+        ContinuousInstance.of("reach_avoid_max", ROBOT, safe, target, grid, n),
+        path="swept",
+        settings=BoundSettings(4, 360),
+        mode="lower",
+    )
     meta = base_metadata(grid, "reach_avoid_max", n, "bounds")
     meta["safety"] = {"path": "swept", "substeps": 1}
     table = ValueTable(bt.values_lower, bt.policy, ROBOT.actions, safe.mask(grid),
@@ -151,7 +162,7 @@ def test_gap_between_the_bounds_shrinks_as_cells_shrink():
     for res in (1.0, 0.5, 0.25):
         n_cells = int(round(8.0 / res))
         grid = Grid((0, 0), (res, res), (n_cells, n_cells))
-        bt = solve_bounds("invariance_max", robot, grid, safe, target, 4,
+        bt = solve_bounds(ContinuousInstance.of("invariance_max", robot, safe, target, grid, 4),
                           settings=BoundSettings(3, 360))
         inside = cell_classes(safe, grid)[0]
         gaps.append(float((bt.values_upper[0] - bt.values_lower[0])[inside].mean()))
@@ -178,15 +189,20 @@ def test_bounds_refuse_systems_without_a_certificate_and_grids_that_would_not_fi
     safe, target = room(8.0)
     user = CallableSystem(lambda x, u, w: x, lambda rng, n: np.zeros((n, 1)), [[0.0]])
     with pytest.raises(BoundError, match="callable"):
-        solve_bounds("reach_max", user, grid, safe, target, 3)
+        solve_bounds(ContinuousInstance.of("reach_max", user, safe, target, grid, 3))
     generic = LinearGaussian(np.eye(2), np.eye(2), [[0.5, 0.0]], 0.04 * np.eye(2))
     with pytest.raises(BoundError, match="motion within a step"):
-        solve_bounds("reach_max", generic, grid, safe, target, 3, path="swept")
-    bt = solve_bounds("reach_max", generic, grid, safe, target, 3, path="landing",
-                      settings=BoundSettings(1, 16))
+        solve_bounds(
+            ContinuousInstance.of("reach_max", generic, safe, target, grid, 3), path="swept"
+        )
+    bt = solve_bounds(
+        ContinuousInstance.of("reach_max", generic, safe, target, grid, 3),
+        path="landing",
+        settings=BoundSettings(1, 16),
+    )
     assert np.all(bt.values_lower <= bt.values_upper)
     with pytest.raises(BoundError, match="MiB"):
-        solve_bounds("reach_max", ROBOT, grid, safe, target, 3, memory=1000)
+        solve_bounds(ContinuousInstance.of("reach_max", ROBOT, safe, target, grid, 3), memory=1000)
     with pytest.raises(ValueError, match="subboxes"):
         BoundSettings(0, 10)
 
@@ -273,8 +289,12 @@ def test_linear_gaussian_one_step_bound_brackets_the_expectation_at_every_start_
 def test_double_integrator_rollouts_never_fall_below_the_lower_bound(path):
     grid, safe, target = di_problem()
     n = 6
-    bt = solve_bounds("reach_avoid_max", DI, grid, safe, target, n, path=path,
-                      settings=BoundSettings(2, 64), mode="both")
+    bt = solve_bounds(
+        ContinuousInstance.of("reach_avoid_max", DI, safe, target, grid, n),
+        path=path,
+        settings=BoundSettings(2, 64),
+        mode="both",
+    )
     assert np.all(bt.values_lower <= bt.values_upper)
     meta = base_metadata(grid, "reach_avoid_max", n, "bounds")
     meta["safety"] = {"path": path, "substeps": 8}

@@ -13,6 +13,7 @@ from reach_ros.core.compiled import rank_candidates, run_split
 from reach_ros.core.grid import Grid
 from reach_ros.core.problems import as_problem
 from reach_ros.core.regions import Box, Union, erode, inflate
+from reach_ros.core.solvers.instance import ContinuousInstance
 from reach_ros.core.systems import HeadingRobot
 
 ROBOT = HeadingRobot(3.0, np.pi / 5, 18)
@@ -135,7 +136,11 @@ def test_warm_up_compiles_every_loop_signature_a_bounds_solve_uses():
     for problem, mode, path in (("reach_avoid_max", "both", "swept"),
                                 ("reach_avoid_min", "both", "landing"),
                                 ("invariance_max", "lower", "swept")):
-        solve_bounds(problem, ROBOT, grid, safe, target, 2, path=path, mode=mode,
-                     settings=BoundSettings(4, 96, 1))
+        solve_bounds(
+            ContinuousInstance.of(problem, ROBOT, safe, target, grid, 2),
+            path=path,
+            mode=mode,
+            settings=BoundSettings(4, 96, 1),
+        )
     added = {n: set(getattr(compiled, n).signatures) - before[n] for n in names}
     assert not any(added.values()), added

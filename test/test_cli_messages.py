@@ -96,6 +96,5 @@ def test_a_joint_lp_over_the_limit_says_which_horizon_fits(capsys):
     needed = int(re.search(r"raise lp.max_nonzeros to at least ([\d,]+)", err)[1]
                  .replace(",", ""))
     model = build_model(load_params_file(params))
-    size = estimate_joint_size(Problem("reach_avoid_max"), model.kernel, model.safe_mask,
-                               model.target_mask, fits)
+    size = estimate_joint_size(model.instance(Problem("reach_avoid_max"), fits))
     assert 1 <= fits < 100 and size["nonzeros"] <= 60_000_000 < needed

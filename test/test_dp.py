@@ -8,6 +8,7 @@ from reach_ros.core.grid import Grid
 from reach_ros.core.kernels import SparseKernel, quadrature_kernel
 from reach_ros.core.problems import PROBLEMS, Problem
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.systems import HeadingRobot
 
 
@@ -47,7 +48,7 @@ def test_deterministic_walk_reaches_exactly_the_cells_within_the_horizon():
     safe = np.ones(n, bool)
     target = np.zeros(n, bool)
     target[20] = True
-    table = solve_dp("reach_avoid_max", kernel, safe, target, horizon)
+    table = solve_dp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, horizon))
     cells = np.arange(n)
     for h in range(horizon + 1):
         np.testing.assert_array_equal(table.values_at(h), (np.abs(cells - 20) <= h).astype(float))
@@ -62,7 +63,7 @@ def test_gamblers_ruin_reach_avoid_probability_is_x_over_l():
     safe[0] = False
     target = np.zeros(L + 1, bool)
     target[L] = True
-    table = solve_dp("reach_avoid_max", kernel, safe, target, 3000)
+    table = solve_dp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, 3000))
     np.testing.assert_allclose(table.values[0], np.arange(L + 1) / L, atol=1e-9)
 
 
@@ -73,10 +74,10 @@ def test_duality_reach_equals_one_minus_invariance_of_the_complement(seed):
     s_set = rng.random(40) < 0.3
     none = np.zeros(40, bool)
     horizon = 12
-    reach_max = solve_dp("reach_max", kernel, none, s_set, horizon).values
-    reach_min = solve_dp("reach_min", kernel, none, s_set, horizon).values
-    inv_min = solve_dp("invariance_min", kernel, ~s_set, none, horizon).values
-    inv_max = solve_dp("invariance_max", kernel, ~s_set, none, horizon).values
+    reach_max = solve_dp(ProblemInstance.of("reach_max", kernel, none, s_set, horizon)).values
+    reach_min = solve_dp(ProblemInstance.of("reach_min", kernel, none, s_set, horizon)).values
+    inv_min = solve_dp(ProblemInstance.of("invariance_min", kernel, ~s_set, none, horizon)).values
+    inv_max = solve_dp(ProblemInstance.of("invariance_max", kernel, ~s_set, none, horizon)).values
     np.testing.assert_allclose(reach_max, 1 - inv_min, atol=1e-12, rtol=0)
     np.testing.assert_allclose(reach_min, 1 - inv_max, atol=1e-12, rtol=0)
     assert np.abs(reach_max - reach_min).max() > 1e-3  # the policies matter here
@@ -95,7 +96,7 @@ def room():
 @pytest.fixture(scope="module")
 def room_tables(room):
     kernel, safe, target = room
-    return {p: solve_dp(p, kernel, safe, target, 15) for p in PROBLEMS}
+    return {p: solve_dp(ProblemInstance.of(p, kernel, safe, target, 15)) for p in PROBLEMS}
 
 
 def test_values_lie_in_unit_interval_and_max_dominates_min(room_tables):
@@ -137,7 +138,7 @@ def test_ties_are_broken_towards_progress_not_by_index():
     safe = np.ones(20, bool)
     target = np.zeros(20, bool)
     target[19] = True
-    table = solve_dp("reach_avoid_max", kernel, safe, target, 5)
+    table = solve_dp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, 5))
     for h in range(1, 6):
         assert table.values_at(h)[19 - h - 1] == 0.0
         assert table.policy_at(h)[19 - h - 1] == 2  # tie at V = 0, broken by V one step out
@@ -149,6 +150,6 @@ def test_ties_are_broken_towards_progress_not_by_index():
 def test_solve_dp_rejects_a_negative_horizon(room):
     kernel, safe, target = room
     with pytest.raises(ValueError, match="horizon"):
-        solve_dp("reach_max", kernel, safe, target, -1)
+        solve_dp(ProblemInstance.of("reach_max", kernel, safe, target, -1))
     with pytest.raises(ValueError, match="unknown problem"):
-        solve_dp("reach_maximum", kernel, safe, target, 3)
+        solve_dp(ProblemInstance.of("reach_maximum", kernel, safe, target, 3))

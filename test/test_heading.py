@@ -20,6 +20,7 @@ from reach_ros.core.kernels import (
 from reach_ros.core.regions import Box, HeadingWindow, Planar
 from reach_ros.core.simulate import rollout
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.systems import Unicycle
 from reach_ros.core.tables import ValueTable
 from reach_ros.model import build_model, solve
@@ -175,7 +176,9 @@ def test_unicycle_config_gives_yaw_tables_that_save_their_axes(small_room, tmp_p
     from reach_ros.core.kernels import SparseKernel
 
     csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
-    ref = solve_dp("reach_avoid_max", csr, model.safe_mask, model.target_mask, 30)
+    ref = solve_dp(
+        ProblemInstance.of("reach_avoid_max", csr, model.safe_mask, model.target_mask, 30)
+    )
     assert np.abs(ref.values - table.values).max() < 1e-12
     # values near the target are high, and the yaw matters somewhere
     assert table.values[0].max() == 1.0

@@ -22,6 +22,7 @@ from reach_ros.core.kernels import SparseKernel, build_kernel
 from reach_ros.core.problems import PROBLEMS, Problem
 from reach_ros.core.solvers.dp import solve_dp
 from reach_ros.core.solvers.highs import highs_solve
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.solvers.lp import LPError, estimate_joint_size, solve_lp
 from reach_ros.core.systems import double_integrator
 from reach_ros.core.tables import ValueTable
@@ -98,15 +99,15 @@ def assert_policy_attains_dp(lp_table: ValueTable, dp_table: ValueTable, kernel,
 def test_joint_lp_equals_dp_small_room(small_room, problem):
     m = small_room
     n = 8
-    dp = solve_dp(problem, m.kernel, m.safe_mask, m.target_mask, n)
-    lp = solve_lp(problem, m.kernel, m.safe_mask, m.target_mask, n, joint=True)
+    dp = solve_dp(m.instance(problem, n))
+    lp = solve_lp(m.instance(problem, n), joint=True)
     assert np.max(np.abs(lp.values - dp.values)) <= TOL
     assert_policy_attains_dp(lp, dp, m.kernel, problem)
     assert lp.metadata["method"] == "lp-joint"
     solver = lp.metadata["solver"]
     assert solver["status"] == "Optimal" and solver["lps"] == 1
     # the size estimate made before building is the size that was built
-    est = estimate_joint_size(problem, m.kernel, m.safe_mask, m.target_mask, n)
+    est = estimate_joint_size(m.instance(problem, n))
     assert solver["nonzeros"] == solver["built_nonzeros"] == est["nonzeros"]
     assert solver["rows"] == est["rows"] and solver["cols"] == est["cols"]
 
@@ -115,8 +116,8 @@ def test_joint_lp_equals_dp_small_room(small_room, problem):
 def test_stagewise_lp_equals_dp_medium_room(medium_room, problem):
     m = medium_room
     n = 10
-    dp = solve_dp(problem, m.kernel, m.safe_mask, m.target_mask, n)
-    lp = solve_lp(problem, m.kernel, m.safe_mask, m.target_mask, n)
+    dp = solve_dp(m.instance(problem, n))
+    lp = solve_lp(m.instance(problem, n))
     assert np.max(np.abs(lp.values - dp.values)) <= TOL
     assert_policy_attains_dp(lp, dp, m.kernel, problem)
     assert lp.metadata["method"] == "lp"
@@ -136,8 +137,8 @@ def test_stagewise_lp_equals_dp_medium_room(medium_room, problem):
 def test_lp_equals_dp_sparse_kernel(integrator_case, problem, joint):
     kernel, safe, target = integrator_case
     n = 6
-    dp = solve_dp(problem, kernel, safe, target, n)
-    lp = solve_lp(problem, kernel, safe, target, n, joint=joint)
+    dp = solve_dp(ProblemInstance.of(problem, kernel, safe, target, n))
+    lp = solve_lp(ProblemInstance.of(problem, kernel, safe, target, n), joint=joint)
     assert np.max(np.abs(lp.values - dp.values)) <= TOL
     assert_policy_attains_dp(lp, dp, kernel, problem)
 
@@ -150,9 +151,9 @@ def test_lp_equals_dp_random_kernels_with_leak(problem):
     safe = rng.random(grid.shape) < 0.8
     target = rng.random(grid.shape) < 0.2
     n = 7
-    dp = solve_dp(problem, kernel, safe, target, n)
+    dp = solve_dp(ProblemInstance.of(problem, kernel, safe, target, n))
     for joint in (False, True):
-        lp = solve_lp(problem, kernel, safe, target, n, joint=joint)
+        lp = solve_lp(ProblemInstance.of(problem, kernel, safe, target, n), joint=joint)
         assert np.max(np.abs(lp.values - dp.values)) <= TOL
         assert_policy_attains_dp(lp, dp, kernel, problem)
 
@@ -160,14 +161,13 @@ def test_lp_equals_dp_random_kernels_with_leak(problem):
 def test_any_positive_weights_give_the_same_values(small_room):
     """The theorem holds for every c > 0: uniform, cell area and a random positive array."""
     m = small_room
-    dp = solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 6)
+    dp = solve_dp(m.instance("reach_avoid_max", 6))
     rng = np.random.default_rng(0)
     weights = ["uniform", "cell_area", rng.uniform(0.01, 5.0, m.grid.shape)]
     objectives = []
     for w in weights:
         for joint in (False, True):
-            lp = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 6,
-                          joint=joint, weights=w)
+            lp = solve_lp(m.instance("reach_avoid_max", 6), joint=joint, weights=w)
             assert np.max(np.abs(lp.values - dp.values)) <= TOL
             objectives.append(lp.metadata["solver"]["objective"])
     # the objective is the c-weighted sum of the optimal values, so it depends on c
@@ -191,15 +191,20 @@ def test_reach_duality_theorem_with_lp():
     n = 9
     everything = np.ones(grid.shape, bool)
     for reach, inv in (("reach_max", "invariance_min"), ("reach_min", "invariance_max")):
-        r = solve_lp(reach, kernel, everything, target, n, joint=True)
-        i = solve_lp(inv, kernel, ~target, np.zeros(grid.shape, bool), n, joint=True)
+        r = solve_lp(ProblemInstance.of(reach, kernel, everything, target, n), joint=True)
+        i = solve_lp(
+            ProblemInstance.of(inv, kernel, ~target, np.zeros(grid.shape, bool), n), joint=True
+        )
         assert np.max(np.abs(r.values - (1.0 - i.values))) <= TOL
 
 
 def test_metadata_and_round_trip(medium_room, tmp_path):
     m = medium_room
-    table = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 4,
-                     actions=interface_actions(m.system)[0], metadata={"frame_id": "map"})
+    table = solve_lp(
+        m.instance("reach_avoid_max", 4),
+        actions=interface_actions(m.system)[0],
+        metadata={"frame_id": "map"},
+    )
     meta = table.metadata
     assert meta["method"] == "lp" and meta["problem"] == "reach_avoid_max"
     assert meta["frame_id"] == "map" and meta["kernel"]["method"] == m.kernel.method
@@ -227,8 +232,11 @@ def test_progress_is_reported_per_stage(small_room):
     m = small_room
     for joint in (False, True):
         calls: list[tuple[int, int]] = []
-        solve_lp("reach_max", m.kernel, m.safe_mask, m.target_mask, 5, joint=joint,
-                 progress=lambda done, total, log=calls: log.append((done, total)))
+        solve_lp(
+            m.instance("reach_max", 5),
+            joint=joint,
+            progress=lambda done, total, log=calls: log.append((done, total)),
+        )
         stages = [c for c in calls if c[0] > 0]  # the joint LP also polls (0, N) while HiGHS runs
         assert stages[-1] == (5, 5) and len(stages) == 5
         assert [d for d, _ in calls] == sorted(d for d, _ in calls)
@@ -236,12 +244,12 @@ def test_progress_is_reported_per_stage(small_room):
 
 def test_horizon_zero_and_no_free_cells(small_room):
     m = small_room
-    t0 = solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 0, joint=True)
+    t0 = solve_lp(m.instance("invariance_max", 0), joint=True)
     assert t0.values.shape == (1, *m.grid.shape)
     assert np.array_equal(t0.values[0], m.safe_mask.astype(float))
     # the target covers every cell: nothing is free, V = 1 everywhere, no LP is solved
     full = np.ones(m.grid.shape, bool)
-    t = solve_lp("reach_max", m.kernel, m.safe_mask, full, 3)
+    t = solve_lp(ProblemInstance.of("reach_max", m.kernel, m.safe_mask, full, 3))
     assert np.all(t.values == 1.0) and np.all(t.policy == -1)
     assert t.metadata["solver"]["lps"] == 0
 
@@ -279,8 +287,7 @@ def test_malformed_lp_input_raises():
 def test_time_limit_is_a_clear_error(medium_room):
     m = medium_room
     with pytest.raises(LPError, match="model status 'Time limit reached'"):
-        solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 10, joint=True,
-                 time_limit=0.0)
+        solve_lp(m.instance("reach_avoid_max", 10), joint=True, time_limit=0.0)
 
 
 def test_bad_weights_raise(small_room):
@@ -289,15 +296,14 @@ def test_bad_weights_raise(small_room):
     w = np.ones(m.grid.shape)
     w[np.nonzero(cont)[0][0], np.nonzero(cont)[1][0]] = 0.0
     with pytest.raises(ValueError, match="positive"):
-        solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3, weights=w)
+        solve_lp(m.instance("invariance_max", 3), weights=w)
     with pytest.raises(ValueError, match="weights"):
-        solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3,
-                 weights=np.ones(7))
+        solve_lp(m.instance("invariance_max", 3), weights=np.ones(7))
     with pytest.raises(ValueError, match="unknown LP weights"):
-        solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3, weights="lebesgue")
+        solve_lp(m.instance("invariance_max", 3), weights="lebesgue")
     # zero weight outside the free cells is allowed (c only has to be positive where V is free)
     w2 = np.where(cont, 1.0, 0.0)
-    solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 2, weights=w2)
+    solve_lp(m.instance("invariance_max", 2), weights=w2)
 
 
 def test_malformed_kernel_raises():
@@ -308,28 +314,43 @@ def test_malformed_kernel_raises():
     mats = [m.copy() for m in good.matrices()]
     mats[1] = mats[1] * 1.5  # rows sum to 1.5
     with pytest.raises(ValueError, match="sums to"):
-        solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
+        solve_lp(
+            ProblemInstance.of(
+                "invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2
+            )
+        )
     mats = [m.copy() for m in good.matrices()]
     mats[0].data[0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
+        solve_lp(
+            ProblemInstance.of(
+                "invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2
+            )
+        )
     mats = [m.copy() for m in good.matrices()]
     mats[0].data[0] = -0.5
     with pytest.raises(ValueError, match="negative"):
-        solve_lp("invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2)
+        solve_lp(
+            ProblemInstance.of(
+                "invariance_max", SparseKernel(grid, mats, "bad", {}), safe, target, 2
+            )
+        )
     with pytest.raises(ValueError, match="masks"):
-        solve_lp("invariance_max", good, np.ones((2, 2), bool), np.zeros((2, 2), bool), 2)
+        solve_lp(
+            ProblemInstance.of(
+                "invariance_max", good, np.ones((2, 2), bool), np.zeros((2, 2), bool), 2
+            )
+        )
     with pytest.raises(ValueError, match="horizon"):
-        solve_lp("invariance_max", good, safe, target, -1)
+        solve_lp(ProblemInstance.of("invariance_max", good, safe, target, -1))
 
 
 def test_joint_lp_too_big_is_refused_before_building(medium_room):
     m = medium_room
-    est = estimate_joint_size("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 20)
+    est = estimate_joint_size(m.instance("reach_avoid_max", 20))
     assert est["rows"] == 20 * m.kernel.n_actions * int((m.safe_mask & ~m.target_mask).sum())
     with pytest.raises(LPError, match="refusing the joint LP") as info:
-        solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 20, joint=True,
-                 max_nonzeros=est["nonzeros"] - 1)
+        solve_lp(m.instance("reach_avoid_max", 20), joint=True, max_nonzeros=est["nonzeros"] - 1)
     text = str(info.value)
     assert f"{est['nonzeros']:,} nonzeros" in text and "method 'lp'" in text
 
@@ -382,7 +403,7 @@ def test_cli_refuses_a_joint_lp_over_the_limit(tmp_path, capsys):
 def test_solving_prints_nothing(small_room, capfd):
     """HiGHS's log (and its licence banner) stay off stdout, which the CLI and node own."""
     m = small_room
-    solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3, joint=True)
-    solve_lp("invariance_max", m.kernel, m.safe_mask, m.target_mask, 3)
+    solve_lp(m.instance("invariance_max", 3), joint=True)
+    solve_lp(m.instance("invariance_max", 3))
     out, err = capfd.readouterr()
     assert "HiGHS" not in out and "HiGHS" not in err

@@ -24,6 +24,7 @@ from reach_ros.core.problems import PROBLEMS, Problem
 from reach_ros.core.regions import Box
 from reach_ros.core.simulate import rollout
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ContinuousInstance, ProblemInstance
 from reach_ros.core.solvers.lp import LPError
 from reach_ros.core.solvers.rbf import (
     GaussianRBF,
@@ -61,8 +62,7 @@ def room25(paper_cfg):
 @pytest.fixture(scope="module")
 def dp100(room100):
     m = room100
-    return solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, N_PAPER,
-                    actions=interface_actions(m.system)[0])
+    return solve_dp(m.instance("reach_avoid_max", N_PAPER), actions=interface_actions(m.system)[0])
 
 
 def distances(approx, grid: Grid, reference: ValueTable, n: int) -> np.ndarray:
@@ -102,8 +102,7 @@ N_Q = 10
 @pytest.fixture(scope="module")
 def dp_q(room100):
     m = room100
-    return solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, N_Q,
-                    actions=interface_actions(m.system)[0])
+    return solve_dp(m.instance("reach_avoid_max", N_Q), actions=interface_actions(m.system)[0])
 
 
 @pytest.fixture(scope="module")
@@ -112,9 +111,13 @@ def q_tables(room100):
     10 x 10 centres."""
     m = room100
     return {
-        c: solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid,
-                     N_Q, actions=interface_actions(m.system)[0], centres=(c, c),
-                     epsilon=c / 50.0, form="q")
+        c: solve_rbf(
+            m.continuous_instance("reach_avoid_max", N_Q),
+            actions=interface_actions(m.system)[0],
+            centres=(c, c),
+            epsilon=c / 50.0,
+            form="q",
+        )
         for c in (5, 10)
     }
 
@@ -154,10 +157,10 @@ def test_q_form_policy_close_to_dp_where_value_is_high(room100):
     """Five steps: near the target the fit is not yet saturated and the policy is useful."""
     m = room100
     n = 5
-    dp = solve_dp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, n,
-                  actions=interface_actions(m.system)[0])
-    table = solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid, n,
-                      centres=(10, 10), epsilon=0.2, form="q")
+    dp = solve_dp(m.instance("reach_avoid_max", n), actions=interface_actions(m.system)[0])
+    table = solve_rbf(
+        m.continuous_instance("reach_avoid_max", n), centres=(10, 10), epsilon=0.2, form="q"
+    )
     _, _, cont = Problem("reach_avoid_max").sets(m.safe_mask, m.target_mask)
     high = np.flatnonzero((cont & (dp.values[0] >= 0.9)).ravel())
     rng = np.random.default_rng(7)
@@ -187,13 +190,20 @@ def line_case():
 def test_one_dimensional_six_problems_match_dp(line_case, problem):
     grid, system, kernel, safe, target = line_case
     n = 6
-    dp = solve_dp(problem, kernel, safe.mask(grid), target.mask(grid), n)
+    dp = solve_dp(ProblemInstance.of(problem, kernel, safe.mask(grid), target.mask(grid), n))
     other = problem[:-3] + ("min" if problem.endswith("max") else "max")
-    dp_other = solve_dp(other, kernel, safe.mask(grid), target.mask(grid), n)
+    dp_other = solve_dp(ProblemInstance.of(other, kernel, safe.mask(grid), target.mask(grid), n))
     for form in ("value", "q"):
         for common, tol in ((True, 0.08), (False, 0.15)):
-            table = solve_rbf(problem, system, safe, target, grid, n, centres=30, epsilon=3.0,
-                              states=300, noise_samples=50, form=form, common_noise=common)
+            table = solve_rbf(
+                ContinuousInstance.of(problem, system, safe, target, grid, n),
+                centres=30,
+                epsilon=3.0,
+                states=300,
+                noise_samples=50,
+                form=form,
+                common_noise=common,
+            )
             rms = np.sqrt(((table.values - dp.values) ** 2).reshape(n + 1, -1).mean(axis=1))
             assert rms.max() <= tol, (form, common, rms)
             # the tolerance separates this problem from its opposite sense
@@ -217,10 +227,18 @@ def test_table_structure_and_metadata(room25, form, problem, tmp_path):
     m = room25
     n = 3
     calls: list[tuple[int, int]] = []
-    table = solve_rbf(problem, m.system, m.safe_region, m.target_region, m.grid, n,
-                      metadata={"frame_id": "map"}, centres=(5, 6), epsilon=(0.1, 0.12),
-                      states=200, inputs=5, noise_samples=5, seed=4, form=form,
-                      progress=lambda d, t, log=calls: log.append((d, t)))
+    table = solve_rbf(
+        m.continuous_instance(problem, n),
+        metadata={"frame_id": "map"},
+        centres=(5, 6),
+        epsilon=(0.1, 0.12),
+        states=200,
+        inputs=5,
+        noise_samples=5,
+        seed=4,
+        form=form,
+        progress=lambda d, t, log=calls: log.append((d, t)),
+    )
     assert calls == [(1, n), (2, n), (3, n)]
     assert table.values.shape == (n + 1, *m.grid.shape) and table.horizon == n
     final, ones, cont = Problem(problem).sets(m.safe_mask, m.target_mask)
@@ -265,8 +283,14 @@ def test_evaluation_on_any_grid(room25):
 def test_q_policy_is_read_off_q(room25):
     m = room25
     n = 3
-    table = solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid, n,
-                      centres=(6, 6), epsilon=0.12, states=300, noise_samples=8, form="q")
+    table = solve_rbf(
+        m.continuous_instance("reach_avoid_max", n),
+        centres=(6, 6),
+        epsilon=0.12,
+        states=300,
+        noise_samples=8,
+        form="q",
+    )
     approx = fit_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region,
                      m.grid.origin, m.grid.upper, n, centres=(6, 6), epsilon=0.12,
                      states=300, noise_samples=8, form="q")
@@ -333,10 +357,10 @@ def test_basis_features_and_evaluation():
 def test_seed_determinism(room25):
     m = room25
     kw = dict(centres=(5, 5), epsilon=0.1, states=150, noise_samples=4, form="value")
-    args = ("invariance_max", m.system, m.safe_region, m.target_region, m.grid, 3)
-    a = solve_rbf(*args, seed=1, **kw)
-    b = solve_rbf(*args, seed=1, **kw)
-    c = solve_rbf(*args, seed=2, **kw)
+    inst = m.continuous_instance("invariance_max", 3)
+    a = solve_rbf(inst, seed=1, **kw)
+    b = solve_rbf(inst, seed=1, **kw)
+    c = solve_rbf(inst, seed=2, **kw)
     assert np.array_equal(a.values, b.values) and np.array_equal(a.policy, b.policy)
     assert not np.array_equal(a.values, c.values)
 
@@ -368,25 +392,36 @@ def test_model_solve_by_rbf(paper_cfg):
 
 def test_bad_settings_raise(room25):
     m = room25
-    args = ("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid, 2)
+    inst = m.continuous_instance("reach_avoid_max", 2)
     with pytest.raises(ValueError, match="form"):
-        solve_rbf(*args, form="policy")
+        solve_rbf(inst, form="policy")
     with pytest.raises(ValueError, match="epsilon"):
-        solve_rbf(*args, epsilon=0.0)
+        solve_rbf(inst, epsilon=0.0)
     with pytest.raises(ValueError, match="centres"):
-        solve_rbf(*args, centres=(0, 5))
+        solve_rbf(inst, centres=(0, 5))
     with pytest.raises(ValueError, match="states"):
-        solve_rbf(*args, states=0)
+        solve_rbf(inst, states=0)
     with pytest.raises(ValueError, match="horizon"):
-        solve_rbf(*args[:-1], -1)
+        m.continuous_instance("reach_avoid_max", -1)
     # reach with the target covering the whole box: the continue set is empty
     with pytest.raises(ValueError, match="continue set"):
-        solve_rbf("reach_max", m.system, m.safe_region, Box((-1.0, -1.0), (60.0, 60.0)),
-                  m.grid, 2, centres=(3, 3), states=20)
+        solve_rbf(
+            ContinuousInstance.of(
+                "reach_max", m.system, m.safe_region, Box((-1.0, -1.0), (60.0, 60.0)), m.grid, 2
+            ),
+            centres=(3, 3),
+            states=20,
+        )
 
 
 def test_non_optimal_rbf_lp_is_an_lp_error(room25):
     m = room25
     with pytest.raises(LPError, match="model status 'Time limit reached'"):
-        solve_rbf("reach_avoid_max", m.system, m.safe_region, m.target_region, m.grid, 3,
-                  centres=(8, 8), epsilon=0.16, states=300, noise_samples=4, time_limit=0.0)
+        solve_rbf(
+            m.continuous_instance("reach_avoid_max", 3),
+            centres=(8, 8),
+            epsilon=0.16,
+            states=300,
+            noise_samples=4,
+            time_limit=0.0,
+        )

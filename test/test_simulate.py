@@ -9,6 +9,7 @@ from reach_ros.core.kernels import monte_carlo_kernel
 from reach_ros.core.regions import Box
 from reach_ros.core.simulate import rollout
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.systems import CallableSystem
 
 
@@ -20,7 +21,9 @@ def test_a_target_region_beyond_the_grid_is_never_reached_in_a_rollout():
     kernel = monte_carlo_kernel(robot, grid, samples=1)
     target = Box((5.0, 0.0), (8.0, 1.0))  # entirely off the grid
     safe = Box((0.0, 0.0), (8.0, 1.0))
-    table = solve_dp("reach_avoid_max", kernel, safe.mask(grid), target.mask(grid), 4)
+    table = solve_dp(
+        ProblemInstance.of("reach_avoid_max", kernel, safe.mask(grid), target.mask(grid), 4)
+    )
     assert np.all(table.values == 0.0)  # the DP cannot see a target off its grid
     result = rollout(table, robot, np.array([[3.5, 0.5]]), n_rollouts=5, safe_region=safe,
                      target_region=target)

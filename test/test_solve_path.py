@@ -25,7 +25,7 @@ def test_instance_checks_its_problem_masks_and_horizon(room):
     safe, target = room.safe_mask, room.target_mask
     inst = ProblemInstance.of("reach_avoid_max", room.kernel, safe, target, 5)
     assert inst.grid == room.grid and inst.horizon == 5 and inst.problem.name == "reach_avoid_max"
-    assert np.array_equal(inst.sets()[0], target & safe)
+    assert np.array_equal(inst.sets()[0], target)  # reach-avoid: V_N = 1_T (paper, eq. (6))
     with pytest.raises(ValueError, match="safe_mask has shape"):
         ProblemInstance.of("reach_avoid_max", room.kernel, safe[:-1], target, 5)
     with pytest.raises(ValueError):
@@ -47,7 +47,7 @@ def test_the_instance_is_the_problems_crop_with_the_kernel_on_the_box(room):
 def test_in_memory_and_blocked_solves_of_one_instance_agree(room, tmp_path):
     n = 6
     inst, box = problem_instance(room, "reach_avoid_max", n)
-    boxed = solve_dp("reach_avoid_max", inst.kernel, inst.safe_mask, inst.target_mask, n)
+    boxed = solve_dp(inst)
     direct = box.embed(boxed, inst.problem, room.safe_mask, room.target_mask)
     table = solve(room, "reach_avoid_max", n)
     assert np.array_equal(table.values, direct.values)

@@ -16,6 +16,7 @@ from reach_ros.core.kernels import (
 )
 from reach_ros.core.problems import PROBLEMS, Problem
 from reach_ros.core.solvers.dp import dp_step, solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.solvers.lp import solve_lp
 from reach_ros.core.solvers.policy import extract_policies
 from reach_ros.core.systems import HeadingRobot
@@ -68,8 +69,8 @@ def test_lp_policy_steps_into_the_target_like_the_dp_where_actions_tie(joint):
     safe = np.ones(20, bool)
     target = np.zeros(20, bool)
     target[19] = True
-    dp = solve_dp("reach_avoid_max", kernel, safe, target, 6)
-    lp = solve_lp("reach_avoid_max", kernel, safe, target, 6, joint=joint)
+    dp = solve_dp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, 6))
+    lp = solve_lp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, 6), joint=joint)
     np.testing.assert_allclose(lp.values, dp.values, atol=1e-9)
     np.testing.assert_array_equal(lp.policy, dp.policy)
     assert np.all(lp.policy_at(6)[13:19] == 2)
@@ -83,9 +84,9 @@ def test_lp_and_dp_policies_are_equal_everywhere_on_a_noisy_line(problem):
     safe[[0, 24]] = False
     target = np.zeros(25, bool)
     target[[5, 18]] = True
-    dp = solve_dp(problem, kernel, safe, target, 8)
+    dp = solve_dp(ProblemInstance.of(problem, kernel, safe, target, 8))
     for joint in (False, True):
-        lp = solve_lp(problem, kernel, safe, target, 8, joint=joint)
+        lp = solve_lp(ProblemInstance.of(problem, kernel, safe, target, 8), joint=joint)
         np.testing.assert_allclose(lp.values, dp.values, atol=1e-9)
         np.testing.assert_array_equal(lp.policy, dp.policy)
 
@@ -105,7 +106,7 @@ def test_solve_dp_is_the_pure_step_iterated_and_one_policy_pass():
         v, q = dp_step(values[0], ones, cont, kernel, prob.maximise)
         values.insert(0, v)
         qs.insert(0, q)
-    table = solve_dp(prob, kernel, safe, target, 5)
+    table = solve_dp(ProblemInstance.of(prob, kernel, safe, target, 5))
     np.testing.assert_array_equal(table.values, np.stack(values))
     policy = extract_policies(qs, kernel.expectation(values[0]), cont, True, 1e-12)
     np.testing.assert_array_equal(table.policy, policy)
@@ -119,7 +120,7 @@ def test_every_solver_rejects_a_kernel_whose_rows_sum_above_one():
     safe, target = np.ones(6, bool), np.zeros(6, bool)
     for solve in (solve_dp, solve_lp):
         with pytest.raises(KernelError, match="sums to 1.5"):
-            solve("invariance_max", kernel, safe, target, 3)
+            solve(ProblemInstance.of("invariance_max", kernel, safe, target, 3))
 
 
 def test_every_solver_rejects_a_stencil_that_creates_mass():
@@ -128,7 +129,7 @@ def test_every_solver_rejects_a_stencil_that_creates_mass():
     safe, target = np.ones(grid.shape, bool), np.zeros(grid.shape, bool)
     for solve in (solve_dp, solve_lp):
         with pytest.raises(KernelError, match="stencil of action 0 sums to 1.2"):
-            solve("invariance_max", kernel, safe, target, 2)
+            solve(ProblemInstance.of("invariance_max", kernel, safe, target, 2))
 
 
 def test_every_solver_rejects_negative_or_nan_probabilities():
@@ -137,22 +138,26 @@ def test_every_solver_rejects_negative_or_nan_probabilities():
         kernel = SparseKernel(Grid((0.0,), (1.0,), (2,)), mats, "bad", {})
         for solve in (solve_dp, solve_lp):
             with pytest.raises(KernelError):
-                solve("invariance_max", kernel, np.ones(2, bool), np.zeros(2, bool), 2)
+                solve(
+                    ProblemInstance.of(
+                        "invariance_max", kernel, np.ones(2, bool), np.zeros(2, bool), 2
+                    )
+                )
 
 
 @pytest.mark.parametrize("horizon", [-1, 2.5, True, "3"])
-def test_every_solver_raises_value_error_for_a_bad_horizon(horizon):
+def test_the_problem_instance_every_solver_takes_refuses_a_bad_horizon(horizon):
     kernel = line_kernel(5, [{0: 1.0}])
-    for solve in (solve_dp, solve_lp):
-        with pytest.raises(ValueError, match="horizon"):
-            solve("reach_max", kernel, np.ones(5, bool), np.zeros(5, bool), horizon)
+    with pytest.raises(ValueError, match="horizon"):
+        ProblemInstance.of("reach_max", kernel, np.ones(5, bool), np.zeros(5, bool), horizon)
 
 
-def test_every_solver_raises_value_error_for_masks_of_another_grid():
+def test_the_problem_instance_every_solver_takes_refuses_masks_of_another_grid():
     kernel = line_kernel(5, [{0: 1.0}])
-    for solve in (solve_dp, solve_lp):
-        with pytest.raises(ValueError, match="masks"):
-            solve("reach_max", kernel, np.ones(4, bool), np.zeros(4, bool), 2)
+    with pytest.raises(ValueError, match="masks"):
+        ProblemInstance.of("reach_max", kernel, np.ones(4, bool), np.zeros(4, bool), 2)
+    with pytest.raises(ValueError, match="problem"):
+        ProblemInstance.of("reach_somewhere", kernel, np.ones(5, bool), np.zeros(5, bool), 2)
 
 
 # -- bug 5: smaller ones -----------------------------------------------------------------------
@@ -206,14 +211,13 @@ def test_a_joint_lp_can_be_cancelled_while_highs_runs():
         raise _Stop
 
     with pytest.raises(_Stop):
-        solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 10, joint=True,
-                 progress=progress)
+        solve_lp(m.instance("reach_avoid_max", 10), joint=True, progress=progress)
     assert calls == [(0, 10)]  # called from inside HiGHS's run, before any stage is done
 
 
 def test_lp_metadata_reports_the_status_highs_returned():
     m = _room()
-    table = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 3)
+    table = solve_lp(m.instance("reach_avoid_max", 3))
     assert table.metadata["solver"]["status"] == "Optimal"
-    empty = solve_lp("reach_avoid_max", m.kernel, m.safe_mask, m.target_mask, 0)
+    empty = solve_lp(m.instance("reach_avoid_max", 0))
     assert empty.metadata["solver"]["status"].startswith("nothing to solve")

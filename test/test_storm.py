@@ -157,7 +157,7 @@ def test_the_check_distinguishes_the_problems(room25):
     inv_max, _ = storm_values(model, "invariance_max", 10)
     inv_min, _ = storm_values(model, "invariance_min", 10)
     ra_max, _ = storm_values(model, "reach_avoid_max", 10)
-    ours_min = solve_dp("invariance_min", room25.kernel, room25.safe_mask, room25.target_mask, 10)
+    ours_min = solve_dp(room25.instance("invariance_min", 10))
     assert np.max(inv_max - inv_min) > 0.1
     assert np.max(np.abs(inv_max - ours_min.values_at(10))) > 0.1
     assert np.all(inv_min >= -1e-15) and np.all(inv_max <= 1 + 1e-15)

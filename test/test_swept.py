@@ -280,8 +280,8 @@ def test_dp_and_lp_agree_on_a_swept_kernel(repo_root):
     model = build_model(cfg)
     assert model.kernel.path == "swept"
     for problem in ("reach_avoid_max", "invariance_min"):
-        dp = solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, 6)
-        lp = solve_lp(problem, model.kernel, model.safe_mask, model.target_mask, 6, joint=True)
+        dp = solve_dp(model.instance(problem, 6))
+        lp = solve_lp(model.instance(problem, 6), joint=True)
         np.testing.assert_allclose(lp.values, dp.values, atol=1e-8)
 
 

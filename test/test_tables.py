@@ -9,6 +9,7 @@ import pytest
 from reach_ros.core.grid import Grid
 from reach_ros.core.kernels import quadrature_kernel
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.systems import HeadingRobot
 from reach_ros.core.tables import TABLE_KEYS, TableFormatError, ValueTable
 from reach_ros.frames import interface_actions
@@ -22,7 +23,7 @@ def table():
     safe = np.ones(grid.shape, bool)
     target = np.zeros(grid.shape, bool)
     target[-3:, :3] = True
-    return solve_dp("reach_avoid_max", kernel, safe, target, 8,
+    return solve_dp(ProblemInstance.of("reach_avoid_max", kernel, safe, target, 8),
                     actions=interface_actions(robot)[0], metadata={"note": "test"})
 
 

@@ -133,13 +133,21 @@ def test_command_noise_reads_the_configured_standard_deviations(tmp_path):
 
 
 def test_physics_table_of_a_small_room_has_every_statistic(tmp_path):
-    cfg = _room(tmp_path, speed_std=0.05, turn_std=0.1)
+    # 0.5 m cells: at 1 m the whole-cell rule leaves no safe way round the wall to the dock
+    cfg = _room(tmp_path, speed_std=0.05, turn_std=0.1).replace(**{"grid.resolution": 0.5})
     table = solve(build_model(cfg), "reach_avoid_max")
     stats = physical_table(table, cfg, pairs=12, rollouts=40, max_h=12, seed=3)
     assert 0 < stats["pairs"] <= 12 and stats["rollouts"] == 40
     for key in ("mean_abs_gap", "share_V_over_0.2", "share_V_over_0.1", "share_emp_over_0.2"):
         assert 0.0 <= stats[key] <= 1.0
     assert -1.0 <= stats["worst_gap"] <= stats["mean_gap"] <= 1.0
+
+
+def test_physics_table_says_so_when_no_cell_has_a_value_to_measure(tmp_path):
+    cfg = _room(tmp_path)  # 1 m cells: the dock is cut off, every V is 0 or 1
+    table = solve(build_model(cfg), "reach_avoid_max")
+    with pytest.raises(ValueError, match="nothing to measure"):
+        physical_table(table, cfg, pairs=4, rollouts=4)
 
 
 def test_physics_table_refuses_a_table_of_another_problem(tmp_path):

@@ -17,6 +17,7 @@ from functools import partial
 from ..config import ReachConfig
 from ..core.kernels import SparseKernel, build_kernel
 from ..core.solvers.dp import solve_dp
+from ..core.solvers.instance import ProblemInstance
 from ..model import build_model
 from .common import PAPER_SECONDS, Row, cold_and_warm, measure, paper_config, paper_params_file
 
@@ -39,9 +40,9 @@ def build_then_solve(cfg: ReachConfig, problem: str, horizon: int, repeat: int =
         t0 = time.perf_counter()
         model = build_model(cfg)
         t1 = time.perf_counter()
-        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        solve_dp(model.instance(problem, horizon))
         t2 = time.perf_counter()
-        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        solve_dp(model.instance(problem, horizon))
         warms.append(time.perf_counter() - t2)
         builds.append(t1 - t0)
         colds.append(t2 - t1)
@@ -49,7 +50,7 @@ def build_then_solve(cfg: ReachConfig, problem: str, horizon: int, repeat: int =
     tracemalloc.start()
     try:
         model = build_model(cfg)
-        solve_dp(problem, model.kernel, model.safe_mask, model.target_mask, horizon)
+        solve_dp(model.instance(problem, horizon))
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
@@ -97,10 +98,13 @@ def bench_grids(quick: bool = False, problem: str = "reach_avoid_max") -> list[R
         model = build_model(paper)
         csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
         csr.stacked()
-        _, t_csr, peak_csr = measure(lambda m=model, k=csr: solve_dp(
-            problem, k, m.safe_mask, m.target_mask, 100), REPEAT)
-        _, t_fft, _ = measure(lambda m=model: solve_dp(
-            problem, m.kernel, m.safe_mask, m.target_mask, 100), REPEAT)
+        _, t_csr, peak_csr = measure(
+            lambda m=model, k=csr: solve_dp(
+                ProblemInstance.of(problem, k, m.safe_mask, m.target_mask, 100)
+            ),
+            REPEAT,
+        )
+        _, t_fft, _ = measure(lambda m=model: solve_dp(m.instance(problem, 100)), REPEAT)
         rows.append(Row(f"{name} N=100 warm DP on stacked CSR (baseline)", t_csr, peak_csr,
                         {"stencil_warm_dp_s": t_fft, "stencil_speedup": t_csr / t_fft}))
         if name != "Grid100" or not quick:
@@ -142,8 +146,7 @@ def bench_large_site(quick: bool = False) -> list[Row]:
     for path in ("swept", "landing"):
         c = cfg.replace(**{"safety.path": path})
         model, t_kernel, peak_k = measure(lambda c=c: build_model(c))
-        _, t_dp, peak = measure(lambda m=model: solve_dp("reach_avoid_max", m.kernel,
-                                                         m.safe_mask, m.target_mask, horizon))
+        _, t_dp, peak = measure(lambda m=model: solve_dp(m.instance("reach_avoid_max", horizon)))
         n = model.grid.counts
         rows.append(Row(f"site {n[0]}x{n[1]} (0.5 m) N={horizon} kernel+DP ({path})",
                         t_kernel + t_dp, max(peak, peak_k),

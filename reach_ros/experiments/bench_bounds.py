@@ -62,8 +62,7 @@ def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
         for _ in range(repeats):
             nominal()
             c0, t0 = time.process_time(), time.perf_counter()
-            bt = solve_bounds(problem, model.system, model.grid, model.safe_region,
-                              model.target_region, horizon, path=cfg["safety.path"],
+            bt = solve_bounds(model.continuous_instance(problem, horizon), path=cfg["safety.path"],
                               settings=case_settings, mode=mode, operator=case_op)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             pairs.append((wall, cpu, *nominal_runs[-1]))
@@ -102,9 +101,12 @@ def gap_by_cell_size(cfg: ReachConfig, settings: BoundSettings, sizes: tuple[flo
         model = build_model(cfg.replace(**{"grid.resolution": h, "horizon": horizon,
                                            "default_horizon": horizon}))
         t0 = time.perf_counter()
-        bt = solve_bounds("reach_avoid_max", model.system, model.grid, model.safe_region,
-                          model.target_region, horizon, path=cfg["safety.path"],
-                          settings=settings, mode="both")
+        bt = solve_bounds(
+            model.continuous_instance("reach_avoid_max", horizon),
+            path=cfg["safety.path"],
+            settings=settings,
+            mode="both",
+        )
         inside = cell_classes(model.safe_region, model.grid)[0]
         gap = (bt.values_upper[0] - bt.values_lower[0])[inside]
         rows.append({"name": f"gap V_up - V_low at {h:g} m cells, N={horizon}",

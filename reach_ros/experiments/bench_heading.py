@@ -36,6 +36,7 @@ def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dic
     from ..core.compiled import warm_up
     from ..core.kernels import SparseKernel
     from ..core.solvers.dp import solve_dp
+    from ..core.solvers.instance import ProblemInstance
     from ..model import build_model
 
     warm_up()  # the compiled loops' first-call load is not part of either DP's time
@@ -47,8 +48,7 @@ def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dic
     model = build_model(cfg)
     t_kernel = time.perf_counter() - t0
     t0 = time.perf_counter()
-    table = solve_dp("reach_avoid_max", model.kernel, model.safe_mask, model.target_mask,
-                     horizon)
+    table = solve_dp(model.instance("reach_avoid_max", horizon))
     t_dp = time.perf_counter() - t0
     from ..core.compiled import threads
 
@@ -63,7 +63,9 @@ def _case(resolution: float, yaw_bins: int, horizon: int, baseline: bool) -> dic
         out["csr_build_s"] = time.perf_counter() - t0
         out["csr_nonzeros"] = int(csr.stacked().nnz)
         t0 = time.perf_counter()
-        ref = solve_dp("reach_avoid_max", csr, model.safe_mask, model.target_mask, horizon)
+        ref = solve_dp(
+            ProblemInstance.of("reach_avoid_max", csr, model.safe_mask, model.target_mask, horizon)
+        )
         out["csr_dp_s"] = time.perf_counter() - t0
         out["max_abs_diff"] = float(np.abs(ref.values - table.values).max())
     usage = resource.getrusage(resource.RUSAGE_SELF)

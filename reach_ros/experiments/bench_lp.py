@@ -106,12 +106,12 @@ def bench_lp_rbf(
 
     # -- Grid25: DP, stage-wise LP, joint LP ----------------------------------------------
     g25 = _room(cfg, 25)
-    args25 = (PROBLEM, g25.kernel, g25.safe_mask, g25.target_mask, horizon)
-    dp25, secs, _ = measure(lambda: solve_dp(*args25), 3, trace=False)
+    inst25 = g25.instance(PROBLEM, horizon)
+    dp25, secs, _ = measure(lambda: solve_dp(inst25), 3, trace=False)
     row("dp_grid25", secs, None, fresh(25, "dp"), method="dp", cells=g25.grid.n_cells,
         kernel_seconds=g25.kernel_seconds, kernel=g25.kernel.method)
     for name, joint in (("lp_grid25", False), ("lp_joint_grid25", True)):
-        lp, secs, _ = measure(lambda joint=joint: solve_lp(*args25, joint=joint), trace=False)
+        lp, secs, _ = measure(lambda joint=joint: solve_lp(inst25, joint=joint), trace=False)
         solver = lp.metadata["solver"]
         extra = {k: solver[k] for k in ("rows", "cols", "nonzeros") if k in solver}
         row(name, secs, "dp_grid25", fresh(25, lp.metadata["method"]),
@@ -122,17 +122,22 @@ def bench_lp_rbf(
 
     # -- Grid100 reference and the RBF runs ----------------------------------------------
     g100 = _room(cfg, 100)
-    args100 = (PROBLEM, g100.kernel, g100.safe_mask, g100.target_mask, horizon)
-    dp100, secs, _ = measure(lambda: solve_dp(*args100), 3, trace=False)
+    inst100 = g100.instance(PROBLEM, horizon)
+    dp100, secs, _ = measure(lambda: solve_dp(inst100), 3, trace=False)
     row("dp_grid100", secs, None, fresh(100, "dp"), method="dp", cells=g100.grid.n_cells,
         kernel_seconds=g100.kernel_seconds, kernel=g100.kernel.method)
     for c in rbf_centres:
         for form in forms:
             def run(c=c, form=form) -> ValueTable:
-                return solve_rbf(PROBLEM, g100.system, g100.safe_region, g100.target_region,
-                                 g100.grid, horizon, actions=interface_actions(g100.system)[0],
-                                 centres=(c, c), epsilon=c / size, form=form, seed=0,
-                                 **sampling)
+                return solve_rbf(
+                    g100.continuous_instance(PROBLEM, horizon),
+                    actions=interface_actions(g100.system)[0],
+                    centres=(c, c),
+                    epsilon=c / size,
+                    form=form,
+                    seed=0,
+                    **sampling,
+                )
 
             table, secs, _ = measure(run, trace=False)
             solver = table.metadata["solver"]

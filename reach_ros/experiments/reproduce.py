@@ -41,6 +41,7 @@ from ..core.grid import Grid
 from ..core.kernels import monte_carlo_kernel
 from ..core.problems import PROBLEMS
 from ..core.solvers.dp import solve_dp
+from ..core.solvers.instance import ProblemInstance
 from ..core.tables import ValueTable
 from ..model import Model, build_model, solve
 from .common import PAPER_SECONDS, cold_and_warm, paper_params_file, two_norm_errors
@@ -329,7 +330,7 @@ def paper_path_seconds(model: Model, problem: str, horizon: int) -> tuple[float,
     kernel = monte_carlo_kernel(model.system, model.grid, cfg["kernel.samples"], cfg["kernel.seed"])
     k_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    solve_dp(problem, kernel, model.safe_mask, model.target_mask, horizon)
+    solve_dp(ProblemInstance.of(problem, kernel, model.safe_mask, model.target_mask, horizon))
     return k_s, time.perf_counter() - t0
 
 

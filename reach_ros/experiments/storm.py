@@ -50,6 +50,7 @@ import scipy.sparse as sp
 from ..core.kernels import Kernel, SparseKernel
 from ..core.problems import PROBLEMS, Problem
 from ..core.solvers.dp import solve_dp
+from ..core.solvers.instance import ProblemInstance
 
 STORM_INSTALL_HINT = (
     "stormpy is not installed; install the optional 'bench' extra with "
@@ -290,10 +291,10 @@ def compare_with_storm(
     checks = []
     for name in problems:
         t0 = time.perf_counter()
-        ours = solve_dp(name, kernel, safe_mask, target_mask, horizon)
+        ours = solve_dp(ProblemInstance.of(name, kernel, safe_mask, target_mask, horizon))
         dp_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        ours_csr = solve_dp(name, csr, safe_mask, target_mask, horizon)
+        ours_csr = solve_dp(ProblemInstance.of(name, csr, safe_mask, target_mask, horizon))
         dp_csr_s = time.perf_counter() - t0
         diffs, diffs_csr, storm_s = [], [], 0.0
         for h in hs:

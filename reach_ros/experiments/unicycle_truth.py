@@ -340,6 +340,9 @@ def physical_table(table: ValueTable, cfg: ReachConfig, pairs: int = 150, rollou
     # a cell without a free pose (wholly within r of a wall) cannot hold the robot: skipped
     usable = np.flatnonzero(~np.isnan(starts).any(axis=(1, 2)))[:pairs]
     cells, hs, starts = cells[usable], hs[usable], starts[usable]
+    if not len(cells):
+        raise ValueError(f"no (cell, h) pair with {V_RANGE[0]} < V < {V_RANGE[1]} and a free "
+                         f"start in the table (h <= {max_h}): nothing to measure")
     success = simulate_pairs(table, cfg, starts.reshape(-1, 3), np.repeat(hs, rollouts),
                              seed=seed + 1)
     emp = success.reshape(len(cells), rollouts).mean(axis=1)

@@ -18,10 +18,11 @@ from ..compiled import (
     screened_cells,
 )
 from ..grid import Grid
-from ..problems import Problem, as_problem, check_horizon
+from ..problems import Problem
 from ..regions import Region, cell_classes
+from ..solvers.instance import ContinuousInstance
 from ..solvers.policy import PolicyPass
-from ..systems import HeadingRobot, System
+from ..systems import HeadingRobot
 from .heading import HeadingBoundOperator
 from .linear import LinearBoundOperator
 from .settings import BoundSettings, check_bounds
@@ -197,12 +198,7 @@ class BoundTables:
 
 
 def solve_bounds(
-    problem: str | Problem,
-    system: System,
-    grid: Grid,
-    safe_region: Region,
-    target_region: Region,
-    horizon: int,
+    instance: ContinuousInstance,
     path: str = "landing",
     settings: BoundSettings | None = None,
     mode: str = "both",
@@ -225,16 +221,10 @@ def solve_bounds(
 
     Parameters
     ----------
-    problem : str or Problem
-        One of the six problems.
-    system : System
-        The heading robot (others raise :class:`BoundError`).
-    grid : Grid
-        The grid of the tables.
-    safe_region, target_region : Region
-        The continuous safe set and target, classified conservatively per cell.
-    horizon : int
-        N.
+    instance : ContinuousInstance
+        The problem; the system (the heading robot or a linear-Gaussian model: others raise
+        :class:`BoundError`); the continuous safe set and target, classified conservatively
+        per cell; the grid of the tables; N.
     path : str
         ``landing`` or ``swept`` path semantics.
     settings : BoundSettings, optional
@@ -260,8 +250,8 @@ def solve_bounds(
         A system that cannot be certified, a mode outside :data:`BOUND_MODES` or ``none``,
         or an estimated memory need above 70 % of the available memory (before any work).
     """
-    prob = as_problem(problem)
-    horizon = check_horizon(horizon)
+    prob, system, grid, horizon = instance.problem, instance.system, instance.grid, instance.horizon
+    safe_region, target_region = instance.safe_region, instance.target_region
     settings = settings or BoundSettings()
     robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory)
     both = mode == "both"

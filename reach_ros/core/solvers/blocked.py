@@ -38,9 +38,8 @@ import numpy as np
 
 from ..grid import Grid
 from ..kernels import Kernel, StencilKernel, SweptStencilKernel, validate_kernel
-from ..problems import Problem, as_problem, check_horizon, problem_sets
 from .dp import bellman_value
-from .instance import Progress
+from .instance import ProblemInstance, Progress
 from .policy import (
     ALL_TIED,
     Candidates,
@@ -455,11 +454,7 @@ def _select(result: tuple, i: int):
 
 
 def solve_blocked(
-    problem: str | Problem,
-    kernel: Kernel,
-    safe_mask: np.ndarray,
-    target_mask: np.ndarray,
-    horizon: int,
+    instance: ProblemInstance,
     writer: StageWriter,
     runner: ThreadRunner | ClusterRunner,
     block: int = 0,
@@ -470,14 +465,9 @@ def solve_blocked(
 
     Parameters
     ----------
-    problem : str or Problem
-        One of :data:`reach_ros.core.problems.PROBLEMS`.
-    kernel : Kernel
-        A stencil kernel on a 2-D grid (:func:`kernel_halo`).
-    safe_mask, target_mask : numpy.ndarray
-        Boolean A and T over the kernel's grid.
-    horizon : int
-        N >= 0.
+    instance : ProblemInstance
+        The problem, a stencil kernel on a 2-D grid (:func:`kernel_halo`), the masks of A and
+        T over its grid and the horizon N.
     writer : callable
         ``writer(kind, k, array)`` with kind ``values`` (V_k, k = N..0) or ``policy``
         (mu_k, k = N-1..0), each grid-shaped.
@@ -497,12 +487,11 @@ def solve_blocked(
     """
     if not tie_tol >= 0:
         raise ValueError(f"tie_tol must be >= 0, got {tie_tol!r}")
-    prob = as_problem(problem)
-    n = check_horizon(horizon)
+    prob, kernel, n = instance.problem, instance.kernel, instance.horizon
     validate_kernel(kernel)
     halo = kernel_halo(kernel)
     shape = kernel.grid.shape
-    _, _, (final, ones, cont) = problem_sets(prob, shape, safe_mask, target_mask)
+    final, ones, cont = instance.sets()
     block = block or auto_block(shape, runner.threads, halo)
     blocks = plan_blocks(shape, block)
     statics = runner.put([(block_kernel(kernel, b, halo), ones[b.rows, b.cols],

@@ -13,9 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels import Kernel, validate_kernel
-from ..problems import Problem, as_problem, check_horizon, problem_sets
 from ..tables import ValueTable, base_metadata
-from .instance import Progress
+from .instance import ProblemInstance, Progress
 from .policy import PolicyPass
 
 __all__ = ["bellman_value", "dp_step", "solve_dp"]
@@ -72,11 +71,7 @@ def dp_step(
 
 
 def solve_dp(
-    problem: str | Problem,
-    kernel: Kernel,
-    safe_mask: np.ndarray,
-    target_mask: np.ndarray,
-    horizon: int,
+    instance: ProblemInstance,
     actions: np.ndarray | None = None,
     metadata: dict | None = None,
     tie_tol: float = 1e-12,
@@ -86,14 +81,9 @@ def solve_dp(
 
     Parameters
     ----------
-    problem : str or Problem
-        One of :data:`reach_ros.core.problems.PROBLEMS`.
-    kernel : Kernel
-        The transition kernel on the grid (validated first, :func:`validate_kernel`).
-    safe_mask, target_mask : numpy.ndarray
-        Boolean A and T over the kernel's grid.
-    horizon : int
-        N >= 0.
+    instance : ProblemInstance
+        The problem, the kernel on the grid (validated first, :func:`validate_kernel`), the
+        masks of A and T over the kernel's grid and the horizon N.
     actions : numpy.ndarray or None
         The action list stored in the table (default: the action indices).
     metadata : dict or None
@@ -114,11 +104,11 @@ def solve_dp(
         A bad problem name, horizon or mask shape; :class:`reach_ros.core.kernels.KernelError`
         for a malformed kernel.
     """
-    prob = as_problem(problem)
-    horizon = check_horizon(horizon)
+    prob, kernel, horizon = instance.problem, instance.kernel, instance.horizon
     validate_kernel(kernel)
     grid = kernel.grid
-    safe, target, (final, ones, cont) = problem_sets(prob, grid.shape, safe_mask, target_mask)
+    safe, target = instance.safe_mask, instance.target_mask
+    final, ones, cont = instance.sets()
     values = np.empty((horizon + 1, *grid.shape))
     values[horizon] = final
     policies = PolicyPass(horizon, cont, prob.maximise, tie_tol)

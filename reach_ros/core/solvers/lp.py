@@ -59,11 +59,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..kernels import Kernel, validate_kernel
-from ..problems import Problem, as_problem, check_horizon, problem_sets
+from ..problems import Problem
 from ..resources import available_memory
 from ..tables import ValueTable, base_metadata
 from .highs import FEASIBILITY_TOL, HIGHS_INF, HighsResult, LPError, highs_solve, highs_version
-from .instance import Progress
+from .instance import ProblemInstance, Progress
 from .policy import extract_policies
 from .settings import resolve_settings
 
@@ -185,10 +185,10 @@ def _weights(weights, kernel: Kernel, cont: np.ndarray) -> np.ndarray:
     return c_free
 
 
-def _assemble(prob: Problem, kernel: Kernel, safe_mask, target_mask, weights) -> _GriddedLP:
+def _assemble(instance: ProblemInstance, weights) -> _GriddedLP:
+    prob, kernel = instance.problem, instance.kernel
     shape = kernel.grid.shape
-    _, _, sets = problem_sets(prob, shape, safe_mask, target_mask)
-    final, ones, cont = (s.reshape(-1) for s in sets)
+    final, ones, cont = (s.reshape(-1) for s in instance.sets())
     stacked = validate_kernel(kernel).stacked()
     n = kernel.grid.n_cells
     m = kernel.n_actions
@@ -199,9 +199,7 @@ def _assemble(prob: Problem, kernel: Kernel, safe_mask, target_mask, weights) ->
     return _GriddedLP(prob, shape, m, final.astype(float), ones, cont, idx, rows, c)
 
 
-def estimate_joint_size(
-    problem, kernel: Kernel, safe_mask: np.ndarray, target_mask: np.ndarray, horizon: int
-) -> dict:
+def estimate_joint_size(instance: ProblemInstance) -> dict:
     """Rows, columns, nonzeros and planned peak memory of the joint LP, before building it.
 
     The nonzeros are counted from the CSR kernel: one identity entry per row plus, for every
@@ -209,23 +207,16 @@ def estimate_joint_size(
 
     Parameters
     ----------
-    problem : str or Problem
-        The problem.
-    kernel : Kernel
-        The transition kernel.
-    safe_mask, target_mask : numpy.ndarray
-        Boolean A and T over the kernel's grid.
-    horizon : int
-        N.
+    instance : ProblemInstance
+        The problem, kernel, masks and horizon N.
 
     Returns
     -------
     dict
         ``rows``, ``cols``, ``nonzeros`` and ``bytes`` (the planned peak memory).
     """
-    prob = as_problem(problem)
-    _, _, (_, _, cont) = problem_sets(prob, kernel.grid.shape, safe_mask, target_mask)
-    cont = cont.reshape(-1)
+    kernel, horizon = instance.kernel, instance.horizon
+    cont = instance.sets()[2].reshape(-1)
     n = kernel.grid.n_cells
     m = kernel.n_actions
     nc = int(cont.sum())
@@ -320,9 +311,15 @@ def _solve_stagewise(g: _GriddedLP, horizon: int, time_limit: float,
     return values, qs, stats, max_clip
 
 
-def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: int,
-                 kernel: Kernel, safe_mask, target_mask, progress: Progress | None):
-    size = estimate_joint_size(g.prob, kernel, safe_mask, target_mask, horizon)
+def _solve_joint(
+    g: _GriddedLP,
+    instance: ProblemInstance,
+    time_limit: float,
+    max_nonzeros: int,
+    progress: Progress | None,
+):
+    horizon = instance.horizon
+    size = estimate_joint_size(instance)
     _check_joint_size(size, max_nonzeros, horizon)
     m, nc, n_stage = g.n_actions, g.nc, horizon
     coupling = g.rows[:, g.idx]  # (m * nc, nc): kernel into cont cells
@@ -361,11 +358,7 @@ def _solve_joint(g: _GriddedLP, horizon: int, time_limit: float, max_nonzeros: i
 
 
 def solve_lp(
-    problem: str | Problem,
-    kernel: Kernel,
-    safe_mask: np.ndarray,
-    target_mask: np.ndarray,
-    horizon: int,
+    instance: ProblemInstance,
     settings: LPSettings | None = None,
     *,
     actions: np.ndarray | None = None,
@@ -377,14 +370,9 @@ def solve_lp(
 
     Parameters
     ----------
-    problem : str or Problem
-        One of :data:`reach_ros.core.problems.PROBLEMS`.
-    kernel : Kernel
-        The transition kernel (validated first, as for every solver).
-    safe_mask, target_mask : numpy.ndarray
-        Boolean A and T over the kernel's grid.
-    horizon : int
-        N >= 0.
+    instance : ProblemInstance
+        The problem, the kernel (validated first, as for every solver), the masks of A and T
+        over the kernel's grid and the horizon N.
     settings : LPSettings or None
         How to solve (default :class:`LPSettings`).
     actions : numpy.ndarray or None
@@ -411,9 +399,8 @@ def solve_lp(
         A joint LP too big for ``max_nonzeros`` or the machine, or a non-optimal status.
     """
     cfg = resolve_settings(LPSettings, settings, overrides)
-    prob = as_problem(problem)
-    horizon = check_horizon(horizon)
-    g = _assemble(prob, kernel, safe_mask, target_mask, cfg.weights)
+    prob, kernel, horizon = instance.problem, instance.kernel, instance.horizon
+    g = _assemble(instance, cfg.weights)
     t0 = time.perf_counter()
     size = None
     if horizon == 0 or g.nc == 0:
@@ -425,8 +412,7 @@ def solve_lp(
             progress(horizon, horizon)
     elif cfg.joint:
         values, qs, stats, max_clip, size = _solve_joint(
-            g, horizon, cfg.time_limit, cfg.max_nonzeros, kernel, safe_mask, target_mask,
-            progress)
+            g, instance, cfg.time_limit, cfg.max_nonzeros, progress)
     else:
         values, qs, stats, max_clip = _solve_stagewise(g, horizon, cfg.time_limit, progress)
 
@@ -445,8 +431,7 @@ def solve_lp(
     meta["solver"] = _solver_metadata(cfg, g, stats, max_clip, size, time.perf_counter() - t0)
     shape = g.shape
     return ValueTable(values.reshape((horizon + 1, *shape)), policy, np.asarray(actions, float),
-                      np.asarray(safe_mask, bool).reshape(shape),
-                      np.asarray(target_mask, bool).reshape(shape), meta)
+                      instance.safe_mask, instance.target_mask, meta)
 
 
 def _solver_metadata(cfg: LPSettings, g: _GriddedLP, stats: list[tuple[int, HighsResult]],

@@ -7,14 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ...grid import Grid
 from ...motion import path_clear
-from ...problems import Problem, as_problem
-from ...regions import Region
-from ...systems import System
 from ...tables import ValueTable, base_metadata
 from ..highs import highs_version
-from ..instance import Progress
+from ..instance import ContinuousInstance, Progress
 from ..settings import resolve_settings
 from .fit import MotionFn, fit_rbf
 from .lp import RBF_TOLERANCE
@@ -24,12 +20,7 @@ __all__ = ["solve_rbf"]
 
 
 def solve_rbf(
-    problem: str | Problem,
-    system: System,
-    safe_region: Region,
-    target_region: Region,
-    grid: Grid,
-    horizon: int,
+    instance: ContinuousInstance,
     settings: RBFSettings | None = None,
     *,
     actions: np.ndarray | None = None,
@@ -42,16 +33,9 @@ def solve_rbf(
 
     Parameters
     ----------
-    problem : str or Problem
-        One of :data:`reach_ros.core.problems.PROBLEMS`.
-    system : System
-        The sampled dynamics.
-    safe_region, target_region : Region
-        A and T as continuous regions.
-    grid : Grid
-        Where the table is evaluated.
-    horizon : int
-        N >= 0.
+    instance : ContinuousInstance
+        The problem, the sampled dynamics, A and T as continuous regions, the grid where the
+        table is evaluated, and N.
     settings : RBFSettings or None
         Basis, sampling and path semantics (default :class:`RBFSettings`). With ``path =
         'swept'`` a sampled transition counts only if its motion (``system.path`` with
@@ -76,7 +60,8 @@ def solve_rbf(
         solved to optimality, ``ValueError`` for bad settings.
     """
     cfg = resolve_settings(RBFSettings, settings, overrides)
-    prob = as_problem(problem)
+    prob, system, grid, horizon = instance.problem, instance.system, instance.grid, instance.horizon
+    safe_region, target_region = instance.safe_region, instance.target_region
     t0 = time.perf_counter()
     safe_mask = safe_region.mask(grid)
     target_mask = target_region.mask(grid)
