@@ -79,7 +79,9 @@ def _chunk_files(path):
 @pytest.mark.parametrize("damage", ["flip", "delete"])
 def test_a_corrupt_or_missing_chunk_is_detected_not_served(table, tmp_path, damage):
     path = write_chunked(table, tmp_path / "t.zarr", chunk=8)
-    victim = _chunk_files(path)[0]  # values[0], chunk 0: stage 0 = the full horizon
+    victim = _chunk_files(path)[0]  # values[0] (stage 0 = the full horizon), its first chunk
+    row, col = (int(part) for part in victim.parts[-2:])  # chunks of all-zero values are absent
+    index = row * -(-table.grid.shape[1] // 8) + col
     if damage == "flip":
         data = bytearray(victim.read_bytes())
         data[len(data) // 2] ^= 0xFF
@@ -87,7 +89,7 @@ def test_a_corrupt_or_missing_chunk_is_detected_not_served(table, tmp_path, dama
     else:
         victim.unlink()
     lazy = ChunkedTable(path)
-    with pytest.raises(TableFormatError, match="chunk 0 of values"):
+    with pytest.raises(TableFormatError, match=rf"chunk {index} of values\[0\]"):
         lazy.values_at(table.horizon)
     with pytest.raises(TableFormatError):
         ChunkedTable(path).verify()

@@ -42,7 +42,10 @@ def test_a_bad_policy_does_much_worse_than_the_served_one(paper_room):
                    target_region=model.target_region)
     bad = rollout(worst, model.system, start, 2000, seed=2, safe_region=model.safe_region,
                   target_region=model.target_region)
-    assert good.success_rate[0] > 0.8 > 0.2 > bad.success_rate[0]
+    served = table.value_at(start, 20)[0]  # 0.70 under the whole-cell rule
+    se = np.sqrt(served * (1 - served) / 2000)
+    assert good.success_rate[0] >= served - 3 * se
+    assert good.success_rate[0] > 0.6 > 0.2 > bad.success_rate[0]
 
 
 def test_wilson_interval_contains_the_estimate_and_shrinks_with_n():
