@@ -62,6 +62,7 @@ def _assert_same_policy(kernel, values, policy, ref_policy, tie_tol=1e-12):
         assert abs(q[a] - q[b]) <= tie_tol and abs(further[a] - further[b]) <= 1e-13
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", PROBLEMS)
 def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, problem):
     model = _model(2.0, "swept")
@@ -76,6 +77,7 @@ def test_blocked_dp_on_a_two_worker_cluster_equals_the_in_memory_dp(cluster, pro
     np.testing.assert_array_equal(policy, ref.policy)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 def test_blocked_dp_on_fft_tiles_equals_the_in_memory_dp(path):
     model = _model(0.5, path, horizon=6)  # 100 x 100 cells: both use the FFT backend
@@ -117,6 +119,7 @@ def test_solve_chunked_equals_solve_through_the_crop(tmp_path):
     assert table.metadata["config_hash"] == ref.metadata["config_hash"]
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_names_the_parameter():
     with pytest.raises(SchedulerError, match="compute.scheduler 'tcp://127.0.0.1:9'"):
         with connect("tcp://127.0.0.1:9"):

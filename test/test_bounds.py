@@ -66,6 +66,7 @@ def cell_q(grid: Grid, settings: BoundSettings, v: np.ndarray, lower: bool) -> n
     return block_reduce(q, f, np.min if lower else np.max)
 
 
+@pytest.mark.slow
 def test_one_step_bound_lies_below_a_fine_brute_force_min_and_within_the_stated_loss():
     grid = Grid((0, 0), (1.0, 1.0), (12, 12))
     rng = np.random.default_rng(3)
@@ -97,6 +98,7 @@ def test_interval_masses_bracket_the_normal_and_sum_to_about_one():
     assert np.allclose(low.sum(axis=0), 1.0, atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 @pytest.mark.parametrize("start", ["centre", "cell"])
 @pytest.mark.parametrize("settings", [BoundSettings(3, 360), BoundSettings(4, 360, 1)],
@@ -127,6 +129,7 @@ def test_lower_bound_below_nominal_below_upper_bound_for_all_six_problems(path, 
         assert bt.policy.shape == (6, *grid.shape)
 
 
+@pytest.mark.slow
 def test_rollouts_under_the_robust_policy_never_fall_below_the_lower_bound():
     grid = Grid((0, 0), (1.0, 1.0), (16, 16))
     safe, target = room(16.0)
@@ -253,6 +256,7 @@ def di_problem():
     return grid, Box((-1.75, -1.75), (1.75, 1.75)), Box((-0.5, -0.5), (0.5, 0.5))
 
 
+@pytest.mark.slow
 def test_linear_gaussian_one_step_bound_brackets_the_expectation_at_every_start_point():
     from reach_ros.core.bounds.linear import LinearBoundOperator
 
@@ -285,6 +289,7 @@ def test_linear_gaussian_one_step_bound_brackets_the_expectation_at_every_start_
         assert (lo - q_low[a].reshape(-1)).mean() < 0.5  # and not vacuous
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 def test_double_integrator_rollouts_never_fall_below_the_lower_bound(path):
     grid, safe, target = di_problem()

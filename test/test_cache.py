@@ -159,6 +159,7 @@ def _expect(model):
                 horizon=model.config["horizon"], n_actions=model.system.n_actions)
 
 
+@pytest.mark.slow
 def test_fuzzed_cache_files_never_escape_the_loader(small, tmp_path):
     """Thousands of single-byte mutations (every byte of the zip directory and headers,
     random bytes elsewhere): each loads as the original table or is refused; none raises."""

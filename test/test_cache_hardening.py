@@ -110,6 +110,7 @@ def test_a_directory_named_tmp_does_not_stop_the_start_up_cleanup(tmp_path):
     assert (tmp_path / ".tmp").is_dir()
 
 
+@pytest.mark.slow
 def test_a_node_on_a_users_folder_serves_and_touches_only_its_own_files(tmp_path):
     folder = tmp_path / "mine"
     users = _users_folder(folder)
@@ -155,6 +156,7 @@ writer.publish()
 """
 
 
+@pytest.mark.slow
 def test_a_publication_killed_between_its_renames_is_repaired_at_the_next_start(solved,
                                                                                 tmp_path):
     model, table = solved
@@ -175,6 +177,7 @@ def test_a_publication_killed_between_its_renames_is_repaired_at_the_next_start(
     np.testing.assert_array_equal(back.values_at(6), round_down_float32(table.values_at(6)))
 
 
+@pytest.mark.slow
 def test_eviction_spares_a_chunked_table_that_is_still_being_served(tmp_path):
     ready, errors = [], []
     done = threading.Event()
@@ -274,6 +277,7 @@ def test_the_blocked_engine_falls_back_to_a_temporary_directory_without_a_writab
     assert not fallback.exists()
 
 
+@pytest.mark.slow
 def test_a_node_with_a_read_only_cache_serves_blocked_tables(tmp_path):
     params = small_params(tmp_path, cache_dir=str(_unwritable(tmp_path)),
                           compute={"engine": "blocked", "block": 10})

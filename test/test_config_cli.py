@@ -91,6 +91,7 @@ def test_cli_compute_prints_a_summary_and_writes_a_table(repo_root, tmp_path, ca
     assert "reach_avoid_max" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_cli_info_describes_a_chunked_table_and_names_a_corrupt_chunk(tmp_path, capsys):
     from reach_ros.core.chunked import write_chunked
     from reach_ros.experiments.common import paper_config
@@ -117,6 +118,7 @@ def test_cli_info_describes_a_chunked_table_and_names_a_corrupt_chunk(tmp_path, 
     assert "policy" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_error_exits_non_zero_naming_the_field(tmp_path):
     path = write(tmp_path, "reach_node:\n  ros__parameters:\n    horizon: -3\n")
     proc = subprocess.run([sys.executable, "-m", "reach_ros.cli", "compute", str(path)],

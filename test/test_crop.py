@@ -17,6 +17,7 @@ def occupancy():
     return bordered_map(120, 36)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 @pytest.mark.parametrize("method", ["dp", "lp", "lp-joint", "rbf"])
 def test_cropped_solve_has_the_values_and_policies_of_the_whole_grid(occupancy, path, method):

@@ -56,6 +56,7 @@ def test_deterministic_walk_reaches_exactly_the_cells_within_the_horizon():
     assert table.policy_at(horizon)[13] == 1 and table.policy_at(horizon)[27] == 0
 
 
+@pytest.mark.slow
 def test_gamblers_ruin_reach_avoid_probability_is_x_over_l():
     L = 10
     kernel = line_kernel(L + 1, [{-1: 0.5, +1: 0.5}])

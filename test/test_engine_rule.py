@@ -98,6 +98,7 @@ def _params_file(tmp_path: Path, **changes) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_compute_without_out_runs_the_rules_engine_and_says_so(tmp_path, capsys,
                                                                monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -92,6 +92,7 @@ def test_unicycle_moves_along_the_exact_arc():
     assert np.isclose(wrapped[0, 2], 3.5 - 2 * np.pi)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 def test_heading_stencil_matches_per_pair_monte_carlo_within_sampling_error(path):
     grid = heading_grid(Grid((0.0, 0.0), (0.25, 0.25), (5, 4)), 6)
@@ -195,6 +196,7 @@ def test_unicycle_config_errors_name_the_parameter():
         validate({"system.type": "unicycle", "target.yaw_tolerance": 4.0})
 
 
+@pytest.mark.slow
 def test_served_values_match_continuous_unicycle_rollouts(small_room):
     """Start uniform in the (x, y, yaw) cell, the served policy, true inflated walls, every arc
     checked every 2 cm: in no cell does the served V exceed the empirical success by more than

@@ -11,6 +11,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = "reach_ros"
 ROOT = Path(__file__).resolve().parent.parent / PACKAGE
 
@@ -122,10 +124,12 @@ def private_imports(root: Path = ROOT) -> list[str]:
     return found
 
 
+@pytest.mark.slow
 def test_no_module_imports_another_modules_private_name():
     assert private_imports() == []
 
 
+@pytest.mark.slow
 def test_reach_ros_has_no_import_cycle():
     graph = import_graph()
     assert len(graph) > 50  # the whole package was read

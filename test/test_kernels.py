@@ -42,6 +42,7 @@ def test_monte_carlo_matches_quadrature_within_sampling_error():
     assert np.abs(mc - exact).max() > 0  # really sampled
 
 
+@pytest.mark.slow
 def test_stencil_matches_quadrature_within_sampling_error():
     samples = 200_000
     st = _dense(stencil_kernel(ROBOT, GRID, samples=samples, seed=1))

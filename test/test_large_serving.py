@@ -36,6 +36,7 @@ def model():
     return build_model(validate(PARAMS))
 
 
+@pytest.mark.slow
 def test_the_cache_serves_a_valid_chunked_table_and_moves_a_corrupt_one_aside(model, tmp_path):
     logged: list[str] = []
     cache = TableCache(tmp_path, log=logged.append)
@@ -94,6 +95,7 @@ def test_the_worker_solves_large_tables_blocked_and_serves_them_from_the_cache(t
     assert [p.suffix for p in tmp_path.iterdir()] == [".zarr"]
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_keeps_the_last_good_tables(model, tmp_path):
     ready, errors = [], []
     done = threading.Event()

@@ -112,6 +112,7 @@ def test_joint_lp_equals_dp_small_room(small_room, problem):
     assert solver["rows"] == est["rows"] and solver["cols"] == est["cols"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", PROBLEMS)
 def test_stagewise_lp_equals_dp_medium_room(medium_room, problem):
     m = medium_room

@@ -49,6 +49,7 @@ def test_shipped_map_is_exactly_the_paper_rooms_walls(tmp_path):
     assert loaded.grid == occ.grid and np.array_equal(loaded.data, occ.data)
 
 
+@pytest.mark.slow
 def test_boxes_and_map_file_descriptions_give_the_same_tables():
     boxes = build_model(load_params_file(CONFIG / "paper_room.yaml"))
     mapped = build_model(load_params_file(CONFIG / "paper_room_mapfile.yaml"))

@@ -152,6 +152,7 @@ def test_plan_rejects_unusable_starts(model, table):
     assert planner.plan(1.5, 1.5, 0) == [(1.5, 1.5, None)]
 
 
+@pytest.mark.slow
 def test_plan_of_a_system_without_headings_follows_its_dynamics():
     cfg = validate({"problems": ["invariance_max"], "horizon": 6, "default_horizon": 6,
                     "system.type": "double_integrator", "grid.origin": [-2.0, -2.0],

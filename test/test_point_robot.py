@@ -59,6 +59,7 @@ def test_point_robot_dp_matches_the_stage_wise_and_joint_lps():
             assert np.array_equal(lp.policy[live], dp.policy[live]), (problem, method)
 
 
+@pytest.mark.slow
 def test_served_point_robot_values_agree_with_continuous_rollouts(point_room):
     """Starts uniform in 16 cells, the served policy, the true inflated wall, every segment
     checked every 5 cm: the served V is above the empirical success by at most its 99 %

@@ -74,6 +74,7 @@ def distances(approx, grid: Grid, reference: ValueTable, n: int) -> np.ndarray:
     ])
 
 
+@pytest.mark.slow
 def test_distance_to_grid100_decreases_with_centres(room100, dp100):
     """The paper's figure: value form, the paper's sampling sizes, eps = (centres / 50 m)."""
     m = room100
@@ -131,6 +132,7 @@ def random_policy_table(table: ValueTable, seed: int) -> ValueTable:
                       dict(table.metadata))
 
 
+@pytest.mark.slow
 def test_q_form_distance_decreases(q_tables, dp_q):
     d5 = np.linalg.norm((q_tables[5].values - dp_q.values).reshape(N_Q + 1, -1), axis=1)
     d10 = np.linalg.norm((q_tables[10].values - dp_q.values).reshape(N_Q + 1, -1), axis=1)
@@ -138,6 +140,7 @@ def test_q_form_distance_decreases(q_tables, dp_q):
     assert np.all(d10[:N_Q] <= d5[:N_Q] + 1e-9)
 
 
+@pytest.mark.slow
 def test_q_form_policy_beats_random_policy(room100, q_tables, dp_q):
     m = room100
     table = q_tables[10]
@@ -153,6 +156,7 @@ def test_q_form_policy_beats_random_policy(room100, q_tables, dp_q):
     assert dp.mean() > rbf.mean()
 
 
+@pytest.mark.slow
 def test_q_form_policy_close_to_dp_where_value_is_high(room100):
     """Five steps: near the target the fit is not yet saturated and the policy is useful."""
     m = room100
@@ -186,6 +190,7 @@ def line_case():
     return grid, system, kernel, Box((1.0,), (9.0,)), Box((6.5,), (7.5,))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", PROBLEMS)
 def test_one_dimensional_six_problems_match_dp(line_case, problem):
     grid, system, kernel, safe, target = line_case
@@ -280,6 +285,7 @@ def test_evaluation_on_any_grid(room25):
     assert np.all(approx.value(np.array([[-1.0, 10.0], [60.0, 49.0]]), 0) == 0.0)
 
 
+@pytest.mark.slow
 def test_q_policy_is_read_off_q(room25):
     m = room25
     n = 3

@@ -302,6 +302,7 @@ def test_without_matplotlib_the_data_is_written_and_the_install_command_named(
     assert json.loads((tmp_path / "summary.json").read_text())["figures"] is False
 
 
+@pytest.mark.slow
 def test_cold_and_warm_times_a_build_and_two_solves_in_a_fresh_process():
     out = cold_and_warm(paper_params_file(), {"grid.resolution": 2.0}, "reach_avoid_max", 5,
                         "dp")

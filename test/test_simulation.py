@@ -21,6 +21,7 @@ def paper_room(repo_root):
     return model, solve(model, "reach_avoid_max", horizon=20)
 
 
+@pytest.mark.slow
 def test_rollouts_of_the_continuous_system_match_the_reach_avoid_value(paper_room):
     model, table = paper_room
     starts = np.array([[25.5, 25.5], [5.5, 5.5], [45.5, 45.5], [10.5, 30.5], [16.5, 2.5],
@@ -34,6 +35,7 @@ def test_rollouts_of_the_continuous_system_match_the_reach_avoid_value(paper_roo
     assert np.all((v0 >= low) & (v0 <= high)), np.c_[v0, result.success_rate]
 
 
+@pytest.mark.slow
 def test_a_bad_policy_does_much_worse_than_the_served_one(paper_room):
     model, table = paper_room
     worst = solve(model, "reach_avoid_min", horizon=20)

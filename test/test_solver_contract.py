@@ -202,6 +202,7 @@ def _room(resolution: float = 5.0):
     return build_model(cfg.replace(**{"grid.resolution": resolution}))
 
 
+@pytest.mark.slow
 def test_a_joint_lp_can_be_cancelled_while_highs_runs():
     m = _room(2.0)  # large enough for HiGHS's simplex to iterate after presolve
     calls = []

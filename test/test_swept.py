@@ -62,6 +62,7 @@ def short_corridor():
     return grid, free
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["stencil", "monte_carlo"])
 def test_sampled_builders_match_the_closed_form_within_sampling_error(short_corridor, method):
     grid, free = short_corridor
@@ -89,6 +90,7 @@ def brute_force_expectation(grid, free, values, cell_xy, u, n_angles=20000, spac
     return float(np.mean(ok * values[i[:, -1], j[:, -1]]))
 
 
+@pytest.mark.slow
 def test_swept_quadrature_is_exact_against_a_brute_force_segment_check():
     grid = Grid((0.0, 0.0), (0.5, 0.5), (30, 30))
     free = np.ones(grid.shape, bool)
@@ -104,6 +106,7 @@ def test_swept_quadrature_is_exact_against_a_brute_force_segment_check():
             assert q[a][i, j] == pytest.approx(ref, abs=2e-3), (i, j, a)
 
 
+@pytest.mark.slow
 def test_the_three_builders_agree_on_a_room_with_walls_for_starts_in_the_cell():
     grid = Grid((0.0, 0.0), (1.0, 1.0), (24, 24))
     free = np.ones(grid.shape, bool)
@@ -122,6 +125,7 @@ def test_the_three_builders_agree_on_a_room_with_walls_for_starts_in_the_cell():
         assert np.all(np.abs(got - quad) <= 5.5 * se + 3e-3), method
 
 
+@pytest.mark.slow
 def test_a_swept_kernel_never_exceeds_the_landing_kernel_and_rows_of_walls_are_empty(corridor):
     grid, free = corridor
     v = np.random.default_rng(2).uniform(size=grid.shape)
@@ -222,6 +226,7 @@ PESSIMISM_TOLERANCE = 0.15
 OPTIMISM_TOLERANCE = 0.05
 
 
+@pytest.mark.slow
 def test_continuous_robot_under_the_served_policy_is_not_beaten_by_the_served_value(served_room):
     model, table = served_room
     starts = starts_in_free_space(model, 60, seed=7)

@@ -65,6 +65,7 @@ def test_a_negative_noise_growth_is_refused_with_the_field(tmp_path):
         load_params_file(path)
 
 
+@pytest.mark.slow
 def test_policy_does_not_creep_into_the_dock_from_below_it():
     """The shipped room's dock corner at its resolution (0.25 m x 72 yaw bins), cropped to
     8 m x 10 m: from x [4.25, 4.5), y [41.75, 42), just below the dock, facing away from it

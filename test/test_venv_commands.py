@@ -43,6 +43,7 @@ def test_activation_sets_ament_prefix_path_and_deactivate_restores_it(tmp_path):
     assert "out=unset" in out.stdout
 
 
+@pytest.mark.slow
 def test_package_lookups_work_after_activation(tmp_path):
     out = _fresh(tmp_path, "python -c \"from ament_index_python.packages import "
                  "get_package_share_directory as g; print(g('reach_ros'))\"")
@@ -52,6 +53,7 @@ def test_package_lookups_work_after_activation(tmp_path):
     assert out.returncode == 0 and "usage: reach-ros bench" in out.stdout, out.stderr
 
 
+@pytest.mark.slow
 def test_entry_points_find_their_prefix_without_activation(tmp_path):
     """Not even activated: the entry point falls back to its own prefix."""
     code = ("import os; from reach_ros.cli import ament_prefix_default; ament_prefix_default(); "
@@ -64,6 +66,7 @@ def test_entry_points_find_their_prefix_without_activation(tmp_path):
     assert out.stdout.split()[0] == "100"
 
 
+@pytest.mark.slow
 def test_readme_cli_commands_as_written(tmp_path):
     out = _fresh(tmp_path, "reach-ros compute config/paper_room.yaml --problem "
                  "reach_avoid_max --horizon 100 --out out/ra.npz && reach-ros info out/ra.npz")
@@ -72,6 +75,7 @@ def test_readme_cli_commands_as_written(tmp_path):
     assert (tmp_path / "work" / "out" / "ra.npz").exists()
 
 
+@pytest.mark.slow
 def test_readme_node_command_as_written(tmp_path):
     proc = _fresh(tmp_path, "exec reach_node --ros-args --params-file config/paper_room.yaml",
                   background=True)
