@@ -284,8 +284,10 @@ def write_map_yaml(path: str | Path, occupancy: OccupancyMap) -> Path:
     Without unknown cells, ``mode: scale`` with thresholds 0 and 1 (white free, black
     occupied, grey in between: :func:`scale_pixels`); with unknown cells (-1, which a PGM
     cannot carry in scale mode), ``mode: raw`` (pixel = value, 255 unknown). Either way
-    nav2_map_server and :func:`load_map_yaml` read the same 0..100 / -1 values back."""
+    nav2_map_server and :func:`load_map_yaml` read the same 0..100 / -1 values back. The
+    folder is created where missing (``--out out/omega.yaml`` on a fresh clone)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     pgm = path.with_suffix(".pgm")
     data = np.flipud(occupancy.data)
     unknown = data < 0

@@ -223,6 +223,14 @@ def test_written_map_reads_back_as_the_same_occupancy_values(tmp_path, unknown):
     assert text.startswith("# mode ")  # the YAML says how its pixels read back
 
 
+def test_a_map_written_into_a_missing_folder_creates_it(tmp_path):
+    grid = Grid((0.0, 0.0), (1.0, 1.0), (2, 2))
+    path = write_map_yaml(tmp_path / "out" / "omega.yaml",
+                          OccupancyMap(np.zeros((2, 2), np.int8), grid))
+    assert path.exists() and path.with_suffix(".pgm").exists()
+    assert np.array_equal(load_map_yaml(path).data, np.zeros((2, 2), np.int8))
+
+
 def test_float32_resolution_is_written_as_its_shortest_decimal():
     assert float32_decimal(float(np.float32(0.05))) == 0.05
     assert float32_decimal(float(np.float32(0.025))) == 0.025
