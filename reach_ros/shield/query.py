@@ -1,0 +1,113 @@
+"""Q_h(x, u) of every table action at one cell: the table kernel's one-step expectation.
+
+For an (x, y, yaw) table solved with the heading stencil kernel
+(:class:`reach_ros.core.heading.HeadingStencilKernel`), the DP's Q at horizon h is
+``Q_h[a] = E_a[V_{h-1}]`` with ``E_a v = 1_trav (S_a (1_trav v) - C_a (1_trav v))`` (the
+landing stencil of action a in the cell's yaw bin, less the swept correction's row; no trav
+factors under landing semantics). :class:`OneStep` evaluates exactly that at one cell: a few
+hundred stencil entries per action, never work proportional to the grid, so a command can be
+judged in microseconds. ``max_a Q_h(c, a) = V_h(c)`` on the continue set, as the DP computed
+it (pinned against the kernel's whole-grid expectation in the tests).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.heading import HeadingStencilKernel
+
+__all__ = ["OneStep"]
+
+
+class OneStep:
+    """The one-step distribution of every action from one (x, y, yaw) cell of a table's grid."""
+
+    def __init__(self, kernel: HeadingStencilKernel):
+        if not isinstance(kernel, HeadingStencilKernel):
+            raise ValueError("the shield needs the heading stencil kernel of an (x, y, yaw) "
+                             f"table, got {type(kernel).__name__}")
+        grid = kernel.grid
+        self.grid = grid
+        self.n_actions = kernel.n_actions
+        self.n_yaw, self.ny, self.nx = grid.shape
+        self._n = grid.n_cells
+        trav = kernel.traversable
+        self._trav = None if trav is None else np.asarray(trav, bool).reshape(-1)
+        # per (action, yaw bin) plane: landing bin, dy, dx and weight of each stencil entry
+        planes: list[list[tuple[np.ndarray, ...]]] = []
+        for a in range(self.n_actions):
+            bins, off, w = kernel.bins[a], kernel.offsets[a], kernel.weights[a]
+            per_bin = []
+            for b in range(self.n_yaw):
+                sel = bins == b
+                per_bin.append((np.mod(b + off[sel, 2], self.n_yaw), off[sel, 1].copy(),
+                                off[sel, 0].copy(), w[sel].copy()))
+            planes.append(per_bin)
+        self._planes = planes
+        corr = kernel._correction.tocsr()  # rows a * n + cell: the swept correction
+        self._corr = (corr.indptr, corr.indices, corr.data)
+
+    def cell_of(self, cell: int) -> tuple[int, int, int]:
+        """``(yaw bin, row, column)`` of a flat cell index."""
+        b, rest = divmod(int(cell), self.ny * self.nx)
+        i, j = divmod(rest, self.nx)
+        return b, i, j
+
+    def landing(self, cell: int, action: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat landing cells and weights of ``action`` from ``cell`` (landings off the grid
+        dropped: they leave A and count 0)."""
+        b, i, j = self.cell_of(cell)
+        lb, dy, dx, w = self._planes[action][b]
+        ii, jj = i + dy, j + dx
+        on = (ii >= 0) & (ii < self.ny) & (jj >= 0) & (jj < self.nx)
+        return (lb[on] * self.ny + ii[on]) * self.nx + jj[on], w[on]
+
+    def q(self, values_next: np.ndarray, cell: int) -> np.ndarray:
+        """``Q[a] = E_a[V_{h-1}](cell)`` for every action, ``values_next`` being V_{h-1} over
+        the grid (any shape with ``grid.n_cells`` entries)."""
+        v = np.asarray(values_next, float).reshape(-1)
+        out = np.zeros(self.n_actions)
+        planar = int(cell) % (self.ny * self.nx)
+        if self._trav is not None and not self._trav[planar]:
+            return out
+        indptr, indices, data = self._corr
+        for a in range(self.n_actions):
+            flat, w = self.landing(cell, a)
+            src = v[flat]
+            if self._trav is not None:
+                src = src * self._trav[flat % (self.ny * self.nx)]
+            total = float(w @ src)
+            r = a * self._n + int(cell)
+            lo, hi = indptr[r], indptr[r + 1]
+            if hi > lo:
+                cols = indices[lo:hi]
+                cv = v[cols] * self._trav[cols % (self.ny * self.nx)]
+                total -= float(data[lo:hi] @ cv)
+            out[a] = total if total >= 1e-14 else 0.0
+        return out
+
+    def distribution(self, cell: int, action: int) -> tuple[np.ndarray, np.ndarray]:
+        """The model's next-cell distribution of ``action`` from ``cell``: distinct flat
+        cells and their probabilities (net of the swept correction; the missing mass is the
+        motions that fail: off the grid, into or across an untraversable cell), so that
+        ``Q[a] = p @ V_{h-1}[cells]``. For checks and simulation of the grid chain."""
+        planar = int(cell) % (self.ny * self.nx)
+        if self._trav is not None and not self._trav[planar]:
+            return np.zeros(0, np.int64), np.zeros(0)
+        flat, w = self.landing(cell, action)
+        indptr, indices, data = self._corr
+        r = action * self._n + int(cell)
+        cells = np.concatenate([flat, indices[indptr[r]:indptr[r + 1]]])
+        mass = np.concatenate([w, -data[indptr[r]:indptr[r + 1]]])
+        if self._trav is not None:
+            mass = mass * self._trav[cells % (self.ny * self.nx)]
+        uniq, inv = np.unique(cells, return_inverse=True)
+        p = np.bincount(inv, weights=mass, minlength=len(uniq))
+        keep = p > 1e-14
+        return uniq[keep], p[keep]
+
+    def reachable(self, cell: int, action: int, landed: int) -> bool:
+        """Whether the model gives ``landed`` a positive probability after ``action`` from
+        ``cell`` (a pose that lands elsewhere jumped: the step was not the model's)."""
+        flat, w = self.landing(cell, action)
+        return bool(np.any((flat == int(landed)) & (w > 0)))
