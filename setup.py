@@ -56,6 +56,7 @@ setup(
                 "scripts/launchers/reach_node",
                 "scripts/launchers/reach_lifecycle_node",
                 "scripts/launchers/reach-ros",
+                "scripts/launchers/reach_shield",
             ],
         ),
     ],
@@ -84,6 +85,7 @@ setup(
             "reach_node = reach_ros.ros.entry:main",
             "reach_lifecycle_node = reach_ros.ros.entry:lifecycle_main",
             "reach-ros = reach_ros.cli:main",
+            "reach_shield = reach_ros.ros.shield_entry:main",
         ],
     },
 )
