@@ -44,6 +44,13 @@ class OneStep:
                                 off[sel, 0].copy(), w[sel].copy()))
             planes.append(per_bin)
         self._planes = planes
+        # per yaw bin, every action's entries at once (action, landing bin, dy, dx, weight)
+        self._bins = []
+        for b in range(self.n_yaw):
+            parts = [planes[a][b] for a in range(self.n_actions)]
+            act = np.concatenate([np.full(len(p[3]), a) for a, p in enumerate(parts)])
+            self._bins.append((act,) + tuple(np.concatenate([p[k] for p in parts])
+                                             for k in range(4)))
         corr = kernel._correction.tocsr()  # rows a * n + cell: the swept correction
         self._corr = (corr.indptr, corr.indices, corr.data)
 
@@ -66,24 +73,26 @@ class OneStep:
         """``Q[a] = E_a[V_{h-1}](cell)`` for every action, ``values_next`` being V_{h-1} over
         the grid (any shape with ``grid.n_cells`` entries)."""
         v = np.asarray(values_next, float).reshape(-1)
-        out = np.zeros(self.n_actions)
-        planar = int(cell) % (self.ny * self.nx)
-        if self._trav is not None and not self._trav[planar]:
-            return out
+        m = self.n_actions
+        plane = self.ny * self.nx
+        if self._trav is not None and not self._trav[int(cell) % plane]:
+            return np.zeros(m)
+        b, i, j = self.cell_of(cell)
+        act, lb, dy, dx, w = self._bins[b]
+        ii, jj = i + dy, j + dx
+        on = (ii >= 0) & (ii < self.ny) & (jj >= 0) & (jj < self.nx)
+        flat = (lb[on] * self.ny + ii[on]) * self.nx + jj[on]
+        src = v[flat]
+        if self._trav is not None:
+            src = src * self._trav[flat % plane]
+        out = np.bincount(act[on], weights=w[on] * src, minlength=m)
         indptr, indices, data = self._corr
-        for a in range(self.n_actions):
-            flat, w = self.landing(cell, a)
-            src = v[flat]
-            if self._trav is not None:
-                src = src * self._trav[flat % (self.ny * self.nx)]
-            total = float(w @ src)
-            r = a * self._n + int(cell)
-            lo, hi = indptr[r], indptr[r + 1]
-            if hi > lo:
-                cols = indices[lo:hi]
-                cv = v[cols] * self._trav[cols % (self.ny * self.nx)]
-                total -= float(data[lo:hi] @ cv)
-            out[a] = total if total >= 1e-14 else 0.0
+        rows = np.arange(m) * self._n + int(cell)
+        lo, hi = indptr[rows], indptr[rows + 1]
+        for a in np.flatnonzero(hi > lo):
+            cols = indices[lo[a]:hi[a]]
+            out[a] -= float(data[lo[a]:hi[a]] @ (v[cols] * self._trav[cols % plane]))
+        out[out < 1e-14] = 0.0
         return out
 
     def distribution(self, cell: int, action: int) -> tuple[np.ndarray, np.ndarray]:
