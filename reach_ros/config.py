@@ -17,6 +17,7 @@ parameter and what was expected.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
@@ -27,11 +28,12 @@ from typing import Any
 
 import yaml
 
-from .core.kernel import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
+from .core.kernels import KERNEL_METHODS, PATH_SEMANTICS, START_RULES
 from .core.problems import PROBLEMS
+from .core.systems import SYSTEMS, system_spec
 
 METHODS = ("dp", "lp", "lp-joint", "rbf")
-SYSTEM_TYPES = ("heading_robot", "double_integrator", "unicycle")
+SYSTEM_TYPES = tuple(SYSTEMS)
 NODE_NAME = "reach_node"
 #: beyond this many intermediate states per step the path check costs more than it resolves
 MAX_SUBSTEPS = 1000
@@ -141,21 +143,40 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Heading robot: standard deviation of the heading noise, radians.", minimum=0.0),
     _p("system.num_actions", "int", 18, "Heading robot: number of evenly spaced headings.",
        minimum=1, maximum=3600),
-    _p("system.dt", "double", 0.5, "Double integrator and unicycle: time step, seconds.",
+    _p("system.dt", "double", 0.5,
+       "Double integrator, unicycle and point robot: time step, seconds.",
        minimum=1e-9),
     _p("system.speeds", "double_array", [0.0, 0.25, 0.5],
        "Unicycle: forward speeds of the action set, m/s (actions: speeds x turn_rates)."),
     _p("system.turn_rates", "double_array", [-1.0, -0.5, 0.0, 0.5, 1.0],
        "Unicycle: turn rates of the action set, rad/s (counter-clockwise positive)."),
-    _p("system.speed_noise_std", "double", 0.05,
-       "Unicycle: standard deviation of the speed noise (held over a step), m/s.", minimum=0.0),
-    _p("system.turn_rate_noise_std", "double", 0.1,
-       "Unicycle: standard deviation of the turn-rate noise (held over a step), rad/s.",
-       minimum=0.0),
+    _p("system.speed_noise_std", "double", 0.0,
+       "Unicycle: floor of the speed noise's standard deviation (held over a step), m/s; the "
+       "std is this + speed_noise_per_speed |v|, so 0 (the default) means no drift at rest.",
+       minimum=0.0, maximum=10.0),
+    _p("system.speed_noise_per_speed", "double", 0.1,
+       "Unicycle: growth of the speed noise's std with the commanded |speed| (m/s per m/s).",
+       minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_std", "double", 0.0,
+       "Unicycle: floor of the turn-rate noise's standard deviation (held over a step), "
+       "rad/s; the std is this + turn_rate_noise_per_turn_rate |omega| + "
+       "turn_rate_noise_per_speed |v|.", minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_per_turn_rate", "double", 0.1,
+       "Unicycle: growth of the turn-rate noise's std with the commanded |turn rate| (rad/s "
+       "per rad/s).", minimum=0.0, maximum=10.0),
+    _p("system.turn_rate_noise_per_speed", "double", 0.2,
+       "Unicycle: growth of the turn-rate noise's std with the commanded |speed| (rad/s per "
+       "m/s: heading drift while driving).", minimum=0.0, maximum=100.0),
     _p("system.accelerations", "double_array", [-1.0, 0.0, 1.0],
        "Double integrator: the finite set of accelerations, m/s^2."),
     _p("system.noise_std", "double", 0.1, "Double integrator: acceleration noise std, m/s^2.",
        minimum=0.0),
+    _p("system.velocities", "double_array", [0.5, 0.0, 0.0, 0.5, -0.5, 0.0, 0.0, -0.5, 0.0, 0.0],
+       "Point robot: the velocity actions, flat [vx, vy, ...] in m/s (map frame), each held for "
+       "system.dt.", multiple_of=2),
+    _p("system.velocity_noise_std", "double", 0.1,
+       "Point robot: standard deviation of each velocity component's noise (held over a "
+       "step), m/s.", minimum=0.0),
     _p("kernel.method", "string", "auto",
        "Kernel: auto (stencil where translation invariant), stencil, monte_carlo, quadrature.",
        choices=KERNEL_METHODS),
@@ -257,7 +278,7 @@ PARAMETERS += (
     _p("cache_max_mb", "double", 1024.0,
        "Size bound of the table cache in MiB (least recently used files are evicted); 0: none.",
        minimum=0.0),
-    # large sites (issue 13; docs/design.md, "Chunked tables and the blocked DP")
+    # large sites (docs/design.md, "Chunked tables and the blocked DP")
     _p("compute.engine", "string", "auto",
        "DP engine: in memory into a .npz table, blocked on Dask into a chunked .zarr table, or "
        "auto (blocked when the in-memory DP would need more than half the available memory).",
@@ -294,6 +315,24 @@ RUNTIME_ONLY = frozenset(
 )
 
 
+#: parameters every rclpy node declares itself (a shared or dumped parameters file holds them)
+ROS_NODE_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+#: the prefix of the QoS override parameters rclpy declares for publishers that allow them
+ROS_QOS_OVERRIDES = "qos_overrides."
+
+
+def is_ros_node_parameter(name: str) -> bool:
+    """Whether ``name`` is a parameter rclpy itself gives every node (not one of the schema)."""
+    return name in ROS_NODE_PARAMETERS or name.startswith(ROS_QOS_OVERRIDES)
+
+
+def unknown_parameter(source: str, name: str) -> ConfigError:
+    """The error for a name the schema does not declare, naming the nearest declared one."""
+    near = difflib.get_close_matches(name, list(SPECS), n=1, cutoff=0.6)
+    hint = f" (did you mean '{near[0]}'?)" if near else " (see docs/node.md, Parameters)"
+    return ConfigError(source, name, "one of the declared parameters" + hint)
+
+
 @dataclass(frozen=True)
 class ReachConfig:
     """Validated parameters (every schema name present) and where they came from."""
@@ -301,6 +340,14 @@ class ReachConfig:
     params: dict[str, Any]
     source: str = "<parameters>"
     base_dir: Path = field(default_factory=Path.cwd)
+    #: the names the user set (a parameters file, overrides); None where unknown, which counts
+    #: every parameter as given (so a map never redefines the grid, docs/node.md "Environment
+    #: sources")
+    given: frozenset[str] | None = None
+
+    def is_given(self, name: str) -> bool:
+        """Whether ``name`` was set by the user rather than left at its default."""
+        return self.given is None or name in self.given
 
     def __getitem__(self, name: str) -> Any:
         return self.params[name]
@@ -322,10 +369,17 @@ class ReachConfig:
         return self.replace(**PAPER_SEMANTICS)
 
     def replace(self, **changes: Any) -> ReachConfig:
-        """A copy with some parameters changed (validated)."""
+        """A copy with some parameters changed (validated; the changed ones count as given)."""
         merged = dict(self.params)
         merged.update(changes)
-        return validate(merged, self.source, self.base_dir)
+        out = validate(merged, self.source, self.base_dir)
+        return out.with_given(None if self.given is None else self.given | set(changes))
+
+    def with_given(self, given: frozenset[str] | set[str] | None) -> ReachConfig:
+        """A copy that records ``given`` as the names the user set."""
+        from dataclasses import replace
+
+        return replace(self, given=None if given is None else frozenset(given))
 
 
 def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
@@ -386,13 +440,19 @@ def _check_value(spec: ParamSpec, value: Any, source: str) -> Any:
     return out
 
 
+def check_value(spec: ParamSpec, value: Any, source: str) -> Any:
+    """One value checked against its schema entry (an int where a number is expected becomes
+    a float); raises :class:`ConfigError` naming the parameter."""
+    return _check_value(spec, value, source)
+
+
 def validate(
     values: dict[str, Any], source: str = "<parameters>", base_dir: Path | None = None
 ) -> ReachConfig:
     """Check a flat ``{name: value}`` dict against the schema and fill in the defaults."""
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
-        raise ConfigError(source, unknown[0], "one of the declared parameters (see README)")
+        raise unknown_parameter(source, unknown[0])
     params: dict[str, Any] = {}
     for spec in PARAMETERS:
         raw = values.get(spec.name, spec.default)
@@ -414,24 +474,7 @@ def validate(
             except ValueError as exc:
                 raise ConfigError(source, name, f"polygons as 'x1 y1; x2 y2; ...' ({exc})",
                                   text) from None
-    if params["system.type"] != "heading_robot" and params["kernel.method"] == "quadrature":
-        raise ConfigError(source, "kernel.method", "quadrature only with system.type heading_robot",
-                          params["kernel.method"])
-    if params["system.type"] == "double_integrator" and params["kernel.method"] == "stencil":
-        raise ConfigError(source, "kernel.method",
-                          "stencil only for translation-invariant dynamics (heading_robot, "
-                          "unicycle)", params["kernel.method"])
-    if params["system.type"] == "unicycle":
-        if params["method"] == "rbf":
-            raise ConfigError(source, "method", "dp, lp or lp-joint with system.type unicycle "
-                              "(the RBF approximation is planar)", "rbf")
-        if params["bounds.mode"] != "none":
-            raise ConfigError(source, "bounds.mode", "none with system.type unicycle (sound "
-                              "bounds are certified for planar systems only)",
-                              params["bounds.mode"])
-        for name in ("system.speeds", "system.turn_rates"):
-            if not params[name]:
-                raise ConfigError(source, name, "a non-empty list of numbers", params[name])
+    _check_system_support(params, source)
     if params["plan.policy"] == "robust" and params["bounds.mode"] == "none":
         raise ConfigError(source, "plan.policy", "nominal unless bounds.mode is lower or both "
                           "(the robust policy is computed with the bounds)", "robust")
@@ -442,6 +485,26 @@ def validate(
                           f"horizons in [0, {params['horizon']}] that include default_horizon "
                           f"({params['default_horizon']}) unless it is the full horizon", keep)
     return ReachConfig(params, source, base_dir or Path.cwd())
+
+
+def _check_system_support(params: dict[str, Any], source: str) -> None:
+    """Refuse what the configured system does not support (its declared capabilities)."""
+    spec = system_spec(params["system.type"])
+    caps = spec.capabilities
+    system = f"system.type {spec.name}"
+    if params["kernel.method"] not in caps.kernel_methods:
+        raise ConfigError(source, "kernel.method",
+                          f"one of {', '.join(caps.kernel_methods)} with {system}",
+                          params["kernel.method"])
+    if params["method"] == "rbf" and caps.no_rbf:
+        raise ConfigError(source, "method", f"dp, lp or lp-joint with {system} ({caps.no_rbf})",
+                          "rbf")
+    if params["bounds.mode"] != "none" and caps.no_bounds:
+        raise ConfigError(source, "bounds.mode", f"none with {system} ({caps.no_bounds})",
+                          params["bounds.mode"])
+    for name in spec.nonempty:
+        if not params[name]:
+            raise ConfigError(source, name, "a non-empty list of numbers", params[name])
 
 
 def bounded_spec(spec: ParamSpec, bound: float) -> ParamSpec:
@@ -476,9 +539,9 @@ def parse_polygon(text: str) -> list[tuple[float, float]]:
     return verts
 
 
-def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfig:
-    """Read a ROS 2 parameters file and validate the ``node_name`` (or ``/**``) section."""
-    path = Path(path)
+def read_params_document(path: Path, node_name: str = NODE_NAME) -> dict:
+    """The YAML mapping of a parameters file (a :class:`ConfigError` naming the file when it is
+    unreadable, not YAML or not a mapping)."""
     source = str(path)
     try:
         text = path.read_text()
@@ -490,6 +553,23 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
         raise ConfigError(source, "<file>", "valid YAML", str(exc).splitlines()[0]) from None
     if not isinstance(doc, dict):
         raise ConfigError(source, "<file>", f"a mapping with a '{node_name}:' section")
+    return doc
+
+
+def section_parameters(source: str, key: str, section: Any) -> dict[str, Any]:
+    """The flat schema parameters of one file section (rclpy's own, such as ``use_sim_time``,
+    left out)."""
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+        raise ConfigError(source, f"{key}.ros__parameters", "a mapping of parameters")
+    flat = flatten(section["ros__parameters"])
+    return {k: v for k, v in flat.items() if not is_ros_node_parameter(k)}
+
+
+def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfig:
+    """Read a ROS 2 parameters file and validate the ``node_name`` (or ``/**``) section."""
+    path = Path(path)
+    source = str(path)
+    doc = read_params_document(path, node_name)
     section = None
     for key in (node_name, f"/{node_name}", f"/**/{node_name}", "/**", "**"):
         if key in doc:
@@ -497,6 +577,5 @@ def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> ReachConfi
             break
     if section is None:
         raise SectionError(source, node_name, node_name, sorted(str(k) for k in doc))
-    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
-        raise ConfigError(source, f"{node_name}.ros__parameters", "a mapping of parameters")
-    return validate(flatten(section["ros__parameters"]), source, path.parent.resolve())
+    values = section_parameters(source, node_name, section)
+    return validate(values, source, path.parent.resolve()).with_given(values)

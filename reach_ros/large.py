@@ -1,7 +1,7 @@
 """Tables of large sites: the blocked DP of a model straight into a chunked table (issue 13).
 
 :func:`solve_chunked` is :func:`reach_ros.model.solve` for tables that outgrow memory: the
-same crop to the continue set, the blocked DP (:mod:`reach_ros.core.blocked`) on Dask, and
+same crop to the continue set, the blocked DP (:mod:`reach_ros.core.solvers.blocked`) on Dask, and
 each stage written into a chunked table (:mod:`reach_ros.core.chunked`) that is published
 only when complete. :func:`reach_ros.limits.choose_engine` decides between it and the
 in-memory DP by size.
@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.blocked import connect, solve_blocked
 from .core.chunked import ChunkedTable, ChunkedTableWriter
-from .core.dp import ProgressFn
 from .core.problems import Problem, check_horizon
+from .core.solvers.blocked import connect, solve_blocked
+from .core.solvers.instance import Progress
 from .core.tables import base_metadata
 from .frames import interface_actions
-from .model import Model, _cropped_kernel, problem_crop, table_metadata
+from .model import Model, problem_instance, table_metadata
 
 __all__ = ["solve_chunked"]
 
@@ -36,7 +36,7 @@ def solve_chunked(
     chunk: int = 512,
     value_dtype: str = "float32",
     keep_horizons: list[int] | None = None,
-    progress: ProgressFn | None = None,
+    progress: Progress | None = None,
     workers: int | None = None,
 ) -> ChunkedTable:
     """Solve ``problem`` by the blocked DP into the chunked table ``path``.
@@ -52,9 +52,9 @@ def solve_chunked(
     horizon : int or None
         N (default: the configured one).
     scheduler : str or None
-        ``compute.scheduler`` (:func:`reach_ros.core.blocked.connect`).
+        ``compute.scheduler`` (:func:`reach_ros.core.solvers.blocked.connect`).
     block : int
-        DP block side in cells (0: :func:`reach_ros.core.blocked.auto_block`).
+        DP block side in cells (0: :func:`reach_ros.core.solvers.blocked.auto_block`).
     chunk : int
         Table chunk side in cells.
     value_dtype : str
@@ -75,7 +75,7 @@ def solve_chunked(
     ------
     ValueError
         ``bounds.mode`` asks for sound bounds (not computed blockwise), or the kernel has no
-        finite reach; :class:`reach_ros.core.blocked.SchedulerError`,
+        finite reach; :class:`reach_ros.core.solvers.blocked.SchedulerError`,
         :class:`reach_ros.core.chunked.TableStoreError` as their names say.
     """
     if model.config["bounds.mode"] != "none":
@@ -84,14 +84,11 @@ def solve_chunked(
     n = check_horizon(model.config["horizon"] if horizon is None else horizon)
     prob = Problem(problem)
     actions, _ = interface_actions(model.system)
-    box = problem_crop(model, problem)
-    kernel, safe, target = model.kernel, model.safe_mask, model.target_mask
-    if box is not None:
-        kernel = _cropped_kernel(model, box)
-        safe, target = box.cut(model.safe_mask), box.cut(model.target_mask)
+    inst, box = problem_instance(model, problem, n)
     meta = base_metadata(model.grid, problem, n, method="dp-blocked")
     meta["kernel"] = model.kernel.to_dict()
     meta.update(table_metadata(model, problem))
+    meta["engine"] = "blocked"
     if box is not None:
         meta["crop"] = {"start": list(box.start), "counts": list(box.grid.counts)}
     writer = ChunkedTableWriter(Path(path), model.grid, n, actions, model.safe_mask,
@@ -113,8 +110,8 @@ def solve_chunked(
     t0 = time.perf_counter()
     try:
         with connect(scheduler, workers) as runner:
-            info = solve_blocked(prob, kernel, safe, target, n, write, runner, block=block,
-                                 progress=progress)
+            info = solve_blocked(inst.problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                                 n, write, runner, block=block, progress=progress)
         writer.metadata["blocked"] = info
         writer.metadata["compute_seconds"] = time.perf_counter() - t0
         writer.metadata["kernel_seconds"] = model.kernel_seconds

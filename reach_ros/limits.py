@@ -10,10 +10,12 @@ instead of with a MemoryError minutes later.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 
 from .config import ConfigError, ReachConfig
+from .core.systems import system_spec
 
 #: refuse tables whose estimate exceeds this fraction of the machine's memory
 MEMORY_FRACTION = 0.7
@@ -27,7 +29,7 @@ def grid_counts(cfg: ReachConfig) -> tuple[int, ...]:
     """Cells per axis of the configured grid (as :func:`reach_ros.model.build_grid`)."""
     res = cfg["grid.resolution"]
     counts = tuple(max(1, int(round(s / res))) for s in cfg["grid.size"])
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         counts += (int(cfg["grid.yaw_bins"]),)
     return counts
 
@@ -41,11 +43,7 @@ def table_bytes(cells: int, horizon: int, n_actions: int, n_problems: int) -> in
 
 
 def _actions(cfg: ReachConfig) -> int:
-    if cfg["system.type"] == "heading_robot":
-        return int(cfg["system.num_actions"])
-    if cfg["system.type"] == "unicycle":
-        return len(cfg["system.speeds"]) * len(cfg["system.turn_rates"])
-    return len(cfg["system.accelerations"])
+    return system_spec(cfg["system.type"]).count_actions(cfg)
 
 
 def physical_memory() -> int | None:
@@ -83,9 +81,16 @@ def in_memory_bytes(cells: int, horizon: int, n_actions: int) -> int:
     return int(cells) * (8 * (horizon + 1) + 2 * horizon + 3 * 8 * n_actions)
 
 
-def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
-                  memory: int | None = None) -> str:
-    """``memory`` or ``blocked`` for the ``compute.engine`` setting.
+#: under ``compute.engine: auto``, the blocked DP from this in-memory estimate on
+#: (:func:`in_memory_bytes`): the measured crossover above which it is both faster and smaller
+#: than the in-memory DP (docs/benchmarks.md, "The default engine")
+BLOCKED_FROM_BYTES = 2**30
+
+
+def engine_decision(engine: str, cells: int, horizon: int, n_actions: int,
+                    memory: int | None = None) -> tuple[str, str]:
+    """The engine for the ``compute.engine`` setting, and why, in words for the log and the
+    table's metadata.
 
     Parameters
     ----------
@@ -94,29 +99,54 @@ def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
     cells, horizon, n_actions : int
         The problem's size.
     memory : int or None
-        Available bytes (default: :func:`reach_ros.core.lp.available_memory`).
+        Available bytes (default: :func:`reach_ros.core.resources.available_memory`).
 
     Returns
     -------
-    str
-        ``blocked`` under ``auto`` when :func:`in_memory_bytes` exceeds half the available
-        memory, else ``memory``.
+    tuple of str
+        ``memory`` or ``blocked``, and the reason. Under ``auto``: ``blocked`` when
+        :func:`in_memory_bytes` reaches :data:`BLOCKED_FROM_BYTES` (where the blocked DP was
+        measured faster, with a fraction of the memory and of the table's bytes) or half the
+        available memory, else ``memory``.
     """
     if engine not in ("auto", "memory", "blocked"):
         raise ValueError(f"compute.engine must be auto, memory or blocked, got {engine!r}")
     if engine != "auto":
-        return engine
-    from .core.lp import available_memory
+        return engine, f"compute.engine is {engine}"
+    from .core.resources import available_memory
 
+    need = in_memory_bytes(cells, horizon, n_actions)
     avail = available_memory() if memory is None else memory
-    if avail is None:
-        return "memory"
-    return "blocked" if in_memory_bytes(cells, horizon, n_actions) > avail / 2 else "memory"
+    size = f"the in-memory DP would hold {_mib(need)} ({cells:,} cells, N = {horizon})"
+    if need >= BLOCKED_FROM_BYTES:
+        return "blocked", (f"auto: {size}, at least {_mib(BLOCKED_FROM_BYTES)}, where the "
+                           "blocked DP is faster and smaller")
+    if avail is not None and need > avail / 2:
+        return "blocked", f"auto: {size}, more than half the {_mib(avail)} available"
+    return "memory", (f"auto: {size}, below {_mib(BLOCKED_FROM_BYTES)}, where the in-memory DP "
+                      "is as fast")
 
 
-def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
-    """The engine of a configuration: ``blocked`` only for ``method: dp`` on an (x, y) grid and,
-    under ``auto``, only without sound bounds (``bounds.mode``: they are computed in memory).
+def choose_engine(engine: str, cells: int, horizon: int, n_actions: int,
+                  memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for the ``compute.engine`` setting (:func:`engine_decision`
+    without the reason)."""
+    return engine_decision(engine, cells, horizon, n_actions, memory)[0]
+
+
+def _stencil_kernel(cfg: ReachConfig) -> bool:
+    """Whether the configured kernel is a stencil (finite reach), which the blocked DP needs:
+    the heading robot's ``auto`` kernel, or ``stencil`` / ``quadrature`` asked for by name."""
+    method = cfg["kernel.method"]
+    return method in ("stencil", "quadrature") or (
+        method == "auto" and cfg["system.type"] == "heading_robot")
+
+
+def configured_decision(cfg: ReachConfig, cells: int,
+                        memory: int | None = None) -> tuple[str, str]:
+    """The engine of a configuration and why: ``blocked`` only for ``method: dp`` on an (x, y)
+    grid and, under ``auto``, only for a stencil kernel and without sound bounds
+    (``bounds.mode``: they are computed in memory).
 
     Parameters
     ----------
@@ -129,25 +159,34 @@ def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -
 
     Returns
     -------
-    str
-        ``memory`` or ``blocked``.
+    tuple of str
+        ``memory`` or ``blocked``, and the reason.
 
     Raises
     ------
     ConfigError
-        ``compute.engine: blocked`` for a unicycle.
+        ``compute.engine: blocked`` for a system without the blocked DP (the unicycle).
     """
     engine = cfg["compute.engine"]
-    if cfg["system.type"] == "unicycle":
-        # the blocked DP and chunked tables are (x, y) only: (x, y, yaw) tables stay in memory
+    why = system_spec(cfg["system.type"]).capabilities.refusal("blocked_dp")
+    if why is not None:
         if engine == "blocked":
             raise ConfigError(cfg.source, "compute.engine",
-                              "auto or memory for system.type unicycle (the blocked DP "
-                              "computes (x, y) tables only)")
-        return "memory"
-    if cfg["method"] != "dp" or (engine == "auto" and cfg["bounds.mode"] != "none"):
-        return "memory"
-    return choose_engine(engine, cells, cfg["horizon"], _actions(cfg), memory)
+                              f"auto or memory for system.type {cfg['system.type']} ({why})")
+        return "memory", f"{cfg['system.type']} tables are computed in memory ({why})"
+    if cfg["method"] != "dp":
+        return "memory", f"method {cfg['method']} has no blocked form"
+    if engine == "auto" and cfg["bounds.mode"] != "none":
+        return "memory", "auto: sound bounds (bounds.mode) are computed in memory"
+    if engine == "auto" and not _stencil_kernel(cfg):
+        return "memory", "auto: the blocked DP needs a stencil kernel"
+    return engine_decision(engine, cells, cfg["horizon"], _actions(cfg), memory)
+
+
+def configured_engine(cfg: ReachConfig, cells: int, memory: int | None = None) -> str:
+    """``memory`` or ``blocked`` for a configuration (:func:`configured_decision` without the
+    reason)."""
+    return configured_decision(cfg, cells, memory)[0]
 
 
 #: bytes per cell the blocked DP holds besides the later stages' sum (measured, see below)
@@ -158,7 +197,8 @@ BLOCKED_FIXED_BYTES = 2**30
 
 
 def blocked_bytes(cells: int, n_actions: int) -> int:
-    """Estimated peak bytes of the blocked DP of one problem (:mod:`reach_ros.core.blocked`).
+    """Estimated peak bytes of the blocked DP of one problem
+    (:mod:`reach_ros.core.solvers.blocked`).
 
     Parameters
     ----------
@@ -221,3 +261,36 @@ def check_map_size(counts: Sequence[int], max_cells: int, what: str = "map") -> 
                         f"{max_cells:,} (about {_mib(cells)} as int8; raise max_cells to "
                         "accept it)")
     return cells
+
+
+#: row passes per cell of ``max_cells`` that inflating a map may cost (a map of max_cells cells
+#: inflated by up to 31 rows each way: well under a second or two of numpy)
+INFLATION_PASSES = 64
+
+
+def check_inflation(counts: Sequence[int], resolution: Sequence[float], radius: float,
+                    max_cells: int, what: str = "map") -> int:
+    """The work of inflating a map of ``counts`` cells per (x, y) axis by ``radius``
+    (:func:`reach_ros.core.regions.inflation_work`); :class:`SizeError` before any of it is
+    done when it exceeds ``INFLATION_PASSES x max_cells``, or when the footprint of the
+    robot's disc on the map's raster alone exceeds ``max_cells`` cells."""
+    from .core.regions import inflation_reach, inflation_work
+
+    if radius == 0:
+        return 0
+    kx, ky = (inflation_reach(float(r), radius) for r in resolution[:2])
+    footprint = (2 * kx + 1) * (2 * ky + 1)
+    if footprint > max_cells:
+        raise SizeError(f"{what}: robot.radius {radius:g} m covers {2 * kx + 1} x {2 * ky + 1}"
+                        f" = {footprint:,} cells at the map's resolution "
+                        f"{float(resolution[0]):g} m, more than max_cells = {max_cells:,} "
+                        "(a map this fine for this robot: coarsen it or raise max_cells)")
+    work = inflation_work(tuple(counts), tuple(resolution), radius)
+    if work > INFLATION_PASSES * max_cells:
+        cells = int(math.prod(int(c) for c in counts))
+        raise SizeError(f"{what}: inflating {cells:,} cells by robot.radius {radius:g} m at "
+                        f"{float(resolution[0]):g} m takes {2 * ky + 1} row passes per cell "
+                        f"({work:,} operations), more than {INFLATION_PASSES} x max_cells = "
+                        f"{INFLATION_PASSES * max_cells:,} (coarsen the map or raise "
+                        "max_cells)")
+    return work

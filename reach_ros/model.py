@@ -4,33 +4,28 @@
 ``solve`` computes one problem's :class:`ValueTable` by the configured method, reusing the
 model's kernel. Where the problem's continue set (grown by the kernel's reach) covers only
 part of the grid, ``solve`` works on that box alone and embeds the table back
-(:mod:`reach_ros.core.crop`): the same values and policies, for every solver and both path
+(:mod:`reach_ros.core.solvers.crop`): the same values and policies, for every solver and both path
 semantics.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .config import ConfigError, ReachConfig, parse_polygon
-from .core.crop import Crop, crop_to_continue_set
-from .core.dp import solve_dp
 from .core.grid import Grid, heading_grid
-from .core.kernel import (
+from .core.kernels import (
     SPARSE_BACKEND_MAX_CELLS,
     Kernel,
     StencilKernel,
     SweptStencilKernel,
     build_kernel,
 )
-from .core.lp import LPSettings
 from .core.problems import Problem
-from .core.rbf import RBFSettings
 from .core.regions import (
     Box,
     HeadingWindow,
@@ -40,16 +35,20 @@ from .core.regions import (
     Polygon,
     Region,
     Union,
+    cell_classes,
     erode,
     inflate,
 )
-from .core.systems import HeadingRobot, System, Unicycle, double_integrator
+from .core.solvers.crop import Crop, crop_to_continue_set, describe_crop
+from .core.solvers.dp import solve_dp
+from .core.solvers.instance import ProblemInstance, Progress
+from .core.solvers.lp import LPSettings
+from .core.solvers.rbf import RBFSettings
+from .core.systems import System, system_spec
 from .core.tables import ValueTable
 from .frames import interface_actions
-from .limits import check_grid
+from .limits import SizeError, check_grid, check_inflation, configured_decision, grid_counts
 from .mapio import OccupancyMap, load_map_yaml
-
-Progress = Callable[[int, int], None]
 
 
 @dataclass
@@ -70,6 +69,8 @@ class Model:
     rbf_settings: RBFSettings = field(default_factory=RBFSettings)
     #: kernels on the boxes of :func:`solve`'s crops, by box
     cropped_kernels: dict = field(default_factory=dict, repr=False)
+    #: what makes the problem trivial (:func:`environment_warnings`), logged and in diagnostics
+    warnings: tuple[str, ...] = ()
 
 
 def lp_settings(cfg: ReachConfig) -> LPSettings:
@@ -88,26 +89,18 @@ def rbf_settings(cfg: ReachConfig) -> RBFSettings:
 
 
 def build_grid(cfg: ReachConfig) -> Grid:
-    """The (x, y) grid, or the (x, y, yaw) grid of a unicycle (``grid.yaw_bins``)."""
+    """The (x, y) grid, or the (x, y, yaw) grid of a system with a heading axis
+    (``grid.yaw_bins``); the cell counts are :func:`reach_ros.limits.grid_counts`'s."""
     res = cfg["grid.resolution"]
-    counts = [max(1, int(round(s / res))) for s in cfg["grid.size"]]
-    planar = Grid(tuple(cfg["grid.origin"]), (res, res), tuple(counts))
-    if cfg["system.type"] == "unicycle":
+    planar = Grid(tuple(cfg["grid.origin"]), (res, res), grid_counts(cfg)[:2])
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         return heading_grid(planar, cfg["grid.yaw_bins"])
     return planar
 
 
 def build_system(cfg: ReachConfig) -> System:
-    if cfg["system.type"] == "heading_robot":
-        return HeadingRobot(
-            cfg["system.step_length"], cfg["system.heading_noise_std"], cfg["system.num_actions"]
-        )
-    if cfg["system.type"] == "unicycle":
-        return Unicycle(tuple(cfg["system.speeds"]), tuple(cfg["system.turn_rates"]),
-                        cfg["system.dt"], cfg["system.speed_noise_std"],
-                        cfg["system.turn_rate_noise_std"])
-    return double_integrator(cfg["system.dt"], tuple(cfg["system.accelerations"]),
-                             cfg["system.noise_std"])
+    """The configured model, built by its :class:`reach_ros.core.systems.SystemSpec`."""
+    return system_spec(cfg["system.type"]).build(cfg)
 
 
 def _boxes(flat: list[float], source: str, name: str) -> list[Region]:
@@ -143,6 +136,61 @@ def load_environment_map(cfg: ReachConfig) -> OccupancyMap | None:
     return load_map_yaml(resolve_path(cfg, cfg["map.yaml_file"]), cfg["max_cells"])
 
 
+def map_defines_grid(cfg: ReachConfig) -> bool:
+    """Whether the environment map sets the grid: a map source (``map.yaml_file`` or
+    ``map.topic``) and neither ``grid.origin`` nor ``grid.size`` given by the user."""
+    return bool(cfg["map.yaml_file"] or cfg["map.topic"]) and not (
+        cfg.is_given("grid.origin") or cfg.is_given("grid.size"))
+
+
+def environment_config(cfg: ReachConfig, occupancy: OccupancyMap | None) -> ReachConfig:
+    """``cfg`` with the grid of the map where the map defines it (:func:`map_defines_grid`):
+    the map's origin and extent, at the map's resolution or at ``grid.resolution`` where
+    that is given (a coarser grid over the same extent, rounded to whole cells)."""
+    if occupancy is None or not map_defines_grid(cfg):
+        return cfg
+    g = occupancy.grid
+    res = cfg["grid.resolution"] if cfg.is_given("grid.resolution") else float(g.resolution[0])
+    size = [float(c * r) for c, r in zip(g.counts, g.resolution)]
+    return cfg.replace(**{"grid.origin": [float(o) for o in g.origin], "grid.size": size,
+                          "grid.resolution": res}).with_given(cfg.given)
+
+
+def _extent(grid: Grid) -> str:
+    (x0, y0), (x1, y1) = grid.origin[:2], grid.upper[:2]
+    return f"x {x0:g}..{x1:g}, y {y0:g}..{y1:g}"
+
+
+def overlap_hint(grid: Grid, occupancy: OccupancyMap) -> str:
+    """Where the map and the grid lie, when they do not overlap ("" where they do)."""
+    g, m = grid.planar(), occupancy.grid
+    apart = any(hi <= mlo or mhi <= lo for lo, hi, mlo, mhi in
+                zip(g.origin, g.upper, m.origin, m.upper))
+    if not apart:
+        return ""
+    return (f"the map ({_extent(m)}) and the grid ({_extent(g)}) do not overlap: set the grid "
+            "from the map (leave grid.origin / grid.size unset) or move grid.origin")
+
+
+def environment_warnings(cfg: ReachConfig, grid: Grid, occupancy: OccupancyMap | None,
+                         safe_mask: np.ndarray, target_mask: np.ndarray) -> tuple[str, ...]:
+    """What makes the problem silently trivial: an empty target for a problem that needs
+    one, a target wholly outside the safe set, a map that misses the grid."""
+    out: list[str] = []
+    if occupancy is not None:
+        hint = overlap_hint(grid, occupancy)
+        if hint:
+            out.append(hint)
+    reaching = [p for p in cfg["problems"] if Problem(p).kind != "invariance"]
+    if reaching and not target_mask.any():
+        out.append(f"the target set is empty on the grid ({_extent(grid.planar())}): "
+                   f"{', '.join(reaching)} are 0 everywhere; check target.* against the grid")
+    elif reaching and not (target_mask & safe_mask).any() and safe_mask.any():
+        out.append("the target set lies wholly outside the safe set (no target cell is free "
+                   "on the map / safe_set): check target.* against the map")
+    return tuple(out)
+
+
 def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
                   grid: Grid | None = None) -> tuple[Region, Region]:
     """Safe set A and target T as continuous regions, with the robot's footprint applied.
@@ -152,8 +200,8 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     room's outer boundary where no safe_set is given) shrinks by r, the map's non-free cells
     grow by r on the map raster, and obstacles grow by r (docs/design.md, "Footprint"). Under
     swept semantics T is cut to A, since the robot cannot stand where it would collide.
-    For a unicycle both are :class:`Planar` (evaluated on x, y) and T also asks for
-    ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
+    For a system with a heading axis both are :class:`Planar` (evaluated on x, y) and T also
+    asks for ``target.yaw`` within ``target.yaw_tolerance`` where that is below pi.
     """
     grid = (grid or build_grid(cfg)).planar()
     radius = cfg["robot.radius"]
@@ -164,7 +212,17 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
         safe = safe & erode(room, radius)
     if occupancy is not None:
         free = OccupancyRegion(occupancy.data, occupancy.grid, cfg["map.free_below"])
-        safe = safe & free.inflated(radius)
+        whole_cells = cfg["safety.path"] == "swept"  # the rule of gridded_safe_set
+        # whole cells reach half a map cell further: the work is that of the larger radius
+        reach = radius + (0.5 * max(occupancy.grid.resolution[:2])
+                          if whole_cells and radius > 0 else 0.0)
+        try:
+            check_inflation(occupancy.grid.counts, occupancy.grid.resolution, reach,
+                            cfg["max_cells"])
+        except SizeError as exc:
+            raise ConfigError(cfg.source, "robot.radius", f"a footprint that the map's raster "
+                              f"can inflate within max_cells ({exc})", radius) from None
+        safe = safe & free.inflated(radius, whole_cells)
     obstacles = _region(cfg, "obstacles")
     if obstacles:
         safe = safe - inflate(Union(tuple(obstacles)), radius)
@@ -172,11 +230,25 @@ def build_regions(cfg: ReachConfig, occupancy: OccupancyMap | None = None,
     target: Region = Union(tuple(target_parts)) if target_parts else Nothing()
     if cfg["safety.path"] == "swept" and target_parts:
         target = target & safe
-    if cfg["system.type"] == "unicycle":
+    if system_spec(cfg["system.type"]).capabilities.heading_axis:
         safe, target = Planar(safe), Planar(target)
         if target_parts and cfg["target.yaw_tolerance"] < np.pi:
             target = target & HeadingWindow(cfg["target.yaw"], cfg["target.yaw_tolerance"])
     return safe, target
+
+
+def gridded_safe_set(safe: Region, grid: Grid, path: str) -> np.ndarray:
+    """The safe set A on the grid, by the rule of docs/design.md, "Footprint".
+
+    Under swept semantics (the physical model served by default) a cell is safe only if the
+    whole open cell lies in A, so that the robot's footprint is collision-free from every start
+    point of a safe cell (boxes exactly, other shapes by a sufficient test; a map's raster by
+    its own inflated cells). Under the paper's landing semantics a cell is safe when its centre
+    is in A, the paper's gridding, which the reproduction keeps.
+    """
+    if path == "swept":
+        return cell_classes(safe, grid)[0]
+    return safe.mask(grid)
 
 
 def _reusable(kernel: Kernel | None, grid: Grid, path: str, safe_mask: np.ndarray
@@ -196,24 +268,27 @@ def build_model(
     cfg: ReachConfig, occupancy: OccupancyMap | None = None, kernel: Kernel | None = None
 ) -> Model:
     """Grid, system, regions, masks and kernel (a given ``kernel`` on the same grid is reused)."""
+    if occupancy is None:
+        occupancy = load_environment_map(cfg)
+    cfg = environment_config(cfg, occupancy)
     check_grid(cfg)
     grid = build_grid(cfg)
     system = build_system(cfg)
-    if occupancy is None:
-        occupancy = load_environment_map(cfg)
     safe, target = build_regions(cfg, occupancy, grid)
-    safe_mask = safe.mask(grid)
-    target_mask = target.mask(grid)
     path = cfg["safety.path"]
+    safe_mask = gridded_safe_set(safe, grid, path)
+    target_mask = target.mask(grid)
     needs_safe = path == "swept" or any(Problem(p).uses_safe_set for p in cfg["problems"])
     if not safe_mask.any() and cfg["problems"] and needs_safe:
         if cfg["robot.radius"] > 0:
             bare = build_regions(cfg.replace(**{"robot.radius": 0.0}), occupancy, grid)[0]
-            if bare.mask(grid).any():
+            if gridded_safe_set(bare, grid, path).any():
                 raise ConfigError(cfg.source, "robot.radius",
                                   "a radius that leaves at least one free cell after inflating "
                                   "the obstacles", cfg["robot.radius"])
-        raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell")
+        hint = "" if occupancy is None else overlap_hint(grid, occupancy)
+        raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell"
+                          + (f" ({hint})" if hint else ""))
     t0 = time.perf_counter()
     kernel = _reusable(kernel, grid, path, safe_mask)
     if kernel is None:
@@ -229,12 +304,17 @@ def build_model(
             occupancy.data.tobytes() + repr(occupancy.grid.to_dict()).encode()
         ).hexdigest()
     return Model(cfg, grid, system, safe, target, safe_mask, target_mask, kernel,
-                 time.perf_counter() - t0, env_key, lp_settings(cfg), rbf_settings(cfg))
+                 time.perf_counter() - t0, env_key, lp_settings(cfg), rbf_settings(cfg),
+                 warnings=environment_warnings(cfg, grid, occupancy, safe_mask, target_mask))
 
 
 def table_metadata(model: Model, problem: str) -> dict:
+    """The metadata every table of the model carries: system, kernel, frame, cache key,
+    semantics, and ``engine_rule``, what ``compute.engine`` chooses for this configuration and
+    why (the solver adds ``engine``, the engine that ran)."""
     cfg = model.config
     return {
+        "engine_rule": configured_decision(cfg, model.grid.n_cells)[1],
         "system": model.system.to_dict(),
         "kernel": model.kernel.to_dict(),
         "frame_id": cfg["frame_id"],
@@ -282,6 +362,14 @@ def problem_crop(model: Model, problem: str) -> Crop | None:
     return crop_to_continue_set(model.grid, cont, reach + 1)
 
 
+def describe_problem_crop(model: Model, problem: str) -> str:
+    """The cells a solve of ``problem`` works on, in words (:func:`describe_crop`)."""
+    box = problem_crop(model, problem)
+    if box is None:
+        return describe_crop(model.grid.counts)
+    return describe_crop(model.grid.counts, box.start, box.grid.counts)
+
+
 def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
     """The model's stencil on the box (the swept correction rebuilt on the box's map)."""
     key = (crop.start, crop.grid.counts)
@@ -303,6 +391,23 @@ def _cropped_kernel(model: Model, crop: Crop) -> Kernel:
     return kernel
 
 
+def problem_instance(model: Model, problem: str, horizon: int, crop: bool = True
+                     ) -> tuple[ProblemInstance, Crop | None]:
+    """What the solvers work on for ``problem``: the whole grid, or (with ``crop``)
+    :func:`problem_crop`'s box with the model's kernel on it and the masks cut to it.
+
+    The one place both solve paths (:func:`solve` in memory,
+    :func:`reach_ros.large.solve_chunked` blocked) take their instance from; the crop is
+    returned to embed the result back into the whole grid (None: no crop).
+    """
+    box = problem_crop(model, problem) if crop else None
+    if box is None:
+        return ProblemInstance.of(problem, model.kernel, model.safe_mask, model.target_mask,
+                                  horizon), None
+    return ProblemInstance.of(problem, _cropped_kernel(model, box), box.cut(model.safe_mask),
+                              box.cut(model.target_mask), horizon), box
+
+
 def solve(
     model: Model,
     problem: str,
@@ -322,34 +427,32 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
-    bounds = _bounds_request(model, n)  # refused before any work (issue 9, "Bad input")
+    bounds = _bounds_request(model, n)  # refused before any work
     meta = table_metadata(model, problem)
-    box = problem_crop(model, problem) if crop else None
-    grid, kernel, safe_mask, target_mask = model.grid, model.kernel, model.safe_mask, \
-        model.target_mask
-    if box is not None:
-        grid, kernel = box.grid, _cropped_kernel(model, box)
-        safe_mask, target_mask = box.cut(model.safe_mask), box.cut(model.target_mask)
+    inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
     if method == "dp":
-        table = solve_dp(problem, kernel, safe_mask, target_mask, n, actions=actions,
-                         metadata=meta, progress=progress)
+        table = solve_dp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, actions=actions, metadata=meta, progress=progress)
     elif method in ("lp", "lp-joint"):
-        from .core.lp import solve_lp
+        from .core.solvers.lp import solve_lp
 
         settings = replace(model.lp_settings, joint=(method == "lp-joint"))
-        table = solve_lp(problem, kernel, safe_mask, target_mask, n, settings,
-                         actions=actions, metadata=meta, progress=progress)
+        table = solve_lp(problem, inst.kernel, inst.safe_mask, inst.target_mask,
+                         inst.horizon, settings, actions=actions, metadata=meta,
+                         progress=progress)
     else:
-        from .core.rbf import solve_rbf
+        from .core.solvers.rbf import solve_rbf
 
         table = solve_rbf(problem, model.system, model.safe_region, model.target_region,
-                          grid, n, model.rbf_settings, actions=actions, metadata=meta,
-                          progress=progress, box=(model.grid.origin, model.grid.upper))
+                          inst.grid, inst.horizon, model.rbf_settings, actions=actions,
+                          metadata=meta, progress=progress,
+                          box=(model.grid.origin, model.grid.upper))
     if box is not None:
         table = box.embed(table, Problem(problem), model.safe_mask, model.target_mask)
     table.metadata["compute_seconds"] = time.perf_counter() - t0
     table.metadata["kernel_seconds"] = model.kernel_seconds
+    table.metadata["engine"] = "memory"
     if bounds is not None:
         _attach_bounds(model, problem, n, table, bounds)
     return table

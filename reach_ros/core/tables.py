@@ -6,7 +6,7 @@ Layout (docs/design.md, section 3): ``values[k]`` is V_k, k = 0..N, shaped like 
 
 Files are ``.npz`` with exactly the keys ``values``, ``policy``, ``actions``, ``safe_mask``,
 ``target_mask`` and ``metadata`` (a JSON string). Tables with sound bounds
-(issue 9) also hold the optional ``values_lower``, ``values_upper`` and ``policy_robust``;
+(docs/bounds.md) also hold the optional ``values_lower``, ``values_upper`` and ``policy_robust``;
 files without them load as before. Writes are atomic (temporary file in the same
 directory, fsync, rename), so a crash mid-write never leaves a half file under the final name.
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
-import tempfile
+import secrets
 import zipfile
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 TABLE_KEYS = ("values", "policy", "actions", "safe_mask", "target_mask", "metadata")
-#: optional members (issue 9): sound bounds V_low / V_up and the robust policy that attains them
+#: optional members: sound bounds V_low / V_up and the robust policy that attains them
 OPTIONAL_KEYS = ("values_lower", "values_upper", "policy_robust")
 
 
@@ -105,6 +105,34 @@ def base_metadata(grid: Grid, problem: str, horizon: int, method: str) -> dict:
     }
 
 
+def _fresh_name(directory: Path, prefix: str, suffix: str, create) -> Path:
+    """``create(path)`` for a new random ``prefix<hex>suffix`` in ``directory``; the path."""
+    for _ in range(100):
+        path = Path(directory) / f"{prefix}{secrets.token_hex(6)}{suffix}"
+        try:
+            create(path)
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"no free temporary name {prefix}*{suffix} in {directory}")
+
+
+def create_temp_file(directory: Path, prefix: str, suffix: str = "") -> tuple[int, Path]:
+    """A new file in ``directory`` opened for writing, and its path. Unlike
+    :func:`tempfile.mkstemp` (mode 0600) it is created as ``open()`` creates files, 0666 less
+    the umask, so that the table it becomes is readable by the machine's other users."""
+    box: list[int] = []
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    path = _fresh_name(directory, prefix, suffix, lambda p: box.append(os.open(p, flags, 0o666)))
+    return box[0], path
+
+
+def create_temp_dir(directory: Path, prefix: str, suffix: str = "") -> Path:
+    """A new directory in ``directory``, created as ``mkdir()`` creates them (0777 less the
+    umask, unlike :func:`tempfile.mkdtemp`'s 0700), for chunked tables' temporary stores."""
+    return _fresh_name(directory, prefix, suffix, lambda p: os.mkdir(p, 0o777))
+
+
 @dataclass
 class ValueTable:
     """One solved problem: V_0..V_N, mu_0..mu_{N-1}, the actions and the sets it was solved on.
@@ -121,7 +149,7 @@ class ValueTable:
     target_mask: np.ndarray
     metadata: dict = field(default_factory=dict)
     action_units: ActionUnits | None = None
-    #: certified bounds (issue 9, :mod:`reach_ros.core.bounds`), shaped like ``values``
+    #: certified bounds (:mod:`reach_ros.core.bounds`), shaped like ``values``
     values_lower: np.ndarray | None = None
     values_upper: np.ndarray | None = None
     #: the robust policy (shaped like ``policy``) that the lower bound's guarantee is for
@@ -236,7 +264,7 @@ class ValueTable:
         """Write the table atomically as ``.npz`` (see module docstring)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = create_temp_file(path.parent, f".{path.name}.", ".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(

@@ -5,15 +5,28 @@ services ``~/change_state`` and ``~/get_state``) drives it through the standard 
 
 * **configure** (unconfigured -> inactive): validates the parameters (declared, with their
   descriptors, when the node is made), checks the size limits, loads the map file, creates the
-  latched publishers and ``/diagnostics``, and starts computing the tables (or loading them
-  from the cache) in the background. A bad parameter or map fails the transition (the node
-  stays unconfigured, the reason is logged) instead of ending the process.
-* **activate** (inactive -> active): creates every service (``~/recompute``, ``~/set_map`` and
-  the query services on their own executor thread) and publishes the current tables.
-* **deactivate** (active -> inactive): removes the services; the tables stay in memory, so
-  the next activate serves at once (no recompute, no cache read).
-* **cleanup** (inactive -> unconfigured): stops the worker, drops the tables, publishers and
-  timer. **shutdown** from any state does the same.
+  latched publishers, ``/diagnostics`` and every service (``~/recompute``, ``~/set_map`` and
+  the query services on their own executor thread), and starts computing the tables (or
+  loading them from the cache) in the background. A bad parameter value (in a file, a ``-p``
+  override or set at run time) or map fails the transition: the node stays unconfigured, the
+  reason is logged, and a ``configure`` after ``ros2 param set`` of a valid value succeeds.
+  (A file that cannot be read or names an undeclared parameter still fails start-up, exit 2:
+  no ``param set`` could repair it.)
+* **activate** (inactive -> active): the services answer and the current tables are published.
+* **deactivate** (active -> inactive): as nav2_map_server, the services stay and every call
+  gets its failed answer (empty map or path, LoadMap code 255, ``success: false``) with a
+  throttled warning "inactive", so that a caller never waits for a vanished service; the
+  tables stay in memory, so the next activate serves at once (no recompute, no cache read).
+* **cleanup** (inactive -> unconfigured): stops the worker, drops the tables, services,
+  publishers and timer.
+* **shutdown** (any state -> finalized) does the same and then ends the process (status 0)
+  half a second after answering. nav2's own lifecycle nodes keep spinning in ``finalized``
+  until launch stops them; the ROS 2 design makes finalized the state "immediately before
+  being destroyed", from which no transition leads back, so this node does not linger in it.
+
+A transition the current state does not have (``activate`` while unconfigured, sent by id as
+a lifecycle manager does) is answered ``success: false`` with a warning; rclpy's own handler
+would raise and end the node.
 
 The plain ``reach_node`` stays the default executable; both share
 :class:`reach_ros.ros.node.ReachServing`.
@@ -24,6 +37,9 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+import rclpy
+from lifecycle_msgs.srv import ChangeState
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -32,6 +48,10 @@ from ..mapio import MapFormatError
 from .node import ReachServing, run_node
 from .params import ParamsFiles
 
+#: seconds between the answer to ``shutdown`` and the end of the process (time for the
+#: ``change_state`` response to reach the caller)
+EXIT_AFTER_S = 0.5
+
 
 class ReachLifecycleNode(ReachServing, LifecycleNode):
     """The managed node (module docstring)."""
@@ -39,10 +59,30 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
     def __init__(self, files: ParamsFiles | None = None):
         LifecycleNode.__init__(self, NODE_NAME)
         self._init_serving(files, fatal_start_up=False)
+        self._refuse_unavailable_transitions()
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
         self._info("unconfigured; waiting for the lifecycle transitions "
                    "(configure, then activate)")
+
+    def _refuse_unavailable_transitions(self) -> None:
+        """Answer ``success: false`` to a transition the current state does not have (e.g.
+        ``activate`` while unconfigured, as a lifecycle manager may send by id): rclpy's own
+        ``~/change_state`` handler raises there, which would end the executor and the node."""
+        service = self._service_change_state
+        change_state = service.callback
+
+        def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
+            try:
+                return change_state(request, response)
+            except RCLError:
+                state = self._state_machine.current_state[1]
+                self._bad("change_state", f"change_state: transition {request.transition.id} "
+                          f"{request.transition.label!r} is not available in state {state}")
+                response.success = False
+                return response
+
+        service.callback = guarded_change_state
 
     # -- transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -64,7 +104,7 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.deactivate()
-        self._info("inactive: services removed; the tables stay in memory")
+        self._info("inactive: the services answer 'inactive'; the tables stay in memory")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -74,17 +114,25 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()
+        self._info(f"finalized: the process exits in {EXIT_AFTER_S:g} s (a finalized node "
+                   "cannot be configured again; start a new one)")
+        self._exit_timer = self.create_timer(EXIT_AFTER_S, self._exit)
         return TransitionCallbackReturn.SUCCESS
+
+    def _exit(self) -> None:
+        """End the context: the executor returns and the process exits with status 0."""
+        self.destroy_timer(self._exit_timer)
+        rclpy.try_shutdown(context=self.context)
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()
         return TransitionCallbackReturn.SUCCESS
 
 
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``reach_lifecycle_node`` (exit status 0, or 2 on bad parameters)."""
-    return run_node(ReachLifecycleNode, argv, "reach_lifecycle_node")
+    """Entry point of ``reach_lifecycle_node`` (exit status 0; 2 when a parameters file cannot
+    be read or names a parameter the node does not declare)."""
+    return run_node(ReachLifecycleNode, argv, "reach_lifecycle_node", strict=False)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -51,21 +53,33 @@ from ..cache import TableCache
 from ..config import NODE_NAME, ConfigError, ReachConfig, validate
 from ..core.grid import axis_description
 from ..core.problems import Problem
+from ..core.solvers.crop import crop_summary
+from ..core.systems import system_spec
 from ..core.tables import ActionUnits
 from ..limits import check_grid
 from ..mapio import MapFormatError, OccupancyMap, load_map_yaml
-from ..model import build_grid, build_regions, resolve_path
-from . import entry
+from ..model import (
+    build_grid,
+    build_regions,
+    environment_config,
+    gridded_safe_set,
+    overlap_hint,
+    resolve_path,
+)
+from . import signals
 from .convert import InputError, occupancy_from_msg, policy_markers, values_msg
 from .guard import Faults, ServingThread, WarningLimiter, guarded, limited, shorten
 from .headings import HEADINGS, heading_markers, is_heading_grid
 from .params import (
     DEFAULT_SOURCE,
     ParamsFiles,
+    RejectedParameters,
     SectionError,
     check_params_files,
     declare,
+    numbers_as_doubles,
     parameter_values,
+    wrong_types,
 )
 from .server import QueryServer, ServingState, Settings, service_qos
 from .worker import Job, Snapshot, Worker
@@ -90,8 +104,8 @@ HEADING_TOPICS = {f"{name}_{h}_heading": (layer, h)
 #: the layers of the certified lower bound V_low (only where ``bounds.mode`` is not none):
 #: topic -> layer of :mod:`reach_ros.ros.layers`
 CERTIFIED_TOPICS = {"certified_risk_map": "risk", "certified_safe_set": "safe_set"}
-#: parameters that can change at run time but never be deleted (all of them, in fact)
-_DELETE_REFUSED = "parameter {!r} cannot be deleted (reach_node declares it); set a value instead"
+#: the answer of a node-wide service while the managed node is inactive (nav2's behaviour)
+_INACTIVE = "inactive: activate the node (lifecycle) to use this service"
 
 
 def _settings(cfg: ReachConfig) -> Settings:
@@ -135,7 +149,7 @@ class ReachServing:
 
     # -- construction ---------------------------------------------------------------------
     def _init_serving(self, files: ParamsFiles | None, fatal_start_up: bool) -> None:
-        self.started = entry.STARTED or time.time()
+        self.started = signals.STARTED or time.time()
         self.fatal: str | None = None
         self._fatal_start_up = fatal_start_up
         self._files = files or ParamsFiles(DEFAULT_SOURCE, Path.cwd(), frozenset())
@@ -148,10 +162,12 @@ class ReachServing:
         self._query_executor: SingleThreadedExecutor | None = None
         self._query_thread: ServingThread | None = None
         self._worker: Worker | None = None
+        self._cache: TableCache | None = None
         self._pubs: dict[str, dict[str, Any]] = {}
         self._diag_pub = None
         self._diag_timer = None
         self._map_sub = None
+        self._map_thread: ThreadPoolExecutor | None = None
         self._control: list = []
         self._active = False
         self._last_error = ""
@@ -159,8 +175,13 @@ class ReachServing:
         self._occupancy: OccupancyMap | None = None
         self._pub_lock = threading.Lock()
         self._gap_cache: tuple | None = None  # (generation, horizon, p), bound-gap values
-        self._values = declare(self, self._files.source)
+        self._values, self._refused = declare(self, self._files.source,
+                                              fatal_start_up, self._files.command_line)
+        for error in self._refused.values():
+            self._error(f"{error}: not applied; configure fails until it is set to a valid "
+                        "value")
         self._check_sections()
+        self.add_pre_set_parameters_callback(self._typed_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -174,13 +195,17 @@ class ReachServing:
 
     # -- lifecycle of the serving parts ---------------------------------------------------
     def configure(self) -> None:
-        """Validate the parameters, load the map, create publishers and the worker, and start
-        computing (or loading) the tables. Raises ConfigError / MapFormatError / OSError."""
+        """Validate the parameters, load the map, create publishers, services (answering
+        "inactive" until :meth:`activate`) and the worker. Raises ConfigError (a refused
+        parameter value: :class:`RejectedParameters`) / MapFormatError / OSError."""
+        if self._refused:
+            raise RejectedParameters(list(self._refused.values()))
         cfg = validate(dict(self._values), self._files.source, self._base_dir)
-        check_grid(cfg)
-        self._grid = build_grid(cfg)
+        cfg = cfg.with_given(getattr(self, "_parameter_overrides", None))
         occupancy = load_map_file(cfg)
-        build_regions(cfg, occupancy)  # box/polygon errors fail here
+        grid_cfg = environment_config(cfg, occupancy)  # the map's grid where it defines it
+        check_grid(grid_cfg)
+        build_regions(grid_cfg, occupancy, build_grid(grid_cfg))  # box/polygon errors fail here
         self.config = cfg
         self._occupancy = occupancy
         self._environment = "map file" if occupancy is not None else "parameters"
@@ -191,7 +216,7 @@ class ReachServing:
         else:
             self.state.settings = _settings(cfg)
         topics = list(TOPICS)
-        if cfg["system.type"] == "unicycle":
+        if system_spec(cfg["system.type"]).capabilities.heading_axis:
             topics = [(name, OccupancyGrid) for name in HEADING_TOPICS] + topics[2:]
         if cfg["bounds.mode"] != "none":
             topics += [(name, OccupancyGrid) for name in CERTIFIED_TOPICS]
@@ -212,7 +237,9 @@ class ReachServing:
         cache.clean_stale()
         self._cache = cache
         self._worker = Worker(cache, self._on_ready, self._on_error, self._info)
+        self._map_thread = ThreadPoolExecutor(1, thread_name_prefix="reach_maps")
         self._diag_timer = self.create_timer(cfg["diagnostics_period"], self._diagnostics)
+        self._create_services(cfg)
 
     def spin(self) -> None:
         """Spin this node on its ``_executor`` (calling thread); queries spin in their own."""
@@ -234,9 +261,8 @@ class ReachServing:
         elif self.state.served is None:
             self._worker.request(cfg, self._occupancy, "start-up")
 
-    def activate(self) -> None:
-        """Create the services (query services on their own executor thread) and publish."""
-        cfg = self.config
+    def _create_services(self, cfg: ReachConfig) -> None:
+        """The node-wide services and the query services (on their own executor thread)."""
         qos = service_qos(cfg["service_queue_depth"])
         self._control = [
             self.create_service(Trigger, "~/recompute",
@@ -250,17 +276,28 @@ class ReachServing:
         ]
         self.queries = QueryServer(self, self.state, list(cfg["problems"]),
                                    cfg["service_queue_depth"], self.faults, self.limiter)
+        self.queries.active = self._active
         self._query_executor = SingleThreadedExecutor(context=self.context)
         self._query_executor.add_node(self.queries.node)
         self._query_thread = ServingThread(self._query_executor.spin, "reach_queries",
                                            (ExternalShutdownException, KeyboardInterrupt))
         self._query_thread.start()
+
+    def activate(self) -> None:
+        """Answer on the services and publish the current tables."""
         self._active = True
+        if self.queries is not None:
+            self.queries.active = True
         self._publish(maps=True, values=True, markers=True)
 
     def deactivate(self) -> None:
-        """Remove the services (the tables stay in memory) and stop publishing."""
+        """Stop publishing; the services stay and answer "inactive" (the tables stay in
+        memory)."""
         self._active = False
+        if self.queries is not None:
+            self.queries.active = False
+
+    def _destroy_services(self) -> None:
         for srv in self._control:
             self.destroy_service(srv)
         self._control = []
@@ -275,12 +312,17 @@ class ReachServing:
         self.queries = self._query_executor = self._query_thread = None
 
     def cleanup(self) -> None:
-        """Stop the worker and release publishers, subscription and timer (and the tables)."""
+        """Stop the worker and release services, publishers, subscription and timer (and the
+        tables)."""
         if self._active:
             self.deactivate()
+        self._destroy_services()
         if self._worker is not None and not self._worker.stop(timeout=30.0):
             self._warn("worker did not stop within 30 s")
         self._worker = None
+        if self._map_thread is not None:
+            self._map_thread.shutdown(wait=False, cancel_futures=True)
+            self._map_thread = None
         for pubs in self._pubs.values():
             for pub in pubs.values():
                 self.destroy_publisher(pub)
@@ -293,6 +335,8 @@ class ReachServing:
             self._diag_timer = None
         self.config = None
         self.state = None
+        if self._cache is not None:
+            self._cache.close()  # its temporary directory of chunked tables, if it needed one
         self._environment = "not configured"
 
     def log_interface(self) -> None:
@@ -357,6 +401,8 @@ class ReachServing:
             f"{snapshot.seconds:.2f} s, {time.time() - self.started:.2f} s after "
             f"{self.get_name()} started"
         )
+        for warning in snapshot.model.warnings:
+            self._warn(f"generation {snapshot.generation}: {warning}")
         self._publish(maps=True, values=True, markers=True)
         self._diagnostics()
 
@@ -445,7 +491,7 @@ class ReachServing:
             values["query_thread"] = dead
             return (DiagnosticStatus.ERROR, f"query services stopped ({dead}); restart the node",
                     values)
-        inactive = "" if self._active else " (inactive: services off)"
+        inactive = "" if self._active else " (inactive: the services answer 'inactive')"
         if served is None:
             level = DiagnosticStatus.ERROR if self._last_error else DiagnosticStatus.WARN
             return level, f"not ready: {state.not_ready_reason}{inactive}", values
@@ -461,6 +507,15 @@ class ReachServing:
             "default_horizon": str(state.settings.default_horizon),
             "threshold": f"{state.settings.threshold:g}",
         })
+        if snap.model.warnings:
+            values["environment_warnings"] = "; ".join(snap.model.warnings)
+            if level == DiagnosticStatus.OK:
+                level = DiagnosticStatus.WARN
+                message += f": {snap.model.warnings[0]}"
+        for problem, table in snap.tables.items():
+            # the crop and the engine: a grid's cell count alone overstates the work
+            values[f"{problem}.solved_on"] = crop_summary(table.metadata)
+            values[f"{problem}.engine"] = str(table.metadata.get("engine", "memory"))
         if any(t.values_lower is not None for t in snap.tables.values()):
             values["plan_policy"] = state.settings.plan_policy
             values.update(self._bound_gap(served))
@@ -517,12 +572,15 @@ class ReachServing:
         merged.update(parameter_values(params))
         return validate(merged, "parameter set", self._base_dir)
 
+    def _typed_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """rclpy's pre-set hook: integers for numbers become doubles; a value of another type
+        is logged with the parameter's name (rclpy then refuses it: "Wrong parameter type")."""
+        params = numbers_as_doubles(params)
+        for error in wrong_types(params, "parameter set"):
+            self._bad("parameters", f"rejected parameter change: {shorten(str(error), 300)}")
+        return params
+
     def _check_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.type_ == Parameter.Type.NOT_SET:
-                reason = _DELETE_REFUSED.format(p.name)
-                self._bad("parameters", f"rejected parameter change: {reason}")
-                return SetParametersResult(successful=False, reason=reason)
         try:
             self._candidate(params)
         except ConfigError as exc:
@@ -533,10 +591,14 @@ class ReachServing:
     def _apply_parameters(self, params) -> None:
         candidate = self._candidate(params)
         self._values.update(parameter_values(params))
+        for p in params:
+            if self._refused.pop(p.name, None) is not None:
+                self._info(f"parameter '{p.name}' is now valid"
+                           + ("" if self._refused else "; configure can succeed"))
         if self.config is None or self.state is None:
             return
         old = self.state.settings
-        self.config = candidate
+        self.config = candidate.with_given(self.config.given)  # still the user's names
         self.state.settings = new = _settings(candidate)
         names = {p.name for p in params}
         if "diagnostics_period" in names and self._diag_timer is not None:
@@ -557,16 +619,54 @@ class ReachServing:
                        f"threshold {new.threshold:g}")
 
     # -- environment ----------------------------------------------------------------------
-    def _accept_map(self, msg: OccupancyGrid, reason: str) -> str | None:
-        """Make ``msg`` the environment and recompute; None, or why it was refused."""
-        cfg = self.config
+    def _check_map(self, cfg: ReachConfig, msg: OccupancyGrid
+                   ) -> tuple[OccupancyMap | None, str]:
+        """``(map, "")`` or ``(None, why not)``: the message's conversion, the size checks,
+        the robot's inflation and the free-cell check. Runs on the map thread: its cost grows
+        with the map and the footprint, and the executor's thread must keep serving."""
         try:
             occupancy = occupancy_from_msg(msg, cfg["frame_id"], cfg["max_cells"])
-        except InputError as exc:
-            return str(exc)
-        safe, _ = build_regions(cfg, occupancy)
-        if needs_safe_set(cfg["problems"]) and not safe.mask(self._grid).any():
-            return "the map leaves no free cell of the grid in the safe set"
+            grid_cfg = environment_config(cfg, occupancy)
+            check_grid(grid_cfg)
+            grid = build_grid(grid_cfg)
+            safe, _ = build_regions(grid_cfg, occupancy, grid)
+        except (InputError, ConfigError) as exc:
+            return None, str(exc)
+        if (needs_safe_set(cfg["problems"])
+                and not gridded_safe_set(safe, grid, cfg["safety.path"]).any()):
+            hint = overlap_hint(grid, occupancy)
+            return None, ("the map leaves no free cell of the grid in the safe set"
+                          + (f" ({hint})" if hint else ""))
+        return occupancy, ""
+
+    def _off_executor(self, work, *args) -> Future:
+        """A future of ``work(*args)`` run on the map thread (one at a time, in order); the
+        executor is woken when it is done, so that the coroutine awaiting it resumes."""
+        future = Future(executor=self.executor)
+        executor = self.executor
+
+        def run() -> None:
+            try:
+                future.set_result(work(*args))
+            except Exception as exc:  # noqa: BLE001 - handed to the awaiting handler
+                future.set_exception(exc)
+            try:
+                if executor is not None:
+                    executor.wake()
+            except Exception:  # noqa: BLE001 - the executor was shut down meanwhile: no one waits
+                pass
+
+        self._map_thread.submit(run)
+        return future
+
+    async def _accept_map(self, msg: OccupancyGrid, reason: str) -> str | None:
+        """Make ``msg`` the environment and recompute; None, or why it was refused."""
+        cfg = self.config
+        occupancy, refused = await self._off_executor(self._check_map, cfg, msg)
+        if refused:
+            return refused
+        if self.config is not cfg or self._worker is None:
+            return "the node was reconfigured while the map was checked"
         self._occupancy = occupancy
         self._environment = reason
         gen = self._worker.request(cfg, occupancy, reason)
@@ -576,20 +676,30 @@ class ReachServing:
             f"recomputing as generation {gen} (the current tables are served until then)")
         return None
 
-    def _set_map(self, request: SetMap.Request, response: SetMap.Response) -> SetMap.Response:
-        refused = self._accept_map(request.map, "set_map")
+    async def _set_map(self, request: SetMap.Request, response: SetMap.Response
+                       ) -> SetMap.Response:
+        if not self._active:
+            self._bad("set_map", f"set_map: {_INACTIVE}")
+            response.success = False
+            return response
+        refused = await self._accept_map(request.map, "set_map")
         if refused is not None:
             self._bad("set_map", f"set_map: refused: {refused}")
         response.success = refused is None
         return response
 
-    def _on_map(self, msg: OccupancyGrid) -> None:
+    async def _on_map(self, msg: OccupancyGrid) -> None:
         topic = self.config["map.topic"]
-        refused = self._accept_map(msg, f"map topic {topic}")
+        refused = await self._accept_map(msg, f"map topic {topic}")
         if refused is not None:
             self._bad("map topic", f"map topic {topic}: ignored: {refused}")
 
-    def _recompute(self, request: Trigger.Request, response: Trigger.Response):
+    async def _recompute(self, request: Trigger.Request, response: Trigger.Response):
+        if not self._active:
+            response.success = False
+            response.message = _INACTIVE
+            self._bad("recompute", f"recompute: {_INACTIVE}")
+            return response
         if self._environment.startswith("waiting"):
             response.success = False
             response.message = f"not recomputing: {self._environment}"
@@ -597,7 +707,7 @@ class ReachServing:
             occupancy = self._occupancy
             if self._environment == "map file":
                 try:
-                    occupancy = load_map_file(self.config)
+                    occupancy = await self._off_executor(load_map_file, self.config)
                 except (MapFormatError, OSError) as exc:
                     response.success = False
                     response.message = f"not recomputing: {exc}"
@@ -635,28 +745,31 @@ class ReachNode(ReachServing, Node):
         self.start_computing()
 
 
-def run_node(make, argv: Sequence[str] | None, name: str) -> int:
-    """Check the parameters files, init rclpy, make the node, spin, and close quietly."""
-    entry.install(name)
+def run_node(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
+    """Check the parameters files, init rclpy, make the node, spin, and close quietly.
+
+    ``strict``: a parameter value the schema refuses ends the start-up (the plain node); the
+    managed node passes False and fails ``configure`` instead."""
+    signals.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
-        files = check_params_files(args)
+        files = check_params_files(args, strict)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     rclpy.init(args=args)
-    entry.set_phase("running")
+    signals.set_phase("running")
     try:
         node = make(files)
     except (ConfigError, MapFormatError, OSError) as exc:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         print(f"{name}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     except Exception:
         if rclpy.ok():
             raise
-        entry.set_phase("closing")  # a signal ended the context while the node was made
+        signals.set_phase("closing")  # a signal ended the context while the node was made
         rclpy.try_shutdown()
         return 0
     try:
@@ -669,7 +782,7 @@ def run_node(make, argv: Sequence[str] | None, name: str) -> int:
         if node.context.ok():
             raise
     finally:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         node.close()
         rclpy.try_shutdown()
     if node.fatal:
