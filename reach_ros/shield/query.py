@@ -1,7 +1,7 @@
 """Q_h(x, u) of every table action at one cell: the table kernel's one-step expectation.
 
 For an (x, y, yaw) table solved with the heading stencil kernel
-(:class:`reach_ros.core.heading.HeadingStencilKernel`), the DP's Q at horizon h is
+(:class:`reach_ros.core.kernels.heading.HeadingStencilKernel`), the DP's Q at horizon h is
 ``Q_h[a] = E_a[V_{h-1}]`` with ``E_a v = 1_trav (S_a (1_trav v) - C_a (1_trav v))`` (the
 landing stencil of action a in the cell's yaw bin, less the swept correction's row; no trav
 factors under landing semantics). :class:`OneStep` evaluates exactly that at one cell: a few
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.heading import HeadingStencilKernel
+from ..core.kernels.heading import HeadingStencilKernel
 
 __all__ = ["OneStep"]
 
