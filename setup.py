@@ -58,6 +58,7 @@ setup(
                 "scripts/launchers/reach_lifecycle_node",
                 "scripts/launchers/reach-ros",
                 "scripts/launchers/reach_shield",
+                "scripts/launchers/reach_lifecycle_shield",
             ],
         ),
     ],
@@ -91,6 +92,7 @@ setup(
             "reach_lifecycle_node = reach_ros.ros.entry:lifecycle_main",
             "reach-ros = reach_ros.cli:main",
             "reach_shield = reach_ros.ros.shield_entry:main",
+            "reach_lifecycle_shield = reach_ros.ros.shield_entry:lifecycle_main",
         ],
     },
 )

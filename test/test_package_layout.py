@@ -25,7 +25,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = "reach_ros"
-EXECUTABLES = ("reach_node", "reach_lifecycle_node", "reach-ros", "reach_shield")
+EXECUTABLES = ("reach_node", "reach_lifecycle_node", "reach-ros", "reach_shield",
+               "reach_lifecycle_shield")
 # What a package build needs; everything else in the repo (tests, docs, .venv) stays behind.
 PACKAGE_PATHS = (
     "setup.py",
@@ -214,7 +215,7 @@ def test_console_entry_points_resolve(tmp_path: Path) -> None:
         "eps = [e for e in md.distribution('reach_ros').entry_points"
         " if e.group == 'console_scripts']\n"
         "assert sorted(e.name for e in eps) == ['reach-ros', 'reach_lifecycle_node',"
-        " 'reach_node', 'reach_shield'], eps\n"
+        " 'reach_lifecycle_shield', 'reach_node', 'reach_shield'], eps\n"
         "for e in eps:\n"
         "    assert callable(e.load()), e\n"
     )

@@ -17,7 +17,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = "reach_ros"
 LAUNCH_FILES = {"reach_node.launch.py": ("reach_node", "Node"),
-                "reach_lifecycle_node.launch.py": ("reach_lifecycle_node", "LifecycleNode")}
+                "reach_lifecycle_node.launch.py": ("reach_lifecycle_node", "LifecycleNode"),
+                "reach_lifecycle_shield.launch.py": ("reach_lifecycle_shield", "LifecycleNode")}
 #: rosdep keys of the pinned PyPI names whose key differs from python3-<name>
 ROSDEP_KEY = {"pyyaml": "python3-yaml"}
 

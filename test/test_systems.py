@@ -86,3 +86,24 @@ def test_sound_bounds_refuse_a_callable_system_with_its_declared_reason():
 def test_an_unknown_feature_is_a_programming_error():
     with pytest.raises(ValueError, match="unknown feature"):
         system_spec("point_robot").capabilities.refusal("teleport")
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_the_shield_is_refused_exactly_where_declared(name):
+    pytest.importorskip("rclpy")
+    from reach_ros.ros.shield_node import check_table_config
+
+    why = system_spec(name).capabilities.refusal("shield")
+    cfg = validate(tiny(name))
+    if why is None:
+        check_table_config(cfg)
+    else:
+        with pytest.raises(ConfigError, match="system.type") as err:
+            check_table_config(cfg)
+        assert why in str(err.value)
+
+
+def test_only_the_unicycle_and_no_callable_system_supports_the_shield():
+    supported = {n for n in SYSTEMS if system_spec(n).capabilities.refusal("shield") is None}
+    assert supported == {"unicycle"}
+    assert CallableSystem.capabilities.refusal("shield")

@@ -35,7 +35,7 @@ The plain ``reach_node`` stays the default executable; both share
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import rclpy
 from lifecycle_msgs.srv import ChangeState
@@ -53,6 +53,27 @@ from .params import ParamsFiles
 EXIT_AFTER_S = 0.5
 
 
+def refuse_unavailable_transitions(node: LifecycleNode, report: Callable[[str], None]) -> None:
+    """Answer ``success: false`` (and ``report`` why) to a transition the current state does
+    not have (e.g. ``activate`` while unconfigured, as a lifecycle manager may send by id):
+    rclpy's own ``~/change_state`` handler raises there, which would end the executor and the
+    node."""
+    service = node._service_change_state
+    change_state = service.callback
+
+    def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
+        try:
+            return change_state(request, response)
+        except RCLError:
+            state = node._state_machine.current_state[1]
+            report(f"change_state: transition {request.transition.id} "
+                   f"{request.transition.label!r} is not available in state {state}")
+            response.success = False
+            return response
+
+    service.callback = guarded_change_state
+
+
 class ReachLifecycleNode(ReachServing, LifecycleNode):
     """The managed node (module docstring)."""
 
@@ -66,23 +87,8 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
                    "(configure, then activate)")
 
     def _refuse_unavailable_transitions(self) -> None:
-        """Answer ``success: false`` to a transition the current state does not have (e.g.
-        ``activate`` while unconfigured, as a lifecycle manager may send by id): rclpy's own
-        ``~/change_state`` handler raises there, which would end the executor and the node."""
-        service = self._service_change_state
-        change_state = service.callback
-
-        def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
-            try:
-                return change_state(request, response)
-            except RCLError:
-                state = self._state_machine.current_state[1]
-                self._bad("change_state", f"change_state: transition {request.transition.id} "
-                          f"{request.transition.label!r} is not available in state {state}")
-                response.success = False
-                return response
-
-        service.callback = guarded_change_state
+        refuse_unavailable_transitions(
+            self, lambda message: self._bad("change_state", message))
 
     # -- transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

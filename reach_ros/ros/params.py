@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -171,19 +171,20 @@ def _declare_typed(node: Node, spec: ParamSpec, value: Any, desc: ParameterDescr
 
 
 def declare(node: Node, source: str, strict: bool = True,
-            command_line: dict[str, Any] | None = None
+            command_line: dict[str, Any] | None = None, own: Collection[str] = ()
             ) -> tuple[dict[str, Any], dict[str, ConfigError]]:
     """Declare every schema parameter on ``node``: their values (overrides applied) and the
     overrides that were refused, by name. Errors name ``source`` (the files), or the ``-p``
     override for the names in ``command_line``.
 
-    Raises :class:`ConfigError` for an override whose name the schema lacks and, when
-    ``strict``, for one whose value it refuses; otherwise such a value is left out (the
-    parameter keeps a placeholder within its range) and returned among the refused ones.
+    Raises :class:`ConfigError` for an override whose name neither the schema nor ``own`` (the
+    parameters the node declares itself, e.g. the shield's ``shield.*``) holds and, when
+    ``strict``, for one whose value the schema refuses; otherwise such a value is left out
+    (the parameter keeps a placeholder within its range) and returned among the refused ones.
     """
     overrides: dict[str, Parameter] = getattr(node, "_parameter_overrides", {})
     for name in sorted(overrides):
-        if name not in SPECS and not is_ros_node_parameter(name):
+        if name not in SPECS and name not in own and not is_ros_node_parameter(name):
             raise unknown_parameter(source, name)
     values: dict[str, Any] = {}
     refused: dict[str, ConfigError] = {}

@@ -35,18 +35,21 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from std_msgs.msg import String
 
 from ..cache import TableCache
-from ..config import ConfigError, ParamSpec, ReachConfig, flatten, validate
+from ..config import PARAMETERS, SPECS, ConfigError, ParamSpec, ReachConfig, flatten, validate
+from ..core.systems import system_spec
 from ..limits import configured_engine
 from ..model import build_model, solve, table_key
 from ..shield.query import OneStep
 from ..shield.shield import OUTPUTS, RULES, Command, Settings, Shield, ShieldTables
-from . import entry
+from . import signals
 from .guard import WarningLimiter, limited
 from .headings import pose_yaw
-from .params import DEFAULT_SOURCE, declare, descriptor, ros_args
+from .params import DEFAULT_SOURCE, declare, descriptor, parameter_values, ros_args
 from .plan import PlanError
 
 NODE_NAME = "reach_shield"
@@ -124,9 +127,11 @@ def check_shield_value(spec: ParamSpec, value: Any, source: str) -> Any:
     return float(value) if spec.kind == "double" else value
 
 
-def split_params_file(path: Path, node: str) -> tuple[ReachConfig, dict[str, Any]]:
+def split_params_file(path: Path, node: str, strict: bool = True
+                      ) -> tuple[ReachConfig | None, dict[str, Any]]:
     """A parameters file's section for ``node``: the table's configuration (validated by
-    the schema) and the ``shield.*`` values (validated here)."""
+    the schema) and the ``shield.*`` values (validated here). Without ``strict`` only the
+    shield parameters' names are checked, and the configuration is None."""
     source = str(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -149,18 +154,22 @@ def split_params_file(path: Path, node: str) -> tuple[ReachConfig, dict[str, Any
         if spec is None:
             raise ConfigError(source, name, "one of the shield's parameters (docs/node.md, "
                               "\"Shield\")")
-        check_shield_value(spec, value, source)
+        if strict:
+            check_shield_value(spec, value, source)
+    if not strict:
+        return None, shield
     rest = {k: v for k, v in flat.items() if not k.startswith("shield.")}
     return validate(rest, source, path.parent.resolve()), shield
 
 
 def check_table_config(cfg: ReachConfig) -> None:
-    """Refuse what the shield cannot serve, naming the parameter."""
-    if cfg["system.type"] != "unicycle":
+    """Refuse what the shield cannot serve, naming the parameter; a system's refusal is its
+    declared one (:attr:`reach_ros.core.systems.Capabilities.no_shield`)."""
+    why = system_spec(cfg["system.type"]).capabilities.refusal("shield")
+    if why is not None:
         raise ConfigError(cfg.source, "system.type",
-                          "unicycle: the shield reads cmd_vel as a unicycle's (speed, turn "
-                          "rate); the heading robot's headings and the double integrator's "
-                          "accelerations are no velocity commands", cfg["system.type"])
+                          f"a system the shield can judge commands of (not here: {why})",
+                          cfg["system.type"])
     if configured_engine(cfg, 0) == "blocked":
         raise ConfigError(cfg.source, "compute.engine", "memory or auto (the shield reads an "
                           "in-memory table)", cfg["compute.engine"])
@@ -183,84 +192,81 @@ def shield_problem(cfg: ReachConfig, name: str) -> str:
     raise ConfigError(cfg.source, "problems", "a max-problem for the shield", problems)
 
 
-class ShieldNode(Node):
-    """The shield (module docstring)."""
+class ShieldServing:
+    """The shield's topics, tables, state and diagnostics, on ``self`` (an rclpy Node or
+    LifecycleNode): :meth:`configure` makes the topics and starts loading the tables,
+    :meth:`activate` lets commands through the shield, :meth:`deactivate` answers every
+    command with zero velocity, :meth:`cleanup` drops it all. The plain node does all of it
+    at start-up; the managed one (:mod:`reach_ros.ros.shield_lifecycle`) on its transitions.
+    """
 
-    def __init__(self, files: tuple[str, Path] | None = None):
-        super().__init__(NODE_NAME)
-        source, base_dir = files or (DEFAULT_SOURCE, Path.cwd())
-        values = declare(self, source)
-        self.cfg = validate(values, source, base_dir)
-        check_table_config(self.cfg)
-        shield_values = self._declare_shield(source)
-        self.problem = shield_problem(self.cfg, shield_values["shield.problem"])
-        horizon = shield_values["shield.horizon"] or self.cfg["horizon"]
-        if horizon > self.cfg["horizon"]:
-            raise ConfigError(source, "shield.horizon", f"an integer in [0, {self.cfg['horizon']}]"
-                              " (at most horizon)", horizon)
-        self.settings = Settings(
-            rule=shield_values["shield.rule"], threshold=shield_values["shield.threshold"],
-            horizon=horizon, pose_timeout=shield_values["shield.pose_timeout"],
-            speed_tolerance=shield_values["shield.speed_tolerance"],
-            turn_rate_tolerance=shield_values["shield.turn_rate_tolerance"],
-            speed_scale=shield_values["shield.speed_scale"],
-            turn_rate_scale=shield_values["shield.turn_rate_scale"],
-            output=shield_values["shield.output"])
-        self.settings.check(self.cfg["horizon"])
-        self.frame_id = self.cfg["frame_id"]
-        self.stamped = shield_values["shield.stamped"]
-        self.shield = Shield(self.settings, self.cfg["system.dt"])
+    def _init_shield(self, files: tuple[str, Path] | None, strict: bool) -> None:
+        self._source, self._base_dir = files or (DEFAULT_SOURCE, Path.cwd())
+        _, refused = declare(self, self._source, strict, own=SHIELD_SPECS)
+        self._refused: dict[str, ConfigError] = dict(refused)
+        self._refused.update(self._declare_shield(self._source, strict))
         self._lock = threading.Lock()
         self._limiter = WarningLimiter()
         self._warn = limited(self._limiter, "shield", self.get_logger().warning)
         self._pose_received = math.nan  # node-clock seconds of the last pose message
         self.fatal: str | None = None
         self.tables_error: str | None = None
-        cmd_type = TwistStamped if self.stamped else Twist
-        self._out = self.create_publisher(cmd_type, "cmd_vel_out", CMD_QOS)
-        self.create_subscription(cmd_type, "cmd_vel_in", self._on_cmd, CMD_QOS)
-        pose_type = POSE_TYPES[shield_values["shield.pose_type"]]
-        self.create_subscription(pose_type, shield_values["shield.pose_topic"], self._on_pose,
-                                 POSE_QOS)
-        self._state = self.create_publisher(String, "~/state", LATCHED)
-        self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(shield_values["shield.state_period"], self._publish_state)
-        self.create_timer(self.cfg["diagnostics_period"], self._publish_diagnostics)
+        self.cfg: ReachConfig | None = None
+        self.problem: str | None = None
+        self.settings: Settings | None = None
+        self.shield: Shield | None = None
+        self.stamped = False
+        self._active = False
+        self._generation = 0  # a table loaded for an earlier configuration is dropped
+        self._topics: list = []  # publishers, subscriptions, timers made by configure
         self.add_on_set_parameters_callback(self._on_set)
-        self._worker = threading.Thread(target=self._load_tables, name="shield-tables",
-                                        daemon=True)
-        self._worker.start()
-        self.get_logger().info(
-            f"shield on {self.get_namespace().rstrip('/')}/cmd_vel_in -> cmd_vel_out "
-            f"({cmd_type.__name__}), pose {shield_values['shield.pose_topic']} "
-            f"({pose_type.__name__}, frame {self.frame_id}), problem {self.problem}, rule "
-            f"{self.settings.rule}, threshold {self.settings.threshold:g}, horizon "
-            f"{self.settings.horizon}")
 
     # -- parameters -----------------------------------------------------------------------
-    def _declare_shield(self, source: str) -> dict[str, Any]:
-        values = {}
+    def _declare_shield(self, source: str, strict: bool) -> dict[str, ConfigError]:
+        """Declare the ``shield.*`` parameters; a refused value raises (``strict``) or keeps
+        the default and is returned by name (the managed node's configure fails on it)."""
+        overrides = getattr(self, "_parameter_overrides", {})
+        refused = {}
         for spec in SHIELD_PARAMETERS:
-            param = self.declare_parameter(spec.name, spec.default, descriptor(spec))
-            values[spec.name] = check_shield_value(spec, param.value, source)
-        return values
+            raw = overrides[spec.name].value if spec.name in overrides else spec.default
+            try:
+                value = check_shield_value(spec, raw, source)
+            except ConfigError as exc:
+                if strict:
+                    raise
+                refused[spec.name] = exc
+                value = spec.default
+            self.declare_parameter(spec.name, value, descriptor(spec), ignore_override=True)
+        return refused
+
+    def _shield_values(self) -> dict[str, Any]:
+        return {spec.name: check_shield_value(spec, self.get_parameter(spec.name).value,
+                                              self._source) for spec in SHIELD_PARAMETERS}
 
     def _on_set(self, params) -> SetParametersResult:
         changes = {}
         for p in params:
             spec = SHIELD_SPECS.get(p.name)
             if spec is None:
-                continue  # the table's parameters: read-only ones are refused by rclpy
+                if p.name in SPECS and self.cfg is not None:
+                    return SetParametersResult(successful=False, reason=(
+                        f"{p.name}: the shield's table is fixed while configured (restart "
+                        "reach_shield, or cleanup and configure the managed variant)"))
+                continue
             try:
                 changes[p.name] = check_shield_value(spec, p.value, "ros2 param set")
             except ConfigError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
         horizon = changes.get("shield.horizon")
-        if horizon is not None and horizon > self.cfg["horizon"]:
+        if horizon is not None and self.cfg is not None and horizon > self.cfg["horizon"]:
             return SetParametersResult(successful=False, reason=(
                 f"shield.horizon: expected an integer in [0, {self.cfg['horizon']}] (at most "
                 f"horizon), got {horizon}"))
+        for p in params:
+            self._refused.pop(p.name, None)
         with self._lock:
+            if self.settings is None:
+                return SetParametersResult(successful=True)
             if "shield.threshold" in changes:
                 self.settings.threshold = changes["shield.threshold"]
             if horizon is not None:
@@ -268,31 +274,117 @@ class ShieldNode(Node):
             if "shield.pose_timeout" in changes:
                 self.settings.pose_timeout = changes["shield.pose_timeout"]
             if "shield.threshold" in changes or horizon is not None:
-                self.shield._end_episode("threshold or horizon changed")
+                self.shield.restart_episode("threshold or horizon changed")
         return SetParametersResult(successful=True)
 
+    # -- lifecycle of the serving parts ---------------------------------------------------
+    def configure(self) -> None:
+        """Validate the parameters, make the topics and timers, start loading the tables
+        (commands get zero velocity until they are ready). Raises ``ConfigError``."""
+        if self._refused:
+            raise next(iter(self._refused.values()))
+        values = parameter_values([self.get_parameter(spec.name) for spec in PARAMETERS])
+        cfg = validate(values, self._source, self._base_dir)
+        check_table_config(cfg)
+        shield_values = self._shield_values()
+        problem = shield_problem(cfg, shield_values["shield.problem"])
+        horizon = shield_values["shield.horizon"] or cfg["horizon"]
+        if horizon > cfg["horizon"]:
+            raise ConfigError(self._source, "shield.horizon", f"an integer in [0, "
+                              f"{cfg['horizon']}] (at most horizon)", horizon)
+        settings = Settings(
+            rule=shield_values["shield.rule"], threshold=shield_values["shield.threshold"],
+            horizon=horizon, pose_timeout=shield_values["shield.pose_timeout"],
+            speed_tolerance=shield_values["shield.speed_tolerance"],
+            turn_rate_tolerance=shield_values["shield.turn_rate_tolerance"],
+            speed_scale=shield_values["shield.speed_scale"],
+            turn_rate_scale=shield_values["shield.turn_rate_scale"],
+            output=shield_values["shield.output"])
+        settings.check(cfg["horizon"])
+        with self._lock:
+            self.cfg, self.problem, self.settings = cfg, problem, settings
+            self.shield = Shield(settings, cfg["system.dt"])
+            self.tables_error = None
+            self._generation += 1
+            generation = self._generation
+        self.frame_id = cfg["frame_id"]
+        self.stamped = shield_values["shield.stamped"]
+        cmd_type = TwistStamped if self.stamped else Twist
+        pose_type = POSE_TYPES[shield_values["shield.pose_type"]]
+        self._out = self.create_publisher(cmd_type, "cmd_vel_out", CMD_QOS)
+        self._state = self.create_publisher(String, "~/state", LATCHED)
+        self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._topics = [
+            self._out, self._state, self._diag,
+            self.create_subscription(cmd_type, "cmd_vel_in", self._on_cmd, CMD_QOS),
+            self.create_subscription(pose_type, shield_values["shield.pose_topic"],
+                                     self._on_pose, POSE_QOS),
+            self.create_timer(shield_values["shield.state_period"], self._publish_state),
+            self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics),
+        ]
+        threading.Thread(target=self._load_tables, args=(cfg, problem, generation),
+                         name="shield-tables", daemon=True).start()
+        self.get_logger().info(
+            f"shield on {self.get_namespace().rstrip('/')}/cmd_vel_in -> cmd_vel_out "
+            f"({cmd_type.__name__}), pose {shield_values['shield.pose_topic']} "
+            f"({pose_type.__name__}, frame {self.frame_id}), problem {problem}, rule "
+            f"{settings.rule}, threshold {settings.threshold:g}, horizon {settings.horizon}")
+
+    def activate(self) -> None:
+        """Commands go through the shield."""
+        self._active = True
+
+    def deactivate(self) -> None:
+        """Every command gets zero velocity from now on; one zero velocity goes out at once,
+        so that a base holding the last command stops."""
+        self._active = False
+        if self.shield is not None:
+            with self._lock:
+                self.shield.halt("inactive")
+            self._out.publish(TwistStamped() if self.stamped else Twist())
+
+    def cleanup(self) -> None:
+        """Drop the topics, timers and tables (a table still loading is dropped when done)."""
+        self._active = False
+        for handle in self._topics:
+            if isinstance(handle, Timer):
+                self.destroy_timer(handle)
+            elif isinstance(handle, Subscription):
+                self.destroy_subscription(handle)
+            else:
+                self.destroy_publisher(handle)
+        self._topics = []
+        with self._lock:
+            self._generation += 1
+            self.cfg = self.problem = self.settings = self.shield = None
+
     # -- tables ---------------------------------------------------------------------------
-    def _load_tables(self) -> None:
+    def _load_tables(self, cfg: ReachConfig, problem: str, generation: int) -> None:
         """Build the model, load the table from the cache or compute it, hand it over."""
         try:
             t0 = time.perf_counter()
-            model = build_model(self.cfg)
-            cache = TableCache(self.cfg["cache_dir"] or None, log=self.get_logger().warning)
-            key = table_key(model, self.problem)
-            table = cache.load(self.problem, key, model.safe_mask, model.target_mask,
-                               self.cfg["horizon"], model.system.n_actions)
+            model = build_model(cfg)
+            cache = TableCache(cfg["cache_dir"] or None, log=self.get_logger().warning)
+            key = table_key(model, problem)
+            table = cache.load(problem, key, model.safe_mask, model.target_mask,
+                               cfg["horizon"], model.system.n_actions)
             source = "cache"
             if table is None:
-                table = solve(model, self.problem)
-                cache.store(self.problem, key, table)
+                table = solve(model, problem)
+                cache.store(problem, key, table)
                 source = "computed"
             tables = ShieldTables(table, OneStep(model.kernel), model.system.actions)
             with self._lock:
+                if generation != self._generation:
+                    return
                 self.shield.set_tables(tables)
-            self.get_logger().info(f"shield ready: {self.problem} ({source}) in "
+            self.get_logger().info(f"shield ready: {problem} ({source}) in "
                                    f"{time.perf_counter() - t0:.2f} s")
         except Exception as exc:  # noqa: BLE001 - the shield keeps answering zero velocity
-            self.tables_error = f"{type(exc).__name__}: {exc}"
+            with self._lock:
+                if generation != self._generation:
+                    return
+                self.tables_error = f"{type(exc).__name__}: {exc}"
             self.get_logger().error(f"shield tables failed: {self.tables_error}; every command "
                                     "gets zero velocity")
 
@@ -319,6 +411,8 @@ class ShieldNode(Node):
                 except PlanError as exc:
                     reason = f"pose orientation unusable: {exc}"
         with self._lock:
+            if self.shield is None:
+                return
             if reason is None:
                 self.shield.set_pose(p.x, p.y, yaw, stamp)
             else:
@@ -332,7 +426,10 @@ class ShieldNode(Node):
         others = all(math.isfinite(v) for v in (lin.y, lin.z, ang.x, ang.y))
         cmd = Command(lin.x, ang.z, others)
         with self._lock:
-            out = self.shield.filter(cmd, self._now())
+            if self.shield is None:
+                return
+            out = (self.shield.filter(cmd, self._now()) if self._active
+                   else self.shield.halt("inactive"))
         reply = type(msg)()
         if self.stamped:
             reply.header = msg.header
@@ -350,6 +447,8 @@ class ShieldNode(Node):
         """The ~/state message's content (docs/node.md, "Shield")."""
         with self._lock:
             sh = self.shield
+            if sh is None:
+                return {"ready": False, "active": False, "error": "not configured"}
             out = sh.last
             ep = sh.episode
             counts = {k: sh.events.get(k, 0) for k in ("passed", "modified", "stopped",
@@ -362,6 +461,7 @@ class ShieldNode(Node):
                                                           sh.tables.table.horizon))
             return {
                 "ready": sh.tables is not None,
+                "active": self._active,
                 "error": self.tables_error,
                 "problem": self.problem,
                 "rule": sh.settings.rule,
@@ -369,7 +469,7 @@ class ShieldNode(Node):
                 "horizon": sh.settings.horizon,
                 "value": value_now,
                 "value_lower": None,  # unicycle tables carry no certified V_low
-                "pose_age": self._pose_age(),
+                "pose_age": None if sh.pose is None else self._now() - sh.pose[3],
                 "pose_problem": sh.pose_problem,
                 "last": None if out is None else {
                     "kind": out.kind, "reason": out.reason, "q": out.q, "q_sent": out.q_out,
@@ -381,10 +481,6 @@ class ShieldNode(Node):
                 "counts": counts,
             }
 
-    def _pose_age(self) -> float | None:
-        pose = self.shield.pose
-        return None if pose is None else self._now() - pose[3]
-
     def _publish_state(self) -> None:
         self._state.publish(String(data=json.dumps(self.state())))
 
@@ -395,13 +491,18 @@ class ShieldNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, "tables not ready"
             if s["error"]:
                 status.level, status.message = DiagnosticStatus.ERROR, s["error"]
+        elif not s["active"]:
+            status.level, status.message = DiagnosticStatus.WARN, "inactive: zero velocity"
         else:
             status.level, status.message = DiagnosticStatus.OK, "OK: shielding"
-        values = {**{f"commands_{k}": v for k, v in s["counts"].items()},
-                  "pose_age": "n/a" if s["pose_age"] is None else f"{s['pose_age']:.3f}",
-                  "rule": s["rule"], "threshold": f"{s['threshold']:g}",
-                  "horizon": str(s["horizon"]),
-                  "last_reason": "" if s["last"] is None else s["last"]["reason"]}
+        if "counts" not in s:
+            values = {}
+        else:
+            values = {**{f"commands_{k}": v for k, v in s["counts"].items()},
+                      "pose_age": "n/a" if s["pose_age"] is None else f"{s['pose_age']:.3f}",
+                      "rule": s["rule"], "threshold": f"{s['threshold']:g}",
+                      "horizon": str(s["horizon"]),
+                      "last_reason": "" if s["last"] is None else s["last"]["reason"]}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -409,7 +510,7 @@ class ShieldNode(Node):
 
     # -- life -----------------------------------------------------------------------------
     def spin(self) -> None:
-        executor = SingleThreadedExecutor()
+        executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
         try:
             executor.spin()
@@ -420,8 +521,19 @@ class ShieldNode(Node):
         self.destroy_node()
 
 
-def check_files(argv: Sequence[str]) -> tuple[str, Path] | None:
-    """Check each ``--params-file`` (table schema and shield parameters); (source, base)."""
+class ShieldNode(ShieldServing, Node):
+    """The plain shield: configured and active from start-up (module docstring)."""
+
+    def __init__(self, files: tuple[str, Path] | None = None):
+        Node.__init__(self, NODE_NAME)
+        self._init_shield(files, strict=True)
+        self.configure()
+        self.activate()
+
+
+def check_files(argv: Sequence[str], strict: bool = True) -> tuple[str, Path] | None:
+    """Check each ``--params-file`` (table schema and shield parameters; without ``strict``
+    only the shield parameters' names); (source, base)."""
     args = ros_args(argv)
     files = [Path(args[i + 1]) for i, a in enumerate(args[:-1]) if a == "--params-file"]
     if not files:
@@ -434,27 +546,29 @@ def check_files(argv: Sequence[str]) -> tuple[str, Path] | None:
                 node = rhs
     base = files[-1].resolve().parent
     for path in files:
-        split_params_file(path, node)
+        split_params_file(path, node, strict)
     source = str(files[0]) if len(files) == 1 else ", ".join(str(f) for f in files)
     return source, base
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``reach_shield``; 0, or 2 on a bad start-up (the reason on stderr)."""
-    entry.install(NODE_NAME)
+def run_shield(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
+    """Check the parameters files, init rclpy, make the node, spin, close quietly: 0, or 2
+    on a bad start-up (the reason on stderr). ``strict``: a refused value ends the start-up
+    (the plain shield); the managed one passes False and fails ``configure`` instead."""
+    signals.install(name)
     args = list(sys.argv if argv is None else argv)
     try:
-        files = check_files(args)
+        files = check_files(args, strict)
     except ConfigError as exc:
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     rclpy.init(args=args)
-    entry.set_phase("running")
+    signals.set_phase("running")
     try:
-        node = ShieldNode(files)
+        node = make(files)
     except (ConfigError, ValueError) as exc:
-        entry.set_phase("closing")
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
+        signals.set_phase("closing")
+        print(f"{name}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     try:
@@ -465,10 +579,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node.context.ok():
             raise
     finally:
-        entry.set_phase("closing")
+        signals.set_phase("closing")
         node.close()
         rclpy.try_shutdown()
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``reach_shield``; 0, or 2 on a bad start-up (the reason on stderr)."""
+    return run_shield(ShieldNode, argv, NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@
   kernel (the expectation the DP maximised, one stencil product over one cell);
 * :mod:`.rule`: the risk-budget rule for episodes (P(success) >= b_0 in the model) and the
   receding-horizon rule for indefinite operation;
-* :mod:`.core`: the shield itself: command checks, the step clock, minimal intervention;
+* :mod:`.shield`: the shield itself: command checks, the step clock, minimal intervention;
 * :mod:`.sim`: a closed-loop simulator of the noisy unicycle with continuous collision checks.
 
 What the shield promises, and under which rule: docs/node.md, "Shield".

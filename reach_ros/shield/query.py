@@ -51,7 +51,7 @@ class OneStep:
             act = np.concatenate([np.full(len(p[3]), a) for a, p in enumerate(parts)])
             self._bins.append((act,) + tuple(np.concatenate([p[k] for p in parts])
                                              for k in range(4)))
-        corr = kernel._correction.tocsr()  # rows a * n + cell: the swept correction
+        corr = kernel.correction.tocsr()  # rows a * n + cell: the swept correction
         self._corr = (corr.indptr, corr.indices, corr.data)
 
     def cell_of(self, cell: int) -> tuple[int, int, int]:

@@ -196,6 +196,19 @@ class Shield:
         self.last = out
         return out
 
+    def halt(self, reason: str) -> Outcome:
+        """Zero velocity for a command the shield does not judge (e.g. an inactive managed
+        node): counted as stopped, the episode ends."""
+        out = self._stop(reason)
+        self.events["stopped"] = self.events.get("stopped", 0) + 1
+        self.last = out
+        return out
+
+    def restart_episode(self, reason: str) -> None:
+        """End the running episode (the budget rule starts a new one at the next command),
+        e.g. because the threshold or the horizon changed."""
+        self._end_episode(reason)
+
     def _stop(self, reason: str, value: float | None = None) -> Outcome:
         self._end_episode(reason)
         return Outcome("stopped", 0.0, 0.0, reason, value=value)

@@ -138,6 +138,13 @@ class HeadingStencilKernel(Kernel):
                            compressed.data.astype(float))
 
     @property
+    def correction(self) -> sp.csr_matrix:
+        """The swept correction C, rows ``a * n + cell`` (action a from a cell), columns the
+        cells whose mass the motion loses (all zero under landing semantics); read-only by
+        convention: the kernel's operator was built from it."""
+        return self._correction
+
+    @property
     def reach(self) -> int:
         """The largest |offset| in x or y of any landing cell (swept motions: crossed cells)."""
         return max(self._reach, int(self.info.get("motion_reach", 0)))

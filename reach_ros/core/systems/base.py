@@ -10,7 +10,8 @@ space (an approximation, stated in docs/design.md); systems that know their moti
 
 Every model class carries :class:`Capabilities`: which kernel methods apply, whether its grid
 has a yaw axis, what its actions mean on the ROS interfaces, and, for what it does not support
-(the RBF approximation, sound bounds, the blocked DP), the reason. Every refusal of a feature
+(the RBF approximation, sound bounds, the blocked DP, the safety shield on cmd_vel), the
+reason. Every refusal of a feature
 for a system, in the parameters' validation, the engine choice and the solvers, reads it from
 there. A configurable model also has a :class:`SystemSpec` (its ``system.type`` name, how it is
 built from the parameters, its action count before it is built), registered in
@@ -30,7 +31,7 @@ from ..tables import ActionUnits
 __all__ = ["FEATURES", "Capabilities", "System", "SystemSpec"]
 
 #: the features a system may lack; :meth:`Capabilities.refusal` names them
-FEATURES = ("rbf", "bounds", "blocked_dp")
+FEATURES = ("rbf", "bounds", "blocked_dp", "shield")
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,11 @@ class Capabilities:
         to, or the model's input vector as it is.
     no_rbf, no_bounds, no_blocked_dp : str or None
         Why the RBF approximation, sound bounds or the blocked DP are not available.
+    no_shield : str or None
+        Why ``reach_shield`` cannot judge this system's velocity commands: the shield reads a
+        geometry_msgs/Twist as an action of the table (docs/node.md, "Shield"), which only a
+        system whose actions are (speed, turn rate) commands of an (x, y, yaw) state has.
+        Refused unless a system declares otherwise.
     """
 
     kernel_methods: tuple[str, ...] = ("auto", "stencil", "monte_carlo")
@@ -57,9 +63,11 @@ class Capabilities:
     no_rbf: str | None = None
     no_bounds: str | None = None
     no_blocked_dp: str | None = None
+    no_shield: str | None = ("the shield reads cmd_vel as (speed, turn rate) actions of an "
+                             "(x, y, yaw) model, and this system declares no such meaning")
 
     def refusal(self, feature: str) -> str | None:
-        """Why ``feature`` (one of ``rbf``, ``bounds``, ``blocked_dp``) is not available, or
+        """Why ``feature`` (one of :data:`FEATURES`) is not available, or
         None where it is.
 
         Parameters

@@ -23,7 +23,9 @@ class CallableSystem(System):
     """
 
     capabilities: ClassVar[Capabilities] = Capabilities(
-        no_bounds="a user-defined (callable) system's dynamics are opaque")
+        no_bounds="a user-defined (callable) system's dynamics are opaque",
+        no_shield="a user-defined (callable) system's actions have no declared meaning as "
+                  "velocity commands")
 
     next_state_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
     noise_fn: Callable[[np.random.Generator, int], np.ndarray]

@@ -29,7 +29,9 @@ class HeadingRobot(System):
 
     capabilities: ClassVar[Capabilities] = Capabilities(
         kernel_methods=("auto", "stencil", "monte_carlo", "quadrature"),
-        action_units=ActionUnits.YAW_RAD)
+        action_units=ActionUnits.YAW_RAD,
+        no_shield="the heading robot's actions are headings to turn to and then a "
+                  "step_length jump, not velocities: a cmd_vel has no meaning for it")
 
     step_length: float = 3.0
     heading_noise_std: float = np.pi / 5

@@ -22,7 +22,9 @@ __all__ = ["DoubleIntegrator", "LinearGaussian", "double_integrator"]
 class LinearGaussian(System):
     """x' = A x + B u + w, w ~ N(0, noise_cov), with a finite list of inputs ``actions``."""
 
-    capabilities: ClassVar[Capabilities] = Capabilities()
+    capabilities: ClassVar[Capabilities] = Capabilities(
+        no_shield="a linear-Gaussian system's inputs are the B u of its own state, not a "
+                  "cmd_vel's (speed, turn rate)")
 
     A: np.ndarray
     B: np.ndarray
@@ -75,7 +77,10 @@ class DoubleIntegrator(LinearGaussian):
     the identity, so it has no stencil kernel.
     """
 
-    capabilities: ClassVar[Capabilities] = Capabilities(kernel_methods=("auto", "monte_carlo"))
+    capabilities: ClassVar[Capabilities] = Capabilities(
+        kernel_methods=("auto", "monte_carlo"),
+        no_shield="the double integrator's inputs are accelerations, not a cmd_vel's "
+                  "velocities")
 
     dt: float = 0.5
 

@@ -29,7 +29,9 @@ class PointRobot(System):
 
     capabilities: ClassVar[Capabilities] = Capabilities(
         no_bounds="sound bounds are certified for the heading robot and linear-Gaussian "
-                  "models only")
+                  "models only",
+        no_shield="the point robot has no heading: its (vx, vy) velocities in the map frame "
+                  "are no cmd_vel's (speed, turn rate) in the robot's frame")
 
     velocities: tuple[tuple[float, float], ...] = ((0.5, 0.0), (0.0, 0.5), (-0.5, 0.0),
                                                    (0.0, -0.5), (0.0, 0.0))

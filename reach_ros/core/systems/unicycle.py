@@ -55,7 +55,8 @@ class Unicycle(System):
         heading_axis=True,
         no_rbf="the RBF approximation is planar",
         no_bounds="sound bounds are certified for planar systems only",
-        no_blocked_dp="the blocked DP computes (x, y) tables only")
+        no_blocked_dp="the blocked DP computes (x, y) tables only",
+        no_shield=None)
 
     speeds: tuple[float, ...] = (0.0, 0.25, 0.5)
     turn_rates: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
