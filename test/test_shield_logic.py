@@ -276,3 +276,41 @@ def test_the_receding_rule_admits_on_the_threshold(room):
         else:
             assert out.action == int(np.argmax(q))
         assert out.budget is None
+
+
+def test_a_pose_outside_the_safe_set_stops_the_robot(room):
+    """A cell that is not wholly free (on the grid, not in collision perhaps): every Q is 0 and
+    the rule would admit anything; the shield sends zero velocity instead."""
+    _, tables = room
+    shield = _shield(room, threshold=0.8, horizon=40)
+    cell = int(_cells_where(tables, ~tables.cont & ~tables.ones, 1, seed=3)[0])
+    assert not tables.q(cell, 40).any()
+    shield.set_pose(*_centre(tables, cell), 0.0)
+    out = shield.filter(Command(0.5, 0.0), 0.0)
+    assert (out.kind, out.v, out.omega) == ("stopped", 0.0, 0.0)
+    assert "outside the problem's safe set" in out.reason
+
+
+def test_the_simulated_robot_has_the_models_noise(room):
+    """The simulator scales its standard normal draws by the command's deviations: a robot
+    told to stand still stays put, one driving straight spreads as Unicycle.noise_std says."""
+    from reach_ros.shield.sim import UnicycleSim
+
+    model, _ = room
+    system = model.system
+    sim = UnicycleSim(system, model.safe_region, model.target_region,
+                      np.random.default_rng(0))
+    start = np.array([10.5, 25.5, 0.0])
+    sim.reset(start)
+    sim.advance(0.0, 0.0, 5 * system.dt)
+    assert np.array_equal(sim.state, start)
+    ends = []
+    for _ in range(400):
+        sim.reset(start)
+        sim.advance(0.5, 0.0, system.dt)
+        ends.append(sim.state.copy())
+    ends = np.array(ends)
+    std_v, std_w = system.noise_std(np.array([[0.5, 0.0]]))[0]
+    assert np.std(ends[:, 2]) == pytest.approx(std_w * system.dt, rel=0.15)
+    assert np.mean(ends[:, 0]) - start[0] == pytest.approx(0.5 * system.dt, abs=0.01)
+    assert np.std(ends[:, 0]) < 2 * std_v * system.dt + 0.01

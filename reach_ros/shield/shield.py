@@ -12,7 +12,9 @@ action is that one, replaced by it otherwise). Each command's outcome is one of
 * ``modified``: replaced by the admissible table action nearest to it (minimal intervention
   under the metric of :meth:`Shield.distance`), or by the best action when none is admissible;
 * ``stopped``: zero velocity, because nothing is known: no tables, no pose, a stale, future,
-  off-grid or otherwise unusable pose, a non-finite or out-of-range command.
+  off-grid or otherwise unusable pose, a non-finite or out-of-range command; or because the
+  pose's cell is outside the problem's safe set (Q = 0 for every action), where the rule
+  would admit every command.
 
 Never an exception for bad input: every outcome carries its reason.
 """
@@ -291,6 +293,17 @@ class Shield:
         else:
             horizon, bar = min(s.horizon, t.table.horizon), s.threshold
         q = t.q(cell, horizon)
+        full = min(s.horizon, t.table.horizon)
+        if not q.max() > 0.0 and s.rule == "budget" and horizon < full:
+            # nothing succeeds in the steps left (so b = 0 already): a new episode
+            self._end_episode(f"no action succeeds within the {horizon} steps left")
+            horizon, bar = self._advance_episode(cell)
+            q = t.q(cell, horizon)
+        if not (t.cont[cell] or t.ones[cell]):
+            # outside the problem's safe set (under the swept rule: a cell not wholly free),
+            # Q = 0 for every action and the rule would admit anything (b = 0): stop
+            return self._stop("the pose's cell is outside the problem's safe set (Q = 0 for "
+                              "every action): zero velocity", value=value_h)
         choice = admissible(q, bar)
         own = self.nearest(cmd.v, cmd.omega)
         if choice.admissible.any():

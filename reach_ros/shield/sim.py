@@ -1,12 +1,14 @@
 """A closed-loop simulator of the noisy unicycle, two drivers, and shielded episodes.
 
 The robot is the documented model (:class:`reach_ros.core.systems.Unicycle`): the commanded
-(v, omega) plus Gaussian noise drawn once per model step of ``dt`` and held over it, moved
-along the exact arc. It integrates at its own rate (``rate`` Hz); every sub-step's arc is
-checked against the true (continuous) geometry, obstacles inflated by the footprint radius
-(the model's ``safe_region``), at points at most ``spacing`` apart. Drivers: a random-walk
-teleop and a greedy go-to-goal driver that ignores walls. :func:`run_episode` drives one
-episode with or without a :class:`~reach_ros.shield.shield.Shield`.
+(v, omega) plus Gaussian noise, standard normal draws made once per model step of ``dt`` and
+held over it, scaled by the current command's standard deviations (``Unicycle.noise_std``: the
+noise grows with the command, none at rest), moved along the exact arc. It integrates at its
+own rate (``rate`` Hz); every sub-step's arc is checked against the true (continuous)
+geometry, obstacles inflated by the footprint radius (the model's ``safe_region``), at points
+at most ``spacing`` apart. Drivers: a random-walk teleop and a greedy go-to-goal driver that
+ignores walls. :func:`run_episode` drives one episode with or without a
+:class:`~reach_ros.shield.shield.Shield`.
 """
 
 from __future__ import annotations
@@ -64,7 +66,10 @@ class UnicycleSim:
             self.time += t
 
     def _move(self, v: float, omega: float, t: float) -> None:
-        speed, rate = v + self._noise[0], omega + self._noise[1]
+        # the step's standard normal draws, scaled by the current command's deviations
+        # (the noise grows with the command: :meth:`Unicycle.noise_std`)
+        w = self._noise * self.system.noise_std(np.array([[v, omega]]))[0]
+        speed, rate = v + w[0], omega + w[1]
         length = abs(speed) * t
         pieces = max(1, int(math.ceil(length / self.spacing)))
         ts = np.arange(1, pieces + 1) / pieces * t
