@@ -122,19 +122,56 @@ def test_a_burst_of_bad_commands_leaves_the_shield_serving(node, robot):
     assert node.count(r"zero velocity") < 100
 
 
-def test_the_closed_loop_greedy_driver_stays_safe_with_the_shield(node, params_file):
-    """The simulator drives the greedy go-to-goal driver from below the long wall (it heads
-    straight into it): with the shield no episode collides; the state counts interventions."""
-    log = params_file.parent / "sim.log"
+#: the closed loop: the greedy driver from 2 m below the long wall, heading for (30.5, 30)
+#: straight through it; episodes of H steps, the shield's budget rule with p and H
+LOOP_START, LOOP_GOAL, LOOP_P, LOOP_H, LOOP_EPISODES = (30.5, 14.5, 1.5708), (30.5, 30.0), \
+    0.9, 20, 10
+LOOP_TOPICS = ("-r", "cmd_vel_in:=loop_cmd_in", "-r", "cmd_vel_out:=loop_cmd_out", "-r",
+               "amcl_pose:=loop_pose")
+
+
+def _sim_episodes(params_file, name, *remaps):
+    """Run the simulator node in lockstep (its own /clock): the episodes' JSON lines."""
+    log = params_file.parent / f"{name}.log"
     with open(log, "wb") as out:
         sim = subprocess.run(
-            [sys.executable, "-m", "reach_ros.ros.shield_sim", str(params_file), "--episodes",
-             "2", "--steps", "30", "--start", "30.5", "14.5", "1.5708", "--goal", "30.5",
-             "30.0", "--ros-args", "-r", f"__ns:={NAMESPACE}"],
-            stdout=out, stderr=subprocess.STDOUT, cwd=REPO, timeout=120)
+            [sys.executable, "-m", "reach_ros.ros.shield_sim", str(params_file), "--lockstep",
+             "--episodes", str(LOOP_EPISODES), "--steps", str(LOOP_H), "--command-rate", "2",
+             "--seed", "3", "--start", *map(str, LOOP_START), "--goal", *map(str, LOOP_GOAL),
+             "--ros-args", "-r", f"__ns:={NAMESPACE}", "-r", f"__node:={name}", *remaps],
+            stdout=out, stderr=subprocess.STDOUT, cwd=REPO, timeout=180)
     text = log.read_text()
     assert sim.returncode == 0, text
     episodes = [json.loads(line) for line in text.splitlines() if line.startswith("{")]
-    assert len(episodes) == 2, text
-    assert not any(e["collided"] for e in episodes), episodes
-    assert sum(e["changed"] for e in episodes) > 0, episodes
+    assert len(episodes) == LOOP_EPISODES, text
+    return episodes
+
+
+def test_the_closed_loop_keeps_the_promise_over_dds(node, params_file, robot):
+    """The real nodes over DDS: a second shield on the simulator's clock (use_sim_time), the
+    simulator node driving the greedy driver into the wall. The start is admitted (V at the
+    pose >= p, read from the module's shield), so the promise is P(no collision in H steps)
+    >= b_0 = p: the success rate must reach p - 3 sampling errors. The same check fails for
+    the same driver without the shield (the driver's commands straight to the robot)."""
+    fresh_pose(robot, *LOOP_START)
+    state = robot.state_after(lambda s: s.get("pose") and s["value"] is not None and
+                              abs(s["pose"][1] - LOOP_START[1]) < 1e-6)
+    assert state["value"] >= LOOP_P  # V_40 >= p, and V_H >= V_40 for invariance: admitted
+    shield = NodeProcess(params_file, params_file.parent / "loop_shield.log", "-p",
+                         "use_sim_time:=true", "-p", f"shield.horizon:={LOOP_H}", "-p",
+                         f"shield.threshold:={LOOP_P}", "-r", "__node:=reach_shield_loop",
+                         *LOOP_TOPICS, module="reach_ros.ros.shield_node")
+    try:
+        shield.wait_for_log(r"shield ready", timeout=120)
+        shielded = _sim_episodes(params_file, "sim_shielded", *LOOP_TOPICS)
+    finally:
+        assert shield.stop() == 0, shield.log()
+    bare = _sim_episodes(params_file, "sim_bare", "-r", "cmd_vel_in:=bare_cmd", "-r",
+                         "cmd_vel_out:=bare_cmd", "-r", "amcl_pose:=bare_pose")
+    bound = LOOP_P - 3 * math.sqrt(LOOP_P * (1 - LOOP_P) / LOOP_EPISODES)
+    rate = sum(not e["collided"] for e in shielded) / LOOP_EPISODES
+    assert rate >= bound, shielded
+    assert not any(e["missed"] for e in shielded), shielded  # every command was answered
+    assert sum(e["changed"] for e in shielded) > 0, shielded  # the shield intervened
+    bare_rate = sum(not e["collided"] for e in bare) / LOOP_EPISODES
+    assert bare_rate < bound, bare

@@ -1,10 +1,12 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading] [--quick]``.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading,shield]
+[--quick]``.
 
 Measured numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
-:class:`reach_ros.experiments.common.Row` objects; the node suite runs
-:mod:`reach_ros.experiments.node_latency` in its own process (it starts nodes and DDS).
+:class:`reach_ros.experiments.common.Row` objects; the node and shield suites run
+:mod:`reach_ros.experiments.node_latency` and :mod:`reach_ros.experiments.bench_shield` in
+their own processes (they start nodes and DDS).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading", "shield")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,6 +52,13 @@ def run_node_bench(quick: bool) -> int:
     """The node's latency/start-up benchmark, shipped in the package."""
     cmd = [sys.executable, "-m", "reach_ros.experiments.node_latency"]
     return subprocess.call(cmd + (["--calls", "300"] if quick else []))
+
+
+def run_shield_bench(quick: bool) -> int:
+    """The shield's latency against a relay, closed loop and Q of the command, shipped in the
+    package (docs/benchmarks.md, "Shield")."""
+    cmd = [sys.executable, "-m", "reach_ros.experiments.bench_shield"]
+    return subprocess.call(cmd + (["--quick"] if quick else []))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,6 +110,11 @@ def run(args: argparse.Namespace) -> int:
             from ..experiments.bench_maps import bench_map
 
             new = bench_map(args.quick)
+        elif suite == "shield":
+            rc = run_shield_bench(args.quick)
+            if rc:
+                return rc
+            continue
         else:
             rc = run_node_bench(args.quick)
             if rc:

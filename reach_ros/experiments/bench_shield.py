@@ -190,9 +190,14 @@ def _rate(k: int, n: int) -> str:
 
 def bench_loop(episodes: int, seed: int = 0) -> list[dict]:
     """Closed-loop rows (module docstring)."""
-    from reach_ros.ros.shield_sim import free_start
     from reach_ros.shield.shield import Settings, Shield
-    from reach_ros.shield.sim import GreedyDriver, RandomWalkDriver, UnicycleSim, run_episode
+    from reach_ros.shield.sim import (
+        GreedyDriver,
+        RandomWalkDriver,
+        UnicycleSim,
+        free_start,
+        run_episode,
+    )
 
     rows = []
     for problem, p in (("invariance_max", 0.9), ("reach_avoid_max", 0.8)):
@@ -245,38 +250,66 @@ def bench_loop(episodes: int, seed: int = 0) -> list[dict]:
     return rows
 
 
-def bench_command_q(samples: int = 200, draws: int = 2000, seed: int = 0) -> dict:
-    """Q of the nearest action vs the exact command's one-step expectation (module docstring)."""
-    model, tables = _loop_setup("invariance_max")
-    from reach_ros.ros.shield_sim import free_start
-
+def _mc_q(model, v_next: np.ndarray, x: np.ndarray, u: np.ndarray, draws: int,
+          rng: np.random.Generator) -> tuple[float, float]:
+    """Monte Carlo E[V_{h-1}(x')] of command ``u`` from the exact pose ``x`` through the
+    system's one-step distribution, the swept path checked against the true geometry (the
+    footprint-inflated obstacles): (estimate, its standard error)."""
     system, grid = model.system, model.grid
+    w = system.sample_noise(rng, draws)
+    path = system.path(np.repeat(x[None], draws, 0), np.repeat(u[None], draws, 0), w, 32)
+    safe = np.all(model.safe_region.contains(path.reshape(-1, 3)).reshape(path.shape[:2]),
+                  axis=0)
+    idx = grid.cell_index(path[-1])
+    vals = np.where((idx >= 0) & safe, v_next[np.maximum(idx, 0)], 0.0)
+    return float(vals.mean()), float(vals.std() / math.sqrt(draws))
+
+
+def bench_command_q(samples: int = 200, draws: int = 2000, seed: int = 0) -> dict:
+    """Which Q judges a command (module docstring): at random free poses x and commands u,
+
+    * ``q_table``: the table's Q_h of u's nearest action a at x's cell (what the shield uses);
+    * ``q_action``: E[V_{h-1}(x')] of that action a from the exact pose x (Monte Carlo);
+    * ``q_command``: E[V_{h-1}(x')] of the exact command u from the exact pose x.
+
+    ``q_action - q_command`` is the error of rounding the command to its nearest action (what
+    ``shield.output: command`` adds), ``q_table - q_action`` that of the cell (the grid chain's
+    cell average against the pose), ``q_table - q_command`` both. Counted: how often a gap is
+    optimistic (the table's number above the exact one) beyond 3 standard errors.
+    """
+    model, tables = _loop_setup("invariance_max")
+    from reach_ros.shield.sim import free_start
+
+    grid = model.grid
     rng = np.random.default_rng(seed)
     h = 20
     v_next = tables.table.values[tables.table.horizon - h + 1].reshape(-1)
-    gaps, optimistic = [], 0
     sv = np.ptp(tables.actions[:, 0])
     sw = np.ptp(tables.actions[:, 1])
+    rows = []
     for _ in range(samples):
         x = free_start(grid.planar(), model.safe_region, model.target_region, rng)
         u = np.array([rng.uniform(0, 0.5), rng.uniform(-1, 1)])
         cell = int(grid.cell_index(x[None])[0])
         a = int(np.argmin(np.hypot((tables.actions[:, 0] - u[0]) / sv,
                                    (tables.actions[:, 1] - u[1]) / sw)))
-        q_near = tables.q(cell, h)[a]
-        w = system.sample_noise(rng, draws)
-        path = system.path(np.repeat(x[None], draws, 0), np.repeat(u[None], draws, 0), w, 32)
-        safe = np.all(model.safe_region.contains(path.reshape(-1, 3)).reshape(path.shape[:2]),
-                      axis=0)
-        idx = grid.cell_index(path[-1])
-        vals = np.where((idx >= 0) & safe, v_next[np.maximum(idx, 0)], 0.0)
-        q_exact, se = vals.mean(), vals.std() / math.sqrt(draws)
-        gaps.append(q_near - q_exact)
-        optimistic += q_near > q_exact + 3 * se + 1e-9
-    g = np.array(gaps)
-    return {"samples": samples, "mean_gap": float(g.mean()), "max_gap": float(g.max()),
-            "min_gap": float(g.min()), "mean_abs_gap": float(np.abs(g).mean()),
-            "nearest_optimistic_beyond_3se": int(optimistic)}
+        q_table = float(tables.q(cell, h)[a])
+        q_action, se_a = _mc_q(model, v_next, x, tables.actions[a], draws, rng)
+        q_command, se_c = _mc_q(model, v_next, x, u, draws, rng)
+        rows.append((q_table, q_action, q_command, se_a, se_c))
+    r = np.array(rows)
+    se_ac = np.hypot(r[:, 3], r[:, 4])
+
+    def gap(d: np.ndarray, se: np.ndarray) -> dict:
+        return {"mean": float(d.mean()), "mean_abs": float(np.abs(d).mean()),
+                "p95_abs": float(np.percentile(np.abs(d), 95)), "max": float(d.max()),
+                "optimistic_beyond_3se": int(np.sum(d > 3 * se + 1e-9))}
+
+    return {"samples": samples, "draws": draws, "horizon": h,
+            "table_minus_command": gap(r[:, 0] - r[:, 2], r[:, 4]),
+            "action_minus_command": gap(r[:, 1] - r[:, 2], se_ac),
+            "table_minus_action": gap(r[:, 0] - r[:, 1], r[:, 3]),
+            "mean_q_table": float(r[:, 0].mean()), "mean_q_command": float(r[:, 2].mean())}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -469,6 +469,7 @@ class ShieldServing:
                 "horizon": sh.settings.horizon,
                 "value": value_now,
                 "value_lower": None,  # unicycle tables carry no certified V_low
+                "pose": None if sh.pose is None else list(sh.pose[:3]),
                 "pose_age": None if sh.pose is None else self._now() - sh.pose[3],
                 "pose_problem": sh.pose_problem,
                 "last": None if out is None else {

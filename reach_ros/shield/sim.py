@@ -22,7 +22,19 @@ from ..core.regions import Region
 from ..core.systems import Unicycle
 from .shield import Command, Shield
 
-__all__ = ["Episode", "GreedyDriver", "RandomWalkDriver", "UnicycleSim", "run_episode"]
+__all__ = ["Episode", "GreedyDriver", "RandomWalkDriver", "UnicycleSim", "free_start",
+           "run_episode"]
+
+
+def free_start(grid, safe_region, target_region, rng) -> np.ndarray:
+    """A random pose in the free space (footprint included), off the target."""
+    for _ in range(100000):
+        p = np.array([rng.uniform(grid.origin[0], grid.upper[0]),
+                      rng.uniform(grid.origin[1], grid.upper[1]),
+                      rng.uniform(-math.pi, math.pi)])
+        if safe_region.contains(p[None])[0] and not target_region.contains(p[None])[0]:
+            return p
+    raise ValueError("no free start found")
 
 
 class UnicycleSim:
