@@ -314,3 +314,26 @@ def test_the_simulated_robot_has_the_models_noise(room):
     assert np.std(ends[:, 2]) == pytest.approx(std_w * system.dt, rel=0.15)
     assert np.mean(ends[:, 0]) - start[0] == pytest.approx(0.5 * system.dt, abs=0.01)
     assert np.std(ends[:, 0]) < 2 * std_v * system.dt + 0.01
+
+
+def test_the_scalar_cell_lookup_is_the_grids(room):
+    """The shield's per-command cell lookup agrees with Grid.cell_index everywhere: inside,
+    on cell edges, off the grid, yaw far beyond a turn, non-finite."""
+    _, tables = room
+    grid = tables.table.grid
+    rng = np.random.default_rng(2)
+    lo, hi = np.array(grid.origin[:2]), np.array(grid.upper[:2])
+    pts = np.column_stack([rng.uniform(lo[0] - 2, hi[0] + 2, 3000),
+                           rng.uniform(lo[1] - 2, hi[1] + 2, 3000),
+                           rng.uniform(-10, 10, 3000)])
+    edges = np.column_stack([np.round(pts[:500, 0]), np.round(pts[:500, 1]),
+                             np.round(pts[:500, 2] / grid.resolution[2]) * grid.resolution[2]
+                             + grid.origin[2]])
+    odd = np.array([[hi[0], 5.0, 0.0], [lo[0], lo[1], -math.pi], [5.0, 5.0, math.pi],
+                    [5.0, 5.0, 1e308], [5.0, 5.0, -1e300], [math.nan, 5.0, 0.0],
+                    [5.0, math.inf, 0.0], [5.0, 5.0, math.nan], [5.0, 5.0, -1e-300]])
+    every = np.concatenate([pts, edges, odd])
+    expected = grid.cell_index(every)
+    got = np.array([tables.cell_index(*p) for p in every])
+    assert np.array_equal(got, expected)
+    assert (expected == -1).any() and (expected >= 0).any()

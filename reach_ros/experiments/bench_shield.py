@@ -266,7 +266,8 @@ def _mc_q(model, v_next: np.ndarray, x: np.ndarray, u: np.ndarray, draws: int,
 
 
 def bench_command_q(samples: int = 200, draws: int = 2000, seed: int = 0) -> dict:
-    """Which Q judges a command (module docstring): at random free poses x and commands u,
+    """Which Q judges a command (module docstring): at random free poses x whose cell's
+    actions differ (Q spread >= 0.05: near walls; elsewhere every Q is 1) and commands u,
 
     * ``q_table``: the table's Q_h of u's nearest action a at x's cell (what the shield uses);
     * ``q_action``: E[V_{h-1}(x')] of that action a from the exact pose x (Monte Carlo);
@@ -287,13 +288,16 @@ def bench_command_q(samples: int = 200, draws: int = 2000, seed: int = 0) -> dic
     sv = np.ptp(tables.actions[:, 0])
     sw = np.ptp(tables.actions[:, 1])
     rows = []
-    for _ in range(samples):
+    while len(rows) < samples:
         x = free_start(grid.planar(), model.safe_region, model.target_region, rng)
-        u = np.array([rng.uniform(0, 0.5), rng.uniform(-1, 1)])
         cell = int(grid.cell_index(x[None])[0])
+        q_all = tables.q(cell, h)
+        if q_all.max() - q_all.min() < 0.05:
+            continue  # the actions hardly differ here (most of the room: V = 1 for all)
+        u = np.array([rng.uniform(0, 0.5), rng.uniform(-1, 1)])
         a = int(np.argmin(np.hypot((tables.actions[:, 0] - u[0]) / sv,
                                    (tables.actions[:, 1] - u[1]) / sw)))
-        q_table = float(tables.q(cell, h)[a])
+        q_table = float(q_all[a])
         q_action, se_a = _mc_q(model, v_next, x, tables.actions[a], draws, rng)
         q_command, se_c = _mc_q(model, v_next, x, u, draws, rng)
         rows.append((q_table, q_action, q_command, se_a, se_c))

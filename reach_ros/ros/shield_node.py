@@ -455,7 +455,7 @@ class ShieldServing:
                                                           "episodes", "episode_ends")}
             value_now = None
             if sh.tables is not None and sh.pose is not None:
-                cell = int(sh.tables.table.grid.cell_index([sh.pose[:3]])[0])
+                cell = sh.tables.cell_index(*sh.pose[:3])
                 if cell >= 0:
                     value_now = sh.tables.value(cell, min(sh.settings.horizon,
                                                           sh.tables.table.horizon))

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.grid import DIRECT_ANGLE, Grid
 from ..core.problems import Problem
 from ..core.tables import ValueTable
 from .query import OneStep
@@ -111,6 +112,7 @@ class ShieldTables:
     ones: np.ndarray = field(init=False)
     cont: np.ndarray = field(init=False)
     final: np.ndarray = field(init=False)
+    grid: Grid = field(init=False)
 
     def __post_init__(self) -> None:
         problem = Problem(self.table.problem)
@@ -122,6 +124,36 @@ class ShieldTables:
         self.actions = np.asarray(self.actions, float).reshape(-1, 2)
         if len(self.actions) != self.step.n_actions:
             raise ValueError("the table's actions and the kernel's differ in number")
+        self.grid = self.table.grid  # built from the metadata on each access: once here
+        acts = self.actions
+        self.speed_range = (float(acts[:, 0].min()), float(acts[:, 0].max()))
+        self.turn_rate_range = (float(acts[:, 1].min()), float(acts[:, 1].max()))
+        self._axes = tuple(
+            (float(self.grid.origin[k]), float(self.grid.resolution[k]),
+             int(self.grid.counts[k]), bool(self.grid.periodic[k]),
+             bool(self.grid.periodic[k]) and abs(self.grid.counts[k] * self.grid.resolution[k]
+                                                 - 2 * math.pi) <= 1e-9)
+            for k in range(3))
+
+    def cell_index(self, x: float, y: float, yaw: float) -> int:
+        """The flat cell of one pose, -1 off the grid: :meth:`reach_ros.core.grid.Grid.
+        cell_index` on scalars (the same arithmetic, without numpy's per-call cost; pinned
+        against it in the tests)."""
+        flat, stride = 0, 1
+        for coord, (origin, res, count, periodic, turn) in zip((x, y, yaw), self._axes):
+            coord = float(coord)
+            if turn and math.isfinite(coord) and abs(coord) > DIRECT_ANGLE:
+                coord = math.atan2(math.sin(coord), math.cos(coord))
+            scaled = (coord - origin) / res
+            if periodic:
+                scaled = scaled % count if math.isfinite(scaled) else math.nan
+                if scaled >= count:
+                    scaled = 0.0
+            if not (math.isfinite(scaled) and 0.0 <= scaled < count):
+                return -1
+            flat += int(scaled) * stride
+            stride *= count
+        return flat
 
     def value(self, cell: int, horizon: int) -> float:
         """V_h at a flat cell."""
@@ -172,9 +204,9 @@ class Shield:
     # -- metric ---------------------------------------------------------------------------
     def scales(self) -> tuple[float, float]:
         """Speed and turn-rate units of the metric: the parameters, or the action set's spans."""
-        acts = self.tables.actions
-        sv = self.settings.speed_scale or float(np.ptp(acts[:, 0])) or 1.0
-        sw = self.settings.turn_rate_scale or float(np.ptp(acts[:, 1])) or 1.0
+        (v_lo, v_hi), (w_lo, w_hi) = self.tables.speed_range, self.tables.turn_rate_range
+        sv = self.settings.speed_scale or (v_hi - v_lo) or 1.0
+        sw = self.settings.turn_rate_scale or (w_hi - w_lo) or 1.0
         return sv, sw
 
     def distance(self, v: float, omega: float) -> np.ndarray:
@@ -218,17 +250,14 @@ class Shield:
     def _check_command(self, cmd: Command) -> str | None:
         if not (math.isfinite(cmd.v) and math.isfinite(cmd.omega) and cmd.others_finite):
             return "command not finite"
-        acts = self.tables.actions
+        (v_lo, v_hi), (w_lo, w_hi) = self.tables.speed_range, self.tables.turn_rate_range
         s = self.settings
-        if not (acts[:, 0].min() - s.speed_tolerance <= cmd.v <= acts[:, 0].max()
-                + s.speed_tolerance):
+        if not (v_lo - s.speed_tolerance <= cmd.v <= v_hi + s.speed_tolerance):
             return (f"command speed {cmd.v:.6g} m/s outside the table's "
-                    f"[{acts[:, 0].min():g}, {acts[:, 0].max():g}] (+- {s.speed_tolerance:g})")
-        if not (acts[:, 1].min() - s.turn_rate_tolerance <= cmd.omega <= acts[:, 1].max()
-                + s.turn_rate_tolerance):
+                    f"[{v_lo:g}, {v_hi:g}] (+- {s.speed_tolerance:g})")
+        if not (w_lo - s.turn_rate_tolerance <= cmd.omega <= w_hi + s.turn_rate_tolerance):
             return (f"command turn rate {cmd.omega:.6g} rad/s outside the table's "
-                    f"[{acts[:, 1].min():g}, {acts[:, 1].max():g}] "
-                    f"(+- {s.turn_rate_tolerance:g})")
+                    f"[{w_lo:g}, {w_hi:g}] (+- {s.turn_rate_tolerance:g})")
         return None
 
     def _pose_cell(self, now: float) -> tuple[int, str | None]:
@@ -240,7 +269,7 @@ class Shield:
             return -1, f"pose is {now - stamp:.3g} s old (shield.pose_timeout {timeout:g} s)"
         if stamp - now > timeout:
             return -1, f"pose stamp is {stamp - now:.3g} s in the future"
-        cell = int(self.tables.table.grid.cell_index(np.array([[x, y, yaw]]))[0])
+        cell = self.tables.cell_index(x, y, yaw)
         if cell < 0:
             return -1, f"pose ({x:.6g}, {y:.6g}) is off the table's grid"
         return cell, None
