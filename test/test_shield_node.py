@@ -109,6 +109,8 @@ def test_threshold_and_horizon_change_at_run_time(ros, robot):
     assert not bad.successful and "at most horizon" in bad.reason
     assert _set(ros, "shield.threshold", 0.8).successful
     assert _set(ros, "shield.horizon", 40).successful
+    table = _set(ros, "threshold", 0.5)  # the schema's: run time for reach_node, not here
+    assert not table.successful and "fixed while configured" in table.reason
 
 
 def test_a_burst_of_bad_commands_leaves_the_shield_serving(node, robot):

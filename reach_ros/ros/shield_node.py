@@ -216,6 +216,7 @@ class ShieldServing:
         self.settings: Settings | None = None
         self.shield: Shield | None = None
         self.stamped = False
+        self._command_frame = ""  # the last TwistStamped command's frame
         self._active = False
         self._generation = 0  # a table loaded for an earlier configuration is dropped
         self._topics: list = []  # publishers, subscriptions, timers made by configure
@@ -341,7 +342,12 @@ class ShieldServing:
         if self.shield is not None:
             with self._lock:
                 self.shield.halt("inactive")
-            self._out.publish(TwistStamped() if self.stamped else Twist())
+            zero = Twist()
+            if self.stamped:  # stamped now, in the frame the commands came in
+                zero = TwistStamped(twist=zero)
+                zero.header.stamp = self.get_clock().now().to_msg()
+                zero.header.frame_id = self._command_frame
+            self._out.publish(zero)
 
     def cleanup(self) -> None:
         """Drop the topics, timers and tables (a table still loading is dropped when done)."""
@@ -421,6 +427,8 @@ class ShieldServing:
             self._warn(f"shield: {reason}; commands get zero velocity")
 
     def _on_cmd(self, msg) -> None:
+        if self.stamped:
+            self._command_frame = msg.header.frame_id
         twist = msg.twist if self.stamped else msg
         lin, ang = twist.linear, twist.angular
         others = all(math.isfinite(v) for v in (lin.y, lin.z, ang.x, ang.y))
