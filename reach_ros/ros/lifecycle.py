@@ -35,11 +35,9 @@ The plain ``reach_node`` stays the default executable; both share
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import rclpy
-from lifecycle_msgs.srv import ChangeState
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -47,31 +45,7 @@ from ..config import NODE_NAME, ConfigError
 from ..mapio import MapFormatError
 from .node import ReachServing, run_node
 from .params import ParamsFiles
-
-#: seconds between the answer to ``shutdown`` and the end of the process (time for the
-#: ``change_state`` response to reach the caller)
-EXIT_AFTER_S = 0.5
-
-
-def refuse_unavailable_transitions(node: LifecycleNode, report: Callable[[str], None]) -> None:
-    """Answer ``success: false`` (and ``report`` why) to a transition the current state does
-    not have (e.g. ``activate`` while unconfigured, as a lifecycle manager may send by id):
-    rclpy's own ``~/change_state`` handler raises there, which would end the executor and the
-    node."""
-    service = node._service_change_state
-    change_state = service.callback
-
-    def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
-        try:
-            return change_state(request, response)
-        except RCLError:
-            state = node._state_machine.current_state[1]
-            report(f"change_state: transition {request.transition.id} "
-                   f"{request.transition.label!r} is not available in state {state}")
-            response.success = False
-            return response
-
-    service.callback = guarded_change_state
+from .transitions import EXIT_AFTER_S, refuse_unavailable_transitions
 
 
 class ReachLifecycleNode(ReachServing, LifecycleNode):

@@ -37,8 +37,8 @@ import rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from ..config import ConfigError
-from .lifecycle import EXIT_AFTER_S, refuse_unavailable_transitions
 from .shield_node import NODE_NAME, ShieldServing, run_shield
+from .transitions import EXIT_AFTER_S, refuse_unavailable_transitions
 
 
 class ShieldLifecycleNode(ShieldServing, LifecycleNode):
