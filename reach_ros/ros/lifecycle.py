@@ -38,8 +38,6 @@ import sys
 from collections.abc import Sequence
 
 import rclpy
-from lifecycle_msgs.srv import ChangeState
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -47,10 +45,7 @@ from ..config import NODE_NAME, ConfigError
 from ..mapio import MapFormatError
 from .node import ReachServing, run_node
 from .params import ParamsFiles
-
-#: seconds between the answer to ``shutdown`` and the end of the process (time for the
-#: ``change_state`` response to reach the caller)
-EXIT_AFTER_S = 0.5
+from .transitions import EXIT_AFTER_S, refuse_unavailable_transitions
 
 
 class ReachLifecycleNode(ReachServing, LifecycleNode):
@@ -66,23 +61,8 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
                    "(configure, then activate)")
 
     def _refuse_unavailable_transitions(self) -> None:
-        """Answer ``success: false`` to a transition the current state does not have (e.g.
-        ``activate`` while unconfigured, as a lifecycle manager may send by id): rclpy's own
-        ``~/change_state`` handler raises there, which would end the executor and the node."""
-        service = self._service_change_state
-        change_state = service.callback
-
-        def guarded_change_state(request: ChangeState.Request, response: ChangeState.Response):
-            try:
-                return change_state(request, response)
-            except RCLError:
-                state = self._state_machine.current_state[1]
-                self._bad("change_state", f"change_state: transition {request.transition.id} "
-                          f"{request.transition.label!r} is not available in state {state}")
-                response.success = False
-                return response
-
-        service.callback = guarded_change_state
+        refuse_unavailable_transitions(
+            self, lambda message: self._bad("change_state", message))
 
     # -- transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
