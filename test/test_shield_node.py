@@ -132,17 +132,25 @@ LOOP_TOPICS = ("-r", "cmd_vel_in:=loop_cmd_in", "-r", "cmd_vel_out:=loop_cmd_out
                "amcl_pose:=loop_pose")
 
 
-def _sim_episodes(params_file, name, *remaps):
-    """Run the simulator node in lockstep (its own /clock): the episodes' JSON lines."""
-    log = params_file.parent / f"{name}.log"
-    with open(log, "wb") as out:
-        sim = subprocess.run(
+def _start_sim(params_file, name, *remaps) -> subprocess.Popen:
+    """Start the simulator node in lockstep (its own /clock), its output in ``<name>.log``."""
+    with open(params_file.parent / f"{name}.log", "wb") as out:
+        return subprocess.Popen(
             [sys.executable, "-m", "reach_ros.ros.shield_sim", str(params_file), "--lockstep",
              "--episodes", str(LOOP_EPISODES), "--steps", str(LOOP_H), "--command-rate", "2",
              "--seed", "3", "--start", *map(str, LOOP_START), "--goal", *map(str, LOOP_GOAL),
              "--ros-args", "-r", f"__ns:={NAMESPACE}", "-r", f"__node:={name}", *remaps],
-            stdout=out, stderr=subprocess.STDOUT, cwd=REPO, timeout=180)
-    text = log.read_text()
+            stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
+
+
+def _sim_episodes(params_file, name, sim: subprocess.Popen):
+    """The episodes' JSON lines of a simulator run, once it has ended."""
+    try:
+        sim.wait(timeout=180)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    text = (params_file.parent / f"{name}.log").read_text()
     assert sim.returncode == 0, text
     episodes = [json.loads(line) for line in text.splitlines() if line.startswith("{")]
     assert len(episodes) == LOOP_EPISODES, text
@@ -159,17 +167,21 @@ def test_the_closed_loop_keeps_the_promise_over_dds(node, params_file, robot):
     state = robot.state_after(lambda s: s.get("pose") and s["value"] is not None and
                               abs(s["pose"][1] - LOOP_START[1]) < 1e-6)
     assert state["value"] >= LOOP_P  # V_40 >= p, and V_H >= V_40 for invariance: admitted
+    # the run without the shield at the same time, on topics (and a clock) of its own
+    bare_sim = _start_sim(params_file, "sim_bare", "-r", "cmd_vel_in:=bare_cmd", "-r",
+                          "cmd_vel_out:=bare_cmd", "-r", "amcl_pose:=bare_pose", "-r",
+                          "/clock:=bare_clock")
     shield = NodeProcess(params_file, params_file.parent / "loop_shield.log", "-p",
                          "use_sim_time:=true", "-p", f"shield.horizon:={LOOP_H}", "-p",
                          f"shield.threshold:={LOOP_P}", "-r", "__node:=reach_shield_loop",
                          *LOOP_TOPICS, module="reach_ros.ros.shield_node")
     try:
         shield.wait_for_log(r"shield ready", timeout=120)
-        shielded = _sim_episodes(params_file, "sim_shielded", *LOOP_TOPICS)
+        shielded = _sim_episodes(params_file, "sim_shielded",
+                                 _start_sim(params_file, "sim_shielded", *LOOP_TOPICS))
     finally:
         assert shield.stop() == 0, shield.log()
-    bare = _sim_episodes(params_file, "sim_bare", "-r", "cmd_vel_in:=bare_cmd", "-r",
-                         "cmd_vel_out:=bare_cmd", "-r", "amcl_pose:=bare_pose")
+        bare = _sim_episodes(params_file, "sim_bare", bare_sim)
     bound = LOOP_P - 3 * math.sqrt(LOOP_P * (1 - LOOP_P) / LOOP_EPISODES)
     rate = sum(not e["collided"] for e in shielded) / LOOP_EPISODES
     assert rate >= bound, shielded
