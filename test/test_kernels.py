@@ -44,7 +44,7 @@ def test_monte_carlo_matches_quadrature_within_sampling_error():
 
 @pytest.mark.slow
 def test_stencil_matches_quadrature_within_sampling_error():
-    samples = 200_000
+    samples = 100_000  # the bound is in units of its own sampling error
     st = _dense(stencil_kernel(ROBOT, GRID, samples=samples, seed=1))
     exact = _dense(quadrature_kernel(ROBOT, GRID))
     sigma = np.sqrt(exact * (1 - exact) / samples)

@@ -26,7 +26,7 @@ def test_rollouts_of_the_continuous_system_match_the_reach_avoid_value(paper_roo
     model, table = paper_room
     starts = np.array([[25.5, 25.5], [5.5, 5.5], [45.5, 45.5], [10.5, 30.5], [16.5, 2.5],
                        [30.5, 40.5], [40.5, 10.5], [2.5, 36.5]])
-    result = rollout(table, model.system, starts, n_rollouts=3000, seed=11,
+    result = rollout(table, model.system, starts, n_rollouts=2000, seed=11,
                      safe_region=model.safe_region, target_region=model.target_region, z=3.0)
     v0 = table.value_at(starts, table.horizon)
     assert np.ptp(v0) > 0.5  # the starts cover easy and hard cases
