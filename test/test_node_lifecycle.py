@@ -3,7 +3,9 @@ hits, corrupt cache files recomputed, SIGINT/SIGTERM exit 0 with nothing half-wr
 
 from __future__ import annotations
 
+import shutil
 import signal
+from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -77,12 +79,20 @@ def test_restart_serves_from_the_cache_and_signals_exit_zero(tmp_path, sig):
     assert "reach_avoid_max cache, invariance_max cache" in text
 
 
-@pytest.mark.parametrize("damage", ["truncate", "garbage", "other_config"])
-def test_a_defective_cache_file_is_recomputed_not_served(tmp_path, ros, damage):
-    params = small_params(tmp_path)
-    first = start_node(tmp_path, params, name="first")
+@pytest.fixture(scope="module")
+def good_cache(tmp_path_factory) -> Path:
+    """The cache a first node on :func:`small_params` leaves (each damage case copies it)."""
+    tmp = tmp_path_factory.mktemp("first")
+    first = start_node(tmp, small_params(tmp), name="first")
     wait_ready(first)
     assert first.stop() == 0
+    return tmp / "cache"
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "other_config"])
+def test_a_defective_cache_file_is_recomputed_not_served(tmp_path, ros, good_cache, damage):
+    params = small_params(tmp_path)
+    shutil.copytree(good_cache, tmp_path / "cache")
     model = build_model(validate(flatten(params)))
     cache = TableCache(tmp_path / "cache")
     path = cache.path("reach_avoid_max", table_key(model, "reach_avoid_max"))
