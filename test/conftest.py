@@ -6,27 +6,29 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
-#: the modules that take longest (``scripts/test --durations=0``, 2026-12-23: seconds of one
-#: worker, loaded machine), first. ``--dist loadfile`` hands whole modules to the workers in
-#: collection order, so the long ones start first and the short ones fill the end, instead of
-#: one worker finishing ``test_swept`` alone while the other idles.
+#: the modules that take longest (``scripts/test --durations=0`` on a quiet 2-core machine,
+#: 2026-12-23: seconds of one worker), first. ``--dist loadfile`` hands whole modules to the
+#: workers in collection order, so the long ones start first and the short ones fill the end,
+#: instead of one worker finishing a long module alone while the other idles.
 LONGEST_FIRST = (
-    "test_rbf.py",              # 114 s
-    "test_swept.py",            # 73
-    "test_node_bad_input.py",   # 59
-    "test_node_lifecycle.py",   # 56
-    "test_node_hardening.py",   # 42
-    "test_docs_examples.py",    # 32
-    "test_cli_node.py",         # 29
-    "test_blocked.py",          # 24
-    "test_crop.py",             # 22
-    "test_reproduce.py",        # 22
-    "test_node_interface.py",   # 22
-    "test_node_maps.py",        # 21
-    "test_package_layout.py",   # 20
-    "test_node_chunked_serving.py",  # 20
-    "test_node_heading.py",     # 20
-    "test_venv_commands.py",    # 19
+    "test_rbf.py",                    # 38
+    "test_node_lifecycle.py",         # 35
+    "test_cli_node.py",               # 31
+    "test_swept.py",                  # 27
+    "test_node_bad_input.py",         # 23
+    "test_node_hardening.py",         # 22
+    "test_docs_examples.py",          # 18
+    "test_node_maps.py",              # 16
+    "test_node_heading.py",           # 16
+    "test_shield_node.py",            # 15
+    "test_crop.py",                   # 14
+    "test_package_layout.py",         # 13
+    "test_node_chunked_serving.py",   # 12
+    "test_reproduce.py",              # 11
+    "test_node_params.py",            # 11
+    "test_node_map_sources.py",       # 11
+    "test_blocked.py",                # 10
+    "test_cache_hardening.py",        # 10
 )
 
 
