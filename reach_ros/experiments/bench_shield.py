@@ -75,6 +75,10 @@ def _shield_params(params: Path, tmp: Path, quick: bool) -> Path:
         section["grid"]["yaw_bins"] = 16
         section["horizon"] = section["default_horizon"] = 40
     section["shield"] = {"threshold": 0.9, "pose_timeout": 5.0}
+    # a cache of the bench's own, unbounded: the shipped table (2.9 GB) is over the default
+    # 1 GiB bound, so any node trimming the shared cache would evict it between runs
+    section["cache_dir"] = str(Path.home() / ".cache" / "reach_ros" / "bench-shield")
+    section["cache_max_mb"] = 0.0
     out = tmp / "shield.yaml"
     out.write_text(yaml.safe_dump(doc, sort_keys=False))
     return out
