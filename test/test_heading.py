@@ -20,6 +20,7 @@ from reach_ros.core.kernels import (
 from reach_ros.core.regions import Box, HeadingWindow, Planar
 from reach_ros.core.simulate import rollout
 from reach_ros.core.solvers.dp import solve_dp
+from reach_ros.core.solvers.instance import ProblemInstance
 from reach_ros.core.systems import Unicycle
 from reach_ros.core.tables import ValueTable
 from reach_ros.model import build_model, solve
@@ -91,6 +92,7 @@ def test_unicycle_moves_along_the_exact_arc():
     assert np.isclose(wrapped[0, 2], 3.5 - 2 * np.pi)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["landing", "swept"])
 def test_heading_stencil_matches_per_pair_monte_carlo_within_sampling_error(path):
     grid = heading_grid(Grid((0.0, 0.0), (0.25, 0.25), (5, 4)), 6)
@@ -175,7 +177,9 @@ def test_unicycle_config_gives_yaw_tables_that_save_their_axes(small_room, tmp_p
     from reach_ros.core.kernels import SparseKernel
 
     csr = SparseKernel(model.grid, model.kernel.matrices(), "csr", {})
-    ref = solve_dp("reach_avoid_max", csr, model.safe_mask, model.target_mask, 30)
+    ref = solve_dp(
+        ProblemInstance.of("reach_avoid_max", csr, model.safe_mask, model.target_mask, 30)
+    )
     assert np.abs(ref.values - table.values).max() < 1e-12
     # values near the target are high, and the yaw matters somewhere
     assert table.values[0].max() == 1.0
@@ -192,6 +196,7 @@ def test_unicycle_config_errors_name_the_parameter():
         validate({"system.type": "unicycle", "target.yaw_tolerance": 4.0})
 
 
+@pytest.mark.slow
 def test_served_values_match_continuous_unicycle_rollouts(small_room):
     """Start uniform in the (x, y, yaw) cell, the served policy, true inflated walls, every arc
     checked every 2 cm: in no cell does the served V exceed the empirical success by more than

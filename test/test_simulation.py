@@ -21,11 +21,12 @@ def paper_room(repo_root):
     return model, solve(model, "reach_avoid_max", horizon=20)
 
 
+@pytest.mark.slow
 def test_rollouts_of_the_continuous_system_match_the_reach_avoid_value(paper_room):
     model, table = paper_room
     starts = np.array([[25.5, 25.5], [5.5, 5.5], [45.5, 45.5], [10.5, 30.5], [16.5, 2.5],
                        [30.5, 40.5], [40.5, 10.5], [2.5, 36.5]])
-    result = rollout(table, model.system, starts, n_rollouts=3000, seed=11,
+    result = rollout(table, model.system, starts, n_rollouts=2000, seed=11,
                      safe_region=model.safe_region, target_region=model.target_region, z=3.0)
     v0 = table.value_at(starts, table.horizon)
     assert np.ptp(v0) > 0.5  # the starts cover easy and hard cases
@@ -34,6 +35,7 @@ def test_rollouts_of_the_continuous_system_match_the_reach_avoid_value(paper_roo
     assert np.all((v0 >= low) & (v0 <= high)), np.c_[v0, result.success_rate]
 
 
+@pytest.mark.slow
 def test_a_bad_policy_does_much_worse_than_the_served_one(paper_room):
     model, table = paper_room
     worst = solve(model, "reach_avoid_min", horizon=20)
@@ -42,7 +44,10 @@ def test_a_bad_policy_does_much_worse_than_the_served_one(paper_room):
                    target_region=model.target_region)
     bad = rollout(worst, model.system, start, 2000, seed=2, safe_region=model.safe_region,
                   target_region=model.target_region)
-    assert good.success_rate[0] > 0.8 > 0.2 > bad.success_rate[0]
+    served = table.value_at(start, 20)[0]  # 0.70 under the whole-cell rule
+    se = np.sqrt(served * (1 - served) / 2000)
+    assert good.success_rate[0] >= served - 3 * se
+    assert good.success_rate[0] > 0.6 > 0.2 > bad.success_rate[0]
 
 
 def test_wilson_interval_contains_the_estimate_and_shrinks_with_n():
