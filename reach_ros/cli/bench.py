@@ -1,12 +1,13 @@
-"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading,shield]
-[--quick]``.
+"""``reach-ros bench [--suite grid,site,lp,map,physics,bounds,large,node,heading,shield,
+campaign] [--quick]``.
 
 Measured numbers.
 
 Every suite lives in :mod:`reach_ros.experiments` and returns
-:class:`reach_ros.experiments.common.Row` objects; the node and shield suites run
-:mod:`reach_ros.experiments.node_latency` and :mod:`reach_ros.experiments.bench_shield` in
-their own processes (they start nodes and DDS).
+:class:`reach_ros.experiments.common.Row` objects; the node, shield and campaign suites run
+:mod:`reach_ros.experiments.node_latency`, :mod:`reach_ros.experiments.bench_shield` and
+:mod:`reach_ros.experiments.campaign` (issue 22's hardening campaign: every answer of the
+node checked against offline tables) in their own processes (they start nodes and DDS).
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import json
 import subprocess
 import sys
 
-SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading", "shield")
+SUITES = ("grid", "site", "lp", "map", "node", "physics", "bounds", "large", "heading", "shield",
+          "campaign")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,6 +60,12 @@ def run_shield_bench(quick: bool) -> int:
     """The shield's latency against a relay, closed loop and Q of the command, shipped in the
     package (docs/benchmarks.md, "Shield")."""
     cmd = [sys.executable, "-m", "reach_ros.experiments.bench_shield"]
+    return subprocess.call(cmd + (["--quick"] if quick else []))
+
+
+def run_campaign_bench(quick: bool) -> int:
+    """The hardening campaign against the node (its JSON summary and table on stdout)."""
+    cmd = [sys.executable, "-m", "reach_ros.experiments.campaign"]
     return subprocess.call(cmd + (["--quick"] if quick else []))
 
 
@@ -110,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
             from ..experiments.bench_maps import bench_map
 
             new = bench_map(args.quick)
-        elif suite == "shield":
-            rc = run_shield_bench(args.quick)
+        elif suite in ("shield", "campaign"):
+            rc = (run_shield_bench if suite == "shield" else run_campaign_bench)(args.quick)
             if rc:
                 return rc
             continue
