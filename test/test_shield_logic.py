@@ -9,7 +9,7 @@ import pytest
 from shield_fixtures import coarse_shield_tables
 
 from reach_ros.shield.rule import next_budget, start_budget
-from reach_ros.shield.shield import Command, Settings, Shield
+from reach_ros.shield.shield import Command, Settings, Shield, ShieldTables
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +51,28 @@ def test_the_best_q_at_a_cell_is_its_value(room):
     for h in (1, 7, 40):
         for cell in _cells_where(tables, tables.cont, 40, seed=h):
             assert tables.q(cell, h).max() == pytest.approx(tables.value(cell, h), abs=1e-12)
+
+
+def test_the_next_steps_q_is_computed_when_the_pose_arrives_not_on_the_command(
+        room, monkeypatch):
+    model, shared = room
+    tables = ShieldTables(shared.table, shared.step, shared.actions)  # a memo of its own
+    real = shared.step.q
+    calls = []
+    monkeypatch.setattr(tables.step, "q", lambda v, cell: calls.append(cell) or real(v, cell))
+    shield = Shield(Settings(), model.system.dt)
+    shield.set_tables(tables)
+    cell = int(_cells_where(tables, tables.cont & (tables.final == 0), 1, seed=5)[0])
+    for step, now in enumerate((0.0, 0.5, 1.0)):
+        shield.set_pose(*_centre(tables, cell), now)
+        computed = len(calls)
+        assert computed >= step + 1  # this step's Q, at the pose
+        out = shield.filter(Command(0.25, 0.0), now)
+        assert out.kind in ("passed", "modified") and len(calls) == computed  # no new Q
+    for h in (40, 39, 38):  # what the steps used is what the kernel gives
+        np.testing.assert_array_equal(tables.q(cell, h),
+                                      real(tables.table.values[tables.table.horizon - h + 1],
+                                           cell))
 
 
 def test_the_distribution_gives_the_same_q(room):

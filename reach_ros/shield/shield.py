@@ -40,6 +40,8 @@ OUTPUTS = ("command", "action")
 GAP_STEPS = 2.0
 #: a command this close to the end of a step (share of dt) already starts the next one
 STEP_SLACK = 1e-3
+#: how many (cell, h) results of Q a table keeps (:meth:`ShieldTables.q`)
+Q_MEMO = 256
 
 
 @dataclass
@@ -134,6 +136,7 @@ class ShieldTables:
              bool(self.grid.periodic[k]) and abs(self.grid.counts[k] * self.grid.resolution[k]
                                                  - 2 * math.pi) <= 1e-9)
             for k in range(3))
+        self._q_memo: dict[tuple[int, int], np.ndarray] = {}
 
     def cell_index(self, x: float, y: float, yaw: float) -> int:
         """The flat cell of one pose, -1 off the grid: :meth:`reach_ros.core.grid.Grid.
@@ -160,10 +163,34 @@ class ShieldTables:
         return float(self.table.values[self.table.horizon - horizon].reshape(-1)[cell])
 
     def q(self, cell: int, horizon: int) -> np.ndarray:
-        """Q_h at a flat cell for every action (zeros at h = 0: no step is left)."""
-        if horizon < 1:
-            return np.zeros(self.step.n_actions)
-        return self.step.q(self.table.values[self.table.horizon - horizon + 1], cell)
+        """Q_h at a flat cell for every action (zeros at h = 0: no step is left), read-only.
+
+        A pure function of (cell, h) on this table, so the last :data:`Q_MEMO` results are
+        kept: :meth:`Shield.set_pose` computes the next step's Q when the pose arrives, and
+        the command that starts the step finds it (no stencil product on the command's path).
+        """
+        key = (int(cell), int(horizon))
+        q = self._q_memo.get(key)
+        if q is None:
+            if horizon < 1:
+                q = np.zeros(self.step.n_actions)
+            else:
+                q = self.step.q(self.table.values[self.table.horizon - horizon + 1], cell)
+            q.setflags(write=False)
+            if len(self._q_memo) >= Q_MEMO:
+                self._q_memo.clear()
+            self._q_memo[key] = q
+        return q
+
+    def next_horizons(self, settings: Settings, episode: Budget | None) -> tuple[int, ...]:
+        """The horizons the next step can use (:meth:`Shield._new_step`): the look-ahead
+        under the receding rule; under the budget rule the running episode's next h and the
+        full horizon (a new episode)."""
+        full = min(settings.horizon, self.table.horizon)
+        if settings.rule != "budget" or episode is None:
+            return (full,)
+        nxt = episode.steps_left - 1 if episode.action >= 0 else episode.steps_left
+        return (nxt, full) if 0 < nxt != full else (full,)
 
 
 class Shield:
@@ -192,9 +219,17 @@ class Shield:
         self._end_episode("new tables")
 
     def set_pose(self, x: float, y: float, yaw: float, stamp: float) -> None:
-        """A usable pose (frame and orientation already checked by the caller)."""
+        """A usable pose (frame and orientation already checked by the caller); the next
+        step's Q at its cell is computed here, off the command's path."""
         self.pose = (float(x), float(y), float(yaw), float(stamp))
         self.pose_problem = None
+        t = self.tables
+        if t is None:
+            return
+        cell = t.cell_index(*self.pose[:3])
+        if cell >= 0 and (t.cont[cell] or t.ones[cell]):
+            for h in t.next_horizons(self.settings, self.episode):
+                t.q(cell, h)
 
     def reject_pose(self, reason: str) -> None:
         """The latest pose message was unusable: stop until a good one arrives."""
