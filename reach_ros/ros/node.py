@@ -81,6 +81,7 @@ from .params import (
     parameter_values,
     wrong_types,
 )
+from .runner import run_executable
 from .server import QueryServer, ServingState, Settings, service_qos
 from .worker import Job, Snapshot, Worker
 
@@ -746,49 +747,12 @@ class ReachNode(ReachServing, Node):
 
 
 def run_node(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
-    """Check the parameters files, init rclpy, make the node, spin, and close quietly.
+    """Run a serving node (:func:`reach_ros.ros.runner.run_executable`).
 
     ``strict``: a parameter value the schema refuses ends the start-up (the plain node); the
     managed node passes False and fails ``configure`` instead."""
-    signals.install(name)
-    args = list(sys.argv if argv is None else argv)
-    try:
-        files = check_params_files(args, strict)
-    except ConfigError as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 2
-    rclpy.init(args=args)
-    signals.set_phase("running")
-    try:
-        node = make(files)
-    except (ConfigError, MapFormatError, OSError) as exc:
-        signals.set_phase("closing")
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    except Exception:
-        if rclpy.ok():
-            raise
-        signals.set_phase("closing")  # a signal ended the context while the node was made
-        rclpy.try_shutdown()
-        return 0
-    try:
-        node.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # a signal can end the context while the executor builds its wait set ("context is
-        # not valid"): that is a shutdown, not a failure
-        if node.context.ok():
-            raise
-    finally:
-        signals.set_phase("closing")
-        node.close()
-        rclpy.try_shutdown()
-    if node.fatal:
-        print(f"{name}: error: {node.fatal}", file=sys.stderr)
-        return 2
-    return 0
+    return run_executable(make, argv, name, lambda args: check_params_files(args, strict),
+                          (ConfigError, MapFormatError, OSError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

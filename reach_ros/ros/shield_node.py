@@ -26,13 +26,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
@@ -46,11 +45,11 @@ from ..limits import configured_engine
 from ..model import build_model, solve, table_key
 from ..shield.query import OneStep
 from ..shield.shield import OUTPUTS, RULES, Command, Settings, Shield, ShieldTables
-from . import signals
 from .guard import WarningLimiter, limited
 from .headings import pose_yaw
 from .params import DEFAULT_SOURCE, declare, descriptor, parameter_values, ros_args
 from .plan import PlanError
+from .runner import run_executable
 
 NODE_NAME = "reach_shield"
 POSE_TYPES = {"PoseWithCovarianceStamped": PoseWithCovarianceStamped,
@@ -209,7 +208,6 @@ class ShieldServing:
         self._limiter = WarningLimiter()
         self._warn = limited(self._limiter, "shield", self.get_logger().warning)
         self._pose_received = math.nan  # node-clock seconds of the last pose message
-        self.fatal: str | None = None
         self.tables_error: str | None = None
         self.cfg: ReachConfig | None = None
         self.problem: str | None = None
@@ -561,37 +559,11 @@ def check_files(argv: Sequence[str], strict: bool = True) -> tuple[str, Path] | 
 
 
 def run_shield(make, argv: Sequence[str] | None, name: str, strict: bool = True) -> int:
-    """Check the parameters files, init rclpy, make the node, spin, close quietly: 0, or 2
-    on a bad start-up (the reason on stderr). ``strict``: a refused value ends the start-up
-    (the plain shield); the managed one passes False and fails ``configure`` instead."""
-    signals.install(name)
-    args = list(sys.argv if argv is None else argv)
-    try:
-        files = check_files(args, strict)
-    except ConfigError as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 2
-    rclpy.init(args=args)
-    signals.set_phase("running")
-    try:
-        node = make(files)
-    except (ConfigError, ValueError) as exc:
-        signals.set_phase("closing")
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        node.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if node.context.ok():
-            raise
-    finally:
-        signals.set_phase("closing")
-        node.close()
-        rclpy.try_shutdown()
-    return 0
+    """Run a shield (:func:`reach_ros.ros.runner.run_executable`). ``strict``: a refused
+    value ends the start-up (the plain shield); the managed one passes False and fails
+    ``configure`` instead."""
+    return run_executable(make, argv, name, lambda args: check_files(args, strict),
+                          (ConfigError, ValueError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
