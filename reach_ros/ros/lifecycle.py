@@ -37,7 +37,6 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
@@ -45,7 +44,7 @@ from ..config import NODE_NAME, ConfigError
 from ..mapio import MapFormatError
 from .node import ReachServing, run_node
 from .params import ParamsFiles
-from .transitions import EXIT_AFTER_S, refuse_unavailable_transitions
+from .transitions import EXIT_AFTER_S, exit_soon, refuse_unavailable_transitions
 
 
 class ReachLifecycleNode(ReachServing, LifecycleNode):
@@ -96,13 +95,8 @@ class ReachLifecycleNode(ReachServing, LifecycleNode):
         self.cleanup()
         self._info(f"finalized: the process exits in {EXIT_AFTER_S:g} s (a finalized node "
                    "cannot be configured again; start a new one)")
-        self._exit_timer = self.create_timer(EXIT_AFTER_S, self._exit)
+        exit_soon(self)
         return TransitionCallbackReturn.SUCCESS
-
-    def _exit(self) -> None:
-        """End the context: the executor returns and the process exits with status 0."""
-        self.destroy_timer(self._exit_timer)
-        rclpy.try_shutdown(context=self.context)
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()

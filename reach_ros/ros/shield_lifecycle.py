@@ -33,12 +33,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from ..config import ConfigError
 from .shield_node import NODE_NAME, ShieldServing, run_shield
-from .transitions import EXIT_AFTER_S, refuse_unavailable_transitions
+from .transitions import EXIT_AFTER_S, exit_soon, refuse_unavailable_transitions
 
 
 class ShieldLifecycleNode(ShieldServing, LifecycleNode):
@@ -82,13 +81,8 @@ class ShieldLifecycleNode(ShieldServing, LifecycleNode):
         self.deactivate()
         self.cleanup()
         self.get_logger().info(f"finalized: the process exits in {EXIT_AFTER_S:g} s")
-        self._exit_timer = self.create_timer(EXIT_AFTER_S, self._exit)
+        exit_soon(self)
         return TransitionCallbackReturn.SUCCESS
-
-    def _exit(self) -> None:
-        """End the context: the executor returns and the process exits with status 0."""
-        self.destroy_timer(self._exit_timer)
-        rclpy.try_shutdown(context=self.context)
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.cleanup()

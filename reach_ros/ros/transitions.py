@@ -1,16 +1,17 @@
 """What both managed nodes (``reach_lifecycle_node``, ``reach_lifecycle_shield``) do alike on
 their lifecycle transitions: refuse a transition the current state does not have instead of
-raising, and how long ``shutdown`` waits before the process ends."""
+raising, and ending the process a moment after ``shutdown``."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+import rclpy
 from lifecycle_msgs.srv import ChangeState
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.lifecycle import LifecycleNode
 
-__all__ = ["EXIT_AFTER_S", "refuse_unavailable_transitions"]
+__all__ = ["EXIT_AFTER_S", "exit_soon", "refuse_unavailable_transitions"]
 
 #: seconds between the answer to ``shutdown`` and the end of the process (time for the
 #: ``change_state`` response to reach the caller)
@@ -36,3 +37,14 @@ def refuse_unavailable_transitions(node: LifecycleNode, report: Callable[[str], 
             return response
 
     service.callback = guarded_change_state
+
+
+def exit_soon(node: LifecycleNode) -> None:
+    """End ``node``'s context :data:`EXIT_AFTER_S` seconds from now (``shutdown``'s answer
+    has gone out by then): the executor returns and the process exits with status 0."""
+
+    def end() -> None:
+        node.destroy_timer(timer)
+        rclpy.try_shutdown(context=node.context)
+
+    timer = node.create_timer(EXIT_AFTER_S, end)
