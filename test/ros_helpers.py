@@ -8,7 +8,6 @@ in a namespace unique to the test process, so parallel test runs do not see each
 from __future__ import annotations
 
 import os
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -71,21 +70,10 @@ class RosClient(SpinningNode):
     def wait_for_message(self, msg_type: type, topic: str, predicate=None,
                          timeout: float = TIMEOUT, qos: QoSProfile = LATCHED) -> Any:
         """The first message on ``topic`` satisfying ``predicate`` (a fresh subscription)."""
-        box: list[Any] = []
-        got = threading.Event()
-
-        def on_msg(msg: Any) -> None:
-            if not got.is_set() and (predicate is None or predicate(msg)):
-                box.append(msg)
-                got.set()
-
-        sub = self.node.create_subscription(msg_type, topic, on_msg, qos)
-        try:
-            if not got.wait(timeout):
-                raise AssertionError(f"no matching message on {topic} within {timeout} s")
-        finally:
-            self.node.destroy_subscription(sub)
-        return box[0]
+        msg = self.first_message(msg_type, topic, timeout, predicate, qos)
+        if msg is None:
+            raise AssertionError(f"no matching message on {topic} within {timeout} s")
+        return msg
 
     def wait_until(self, condition, timeout: float = TIMEOUT, what: str = "condition") -> Any:
         """Poll ``condition()`` until it returns something truthy; that value."""

@@ -207,20 +207,7 @@ class Asker:
 def latest_message(ros: SpinningNode, msg_type: type, topic: str, timeout: float,
                    predicate=None, qos: QoSProfile | int = LATCHED) -> Any | None:
     """The first message on ``topic`` (a fresh subscription) that satisfies ``predicate``."""
-    box: list[Any] = []
-    got = threading.Event()
-
-    def on_msg(msg: Any) -> None:
-        if not got.is_set() and (predicate is None or predicate(msg)):
-            box.append(msg)
-            got.set()
-
-    sub = ros.node.create_subscription(msg_type, topic, on_msg, qos)
-    try:
-        got.wait(timeout)
-    finally:
-        ros.node.destroy_subscription(sub)
-    return box[0] if box else None
+    return ros.first_message(msg_type, topic, timeout, predicate, qos)
 
 
 def check_values(ros: SpinningNode, states: list[tuple[Reference, Settings]], tally: Tally,

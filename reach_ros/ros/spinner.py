@@ -76,6 +76,25 @@ class SpinningNode:
         """Wait for the service ``name`` and call it once (``TimeoutError`` either way)."""
         return self.call_client(self.client(srv_type, name, timeout), request, timeout)
 
+    def first_message(self, msg_type: type, topic: str, timeout: float, predicate=None,
+                      qos: Any = 10) -> Any | None:
+        """The first message on ``topic`` (a fresh subscription with ``qos``) that satisfies
+        ``predicate`` within ``timeout`` seconds, or None."""
+        box: list[Any] = []
+        got = threading.Event()
+
+        def on_msg(msg: Any) -> None:
+            if not got.is_set() and (predicate is None or predicate(msg)):
+                box.append(msg)
+                got.set()
+
+        sub = self.node.create_subscription(msg_type, topic, on_msg, qos)
+        try:
+            got.wait(timeout)
+        finally:
+            self.node.destroy_subscription(sub)
+        return box[0] if box else None
+
     def close(self) -> None:
         """Stop the executor thread and shut the context down."""
         self.executor.shutdown(timeout_sec=5.0)
