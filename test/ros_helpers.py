@@ -35,6 +35,10 @@ NODE = f"{NAMESPACE}/reach_node"
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TIMEOUT = 30.0
+#: queries, which can be sent again without changing anything (see :meth:`RosClient.call`)
+IDEMPOTENT = frozenset({"GetMap", "LoadMap", "GetPlan", "GetParameters", "DescribeParameters",
+                        "ListParameters", "GetState", "GetAvailableTransitions"})
+
 
 class NodeProcess(_NodeProcess):
     """The node in a subprocess, in this test process's :data:`NAMESPACE`, from the
@@ -52,6 +56,7 @@ class RosClient(SpinningNode):
 
     def __init__(self, name: str = "reach_test_client"):
         super().__init__(name)
+        self._answered: set[tuple[type, str]] = set()
 
     def client(self, srv_type: type, name: str, timeout: float = TIMEOUT, **kwargs: Any):
         """A (cached) service client, after waiting for the service."""
@@ -61,11 +66,24 @@ class RosClient(SpinningNode):
             raise AssertionError(str(exc)) from None
 
     def call(self, srv_type: type, name: str, request: Any, timeout: float = TIMEOUT) -> Any:
-        """One service call (waits for the service first)."""
-        try:
-            return self.call_client(self.client(srv_type, name, timeout), request, timeout)
-        except TimeoutError:
-            raise AssertionError(f"call to {name} timed out") from None
+        """One service call (waits for the service first).
+
+        The first query to a server is sent a second time when its first try times out:
+        ``wait_for_service`` returns once this client has discovered the server, which may
+        not yet have matched this client's endpoints, and DDS then drops the request or the
+        answer (seen about once in 900 node tests). Only the first call of a client, only
+        queries (:data:`IDEMPOTENT`): a server that stops answering later still fails."""
+        client = self.client(srv_type, name, timeout)
+        first = (srv_type, name) not in self._answered
+        tries = 2 if first and srv_type.__name__ in IDEMPOTENT else 1
+        for _ in range(tries):
+            try:
+                response = self.call_client(client, request, timeout)
+            except TimeoutError:
+                continue
+            self._answered.add((srv_type, name))
+            return response
+        raise AssertionError(f"call to {name} timed out")
 
     def wait_for_message(self, msg_type: type, topic: str, predicate=None,
                          timeout: float = TIMEOUT, qos: QoSProfile = LATCHED) -> Any:
