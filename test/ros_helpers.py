@@ -35,6 +35,18 @@ NODE = f"{NAMESPACE}/reach_node"
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TIMEOUT = 30.0
+#: a small room with a wall for the worker and cache tests, as flat validated parameters
+WORKER_PARAMS = {
+    "problems": ["reach_avoid_max"],
+    "horizon": 6,
+    "default_horizon": 4,
+    "grid.size": [12.0, 12.0],
+    "grid.resolution": 0.5,
+    "system.num_actions": 8,
+    "kernel.samples": 200,
+    "target.boxes": [0.0, 8.0, 3.0, 12.0],
+    "obstacles.boxes": [5.0, 0.0, 6.0, 7.0],
+}
 #: queries, which can be sent again without changing anything (see :meth:`RosClient.call`)
 IDEMPOTENT = frozenset({"GetMap", "LoadMap", "GetPlan", "GetParameters", "DescribeParameters",
                         "ListParameters", "GetState", "GetAvailableTransitions"})

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nav_msgs.srv import GetPlan
-from ros_helpers import NODE, RosClient, small_params, start_node, wait_ready
+from ros_helpers import NODE, WORKER_PARAMS, RosClient, small_params, start_node, wait_ready
 
 from reach_ros.cache import TableCache
 from reach_ros.config import validate
@@ -29,17 +29,7 @@ from reach_ros.model import build_model, solve, table_key
 from reach_ros.ros.worker import Worker
 
 PROBLEM = "reach_avoid_max"
-PARAMS = {
-    "problems": [PROBLEM],
-    "horizon": 6,
-    "default_horizon": 4,
-    "grid.size": [12.0, 12.0],
-    "grid.resolution": 0.5,
-    "system.num_actions": 8,
-    "kernel.samples": 200,
-    "target.boxes": [0.0, 8.0, 3.0, 12.0],
-    "obstacles.boxes": [5.0, 0.0, 6.0, 7.0],
-}
+PARAMS = WORKER_PARAMS
 BLOCKED = {**PARAMS, "compute.engine": "blocked", "compute.block": 10}
 MiB = 2**20
 

@@ -7,6 +7,7 @@ import threading
 
 import numpy as np
 import pytest
+from ros_helpers import WORKER_PARAMS
 
 from reach_ros.cache import TableCache
 from reach_ros.config import validate
@@ -18,17 +19,7 @@ from reach_ros.ros import layers
 from reach_ros.ros.plan import Planner
 from reach_ros.ros.worker import Worker
 
-PARAMS = {
-    "problems": ["reach_avoid_max"],
-    "horizon": 6,
-    "default_horizon": 4,
-    "grid.size": [12.0, 12.0],
-    "grid.resolution": 0.5,
-    "system.num_actions": 8,
-    "kernel.samples": 200,
-    "target.boxes": [0.0, 8.0, 3.0, 12.0],
-    "obstacles.boxes": [5.0, 0.0, 6.0, 7.0],
-}
+PARAMS = WORKER_PARAMS
 
 
 @pytest.fixture(scope="module")
