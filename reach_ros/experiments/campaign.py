@@ -540,22 +540,26 @@ def check_batch(run: Run, ref: Reference, n: int) -> Tally:
     return tally
 
 
-def _engines() -> list[tuple[str, dict]]:
-    """The two cache formats and the configurations that write them: the small room at
-    0.5 m (1,600 cells: within the CSR backend's 4,096, where the blocked engine's numbers
-    equal the in-memory DP's exactly, docs/design.md, "Identical numbers"; above it an FFT's
-    round-off depends on its tiling, and values agree only to ~1e-14)."""
+def _engines(run: Run) -> list[tuple[str, dict, Reference]]:
+    """The two cache formats, the parameters that write them and their references: the small
+    room at 0.5 m (1,600 cells: within the CSR backend's 4,096, where the blocked engine's
+    numbers equal the in-memory DP's exactly, docs/design.md, "Identical numbers"; above it an
+    FFT's round-off depends on its tiling, and values agree only to ~1e-14)."""
     fine = {"grid": {"origin": [0, 0], "size": [20, 20], "resolution": 0.5}}
-    return [("npz", fine), ("zarr", {**fine, **BLOCKED})]
+    out = []
+    for fmt, changes in (("npz", fine), ("zarr", {**fine, **BLOCKED})):
+        params = small_params(run.tmp, **changes)
+        chunked = fmt == "zarr"
+        out.append((fmt, params, Reference(params, chunked=chunked,
+                                           kept=KEPT if chunked else None)))
+    return out
 
 
 def phase_kills(run: Run) -> dict:
     """d. kill -9 while the tables are computed and written; restart; check."""
     rounds = 2 if run.quick else 8
     out: dict[str, Any] = {}
-    for fmt, changes in _engines():
-        params = small_params(run.tmp, **changes)
-        ref = Reference(params, chunked=fmt == "zarr", kept=KEPT if fmt == "zarr" else None)
+    for fmt, params, ref in _engines(run):
         cache = run.tmp / f"kills-{fmt}"
         # calibration: from the first "computing" line to "tables ready" on an empty cache
         proc = run.spawn(f"kill-{fmt}-cal", params, cache)
@@ -629,9 +633,7 @@ def phase_corrupt(run: Run) -> dict:
     """e. Corrupt cached files between restarts; each restart recomputes or serves right."""
     rounds = 3 if run.quick else 15
     out: dict[str, Any] = {}
-    for fmt, changes in _engines():
-        params = small_params(run.tmp, **changes)
-        ref = Reference(params, chunked=fmt == "zarr", kept=KEPT if fmt == "zarr" else None)
+    for fmt, params, ref in _engines(run):
         cache = run.tmp / f"corrupt-{fmt}"
         _stop(run.node(f"corrupt-{fmt}-warm", params, cache))
         tally = Tally()
