@@ -47,6 +47,7 @@ WORKER_PARAMS = {
     "target.boxes": [0.0, 8.0, 3.0, 12.0],
     "obstacles.boxes": [5.0, 0.0, 6.0, 7.0],
 }
+
 #: queries, which can be sent again without changing anything (see :meth:`RosClient.call`)
 IDEMPOTENT = frozenset({"GetMap", "LoadMap", "GetPlan", "GetParameters", "DescribeParameters",
                         "ListParameters", "GetState", "GetAvailableTransitions"})

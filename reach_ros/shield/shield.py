@@ -202,6 +202,7 @@ class Shield:
         self.tables: ShieldTables | None = None
         self.pose: tuple[float, float, float, float] | None = None  # x, y, yaw, stamp
         self.pose_problem: str | None = "no pose received yet"
+        self._pose_cell_of: tuple[ShieldTables, int] | None = None  # the pose's cell, by table
         self.episode: Budget | None = None
         self._step_start = -math.inf
         self._step_cell = -1
@@ -223,10 +224,12 @@ class Shield:
         step's Q at its cell is computed here, off the command's path."""
         self.pose = (float(x), float(y), float(yaw), float(stamp))
         self.pose_problem = None
+        self._pose_cell_of = None
         t = self.tables
         if t is None:
             return
         cell = t.cell_index(*self.pose[:3])
+        self._pose_cell_of = (t, cell)
         if cell >= 0 and (t.cont[cell] or t.ones[cell]):
             for h in t.next_horizons(self.settings, self.episode):
                 t.q(cell, h)
@@ -304,7 +307,11 @@ class Shield:
             return -1, f"pose is {now - stamp:.3g} s old (shield.pose_timeout {timeout:g} s)"
         if stamp - now > timeout:
             return -1, f"pose stamp is {stamp - now:.3g} s in the future"
-        cell = self.tables.cell_index(x, y, yaw)
+        known = self._pose_cell_of
+        if known is not None and known[0] is self.tables:
+            cell = known[1]  # found when the pose arrived
+        else:
+            cell = self.tables.cell_index(x, y, yaw)
         if cell < 0:
             return -1, f"pose ({x:.6g}, {y:.6g}) is off the table's grid"
         return cell, None
