@@ -414,8 +414,7 @@ def problem_instance(model: Model, problem: str, horizon: int, crop: bool = True
     """
     box = problem_crop(model, problem) if crop else None
     if box is None:
-        return ProblemInstance.of(problem, model.kernel, model.safe_mask, model.target_mask,
-                                  horizon), None
+        return model.instance(problem, horizon), None
     return ProblemInstance.of(problem, _cropped_kernel(model, box), box.cut(model.safe_mask),
                               box.cut(model.target_mask), horizon), box
 

@@ -25,7 +25,7 @@ def test_instance_checks_its_problem_masks_and_horizon(room):
     safe, target = room.safe_mask, room.target_mask
     inst = ProblemInstance.of("reach_avoid_max", room.kernel, safe, target, 5)
     assert inst.grid == room.grid and inst.horizon == 5 and inst.problem.name == "reach_avoid_max"
-    assert np.array_equal(inst.sets()[0], target)  # reach-avoid: V_N = 1_T (paper, eq. (6))
+    assert np.array_equal(inst.sets()[0], target)  # reach-avoid: V_N = 1_T (core/problems.py)
     with pytest.raises(ValueError, match="safe_mask has shape"):
         ProblemInstance.of("reach_avoid_max", room.kernel, safe[:-1], target, 5)
     with pytest.raises(ValueError):
