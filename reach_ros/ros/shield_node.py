@@ -313,19 +313,19 @@ class ShieldServing:
         self._out = self.create_publisher(cmd_type, "cmd_vel_out", CMD_QOS)
         self._state = self.create_publisher(String, "~/state", LATCHED)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        commands = self.create_subscription(cmd_type, "cmd_vel_in", self._on_cmd, CMD_QOS)
+        poses = self.create_subscription(pose_type, shield_values["shield.pose_topic"],
+                                         self._on_pose, POSE_QOS)
         self._topics = [
-            self._out, self._state, self._diag,
-            self.create_subscription(cmd_type, "cmd_vel_in", self._on_cmd, CMD_QOS),
-            self.create_subscription(pose_type, shield_values["shield.pose_topic"],
-                                     self._on_pose, POSE_QOS),
+            self._out, self._state, self._diag, commands, poses,
             self.create_timer(shield_values["shield.state_period"], self._publish_state),
             self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics),
         ]
         threading.Thread(target=self._load_tables, args=(cfg, problem, generation),
                          name="shield-tables", daemon=True).start()
         self.get_logger().info(
-            f"shield on {self.get_namespace().rstrip('/')}/cmd_vel_in -> cmd_vel_out "
-            f"({cmd_type.__name__}), pose {shield_values['shield.pose_topic']} "
+            f"shield on {commands.topic_name} -> {self._out.topic_name} "
+            f"({cmd_type.__name__}), pose {poses.topic_name} "
             f"({pose_type.__name__}, frame {self.frame_id}), problem {problem}, rule "
             f"{settings.rule}, threshold {settings.threshold:g}, horizon {settings.horizon}")
 
