@@ -31,10 +31,13 @@ from numba import njit
 
 __all__ = [
     "blocked_cells",
+    "blocked_planes",
+    "bound_planes",
     "bound_rows",
     "candidate_rows",
     "policy_cells",
     "rank_candidates",
+    "robust_cells",
     "run_split",
     "screened_cells",
     "spread_cells",
@@ -691,6 +694,64 @@ def blocked_cells(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wor
                 out[u, b] += cum_p[last + 1, u] - cum_p[start, u] + run_margin
 
 
+@njit(nogil=True, cache=True)
+def robust_cells(lo, hi, q, lattice_cont, cont, fz, f, sign, tie_tol, cq, best
+                 ):  # pragma: no cover - compiled
+    """Cell rows ``lo..hi-1`` (flat over (yaw, y)) of the robust DP step on an (x, y, yaw)
+    lattice of ``fz x f x f`` lattice cells per cell, every action a candidate (the 3-D
+    :func:`screened_cells`): with ``s = sign``, an action's ``cq`` is its worst
+    (``s``-smallest) bound over the cell's lattice cells in ``lattice_cont`` (0 outside
+    ``cont``); each lattice cell keeps the worst bound over the actions within ``tie_tol`` of
+    the cell's best ``cq`` (whichever of them the policy rule picks, that value holds).
+
+    Parameters
+    ----------
+    lo, hi : int
+        Rows of cells, ``row = yaw * ny + y``.
+    q : numpy.ndarray
+        ``(m, fz nz, f ny, f nx)`` the actions' bounds on the lattice.
+    lattice_cont, cont : numpy.ndarray
+        Boolean continue sets on the lattice and on the cells ``(nz, ny, nx)``.
+    fz, f : int
+        Lattice cells per cell in yaw and in x and y.
+    sign : float
+        1 or -1.
+    tie_tol : float
+        The policy rule's tie tolerance.
+    cq : numpy.ndarray
+        ``(m, nz, ny, nx)`` output.
+    best : numpy.ndarray
+        ``(fz nz, f ny, f nx)`` output.
+    """
+    m = q.shape[0]
+    ny, nx = cont.shape[1], cont.shape[2]
+    worst = np.empty(m)
+    for row in range(lo, hi):
+        cz, cy = row // ny, row % ny
+        for cx in range(nx):
+            top = -np.inf
+            for u in range(m):
+                w = 0.0
+                if cont[cz, cy, cx]:
+                    w = np.inf
+                    for z in range(cz * fz, cz * fz + fz):
+                        for i in range(cy * f, cy * f + f):
+                            for jj in range(cx * f, cx * f + f):
+                                if lattice_cont[z, i, jj]:
+                                    w = min(w, sign * q[u, z, i, jj])
+                worst[u] = w
+                top = max(top, w)
+                cq[u, cz, cy, cx] = sign * w
+            for z in range(cz * fz, cz * fz + fz):
+                for i in range(cy * f, cy * f + f):
+                    for jj in range(cx * f, cx * f + f):
+                        val = np.inf
+                        for u in range(m):
+                            if worst[u] >= top - tie_tol:
+                                val = min(val, sign * q[u, z, i, jj])
+                        best[z, i, jj] = sign * val
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every loop of this module on tiny inputs, so that
     a timing that follows measures the loops and not their first-call compilation."""
@@ -720,3 +781,158 @@ def warm_up() -> None:
     rank_candidates(0, 1, np.zeros((1, 1, 1)), 1, 1.0, np.zeros((0, 0, 0)), cand)
     screened_cells(0, 1, cand, np.zeros((1, 1, 1)), lattice, lattice, 1, 1.0, 1e-12,
                    np.zeros((1, 1, 1)), np.zeros((1, 1)))
+    cube = np.ones((1, 1, 1), np.bool_)
+    robust_cells(0, 1, np.zeros((1, 1, 1, 1)), cube, cube, 1, 1, 1.0, 1e-12,
+                 np.zeros((1, 1, 1, 1)), np.zeros((1, 1, 1)))
+    bound_planes(0, 1, np.zeros((1, 1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
+                 cols, cols, np.zeros(1, np.float32), 1, 0, np.ones(1, np.bool_), 1.0, 0.0,
+                 np.zeros((0, 0, 0)), np.zeros((1, 1, 1)))
+    blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
+                   np.zeros((1, 1, 1), np.uint64), np.zeros((1, 6), np.int32), 0, 1,
+                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1))
+
+
+@njit(nogil=True, cache=True, fastmath={"contract"})
+def bound_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, reach, live, scale,
+                 add, blocked, out):  # pragma: no cover - compiled
+    """Planes ``lo..hi-1`` of the unicycle's bound product (:meth:`reach_ros.core.bounds.
+    UnicycleBoundOperator.q_values`): plane p = a n_psi + j (action a from yaw lattice plane
+    j), ``out[p, y, x] = clip(scale * sum_e w[e] ext[sid[e], (j + dpsi[e]) % n_psi,
+    reach + y + dy[e], reach + x + dx[e]] + add - blocked[p, y, x], 0, 1)``.
+
+    The sum runs in float32 (the precision of ``ext`` and ``w``); every term is non-negative,
+    so whatever the order its round-off stays within the relative gamma that ``scale``
+    removes. Rows that are not ``live`` have a sum of exactly 0.
+
+    Parameters
+    ----------
+    lo, hi : int
+        The planes.
+    ext : numpy.ndarray
+        ``(n_shapes, n_psi, ny + 2 reach, nx + 2 reach)`` window extremes.
+    ptr, e_sid, e_dpsi, e_dy, e_dx, e_w : numpy.ndarray
+        The entries sorted by plane (plane p's are ``ptr[p]:ptr[p+1]``): window shape, yaw
+        offset (modulo n_psi), y and x offsets, weight (float32).
+    n_psi : int
+        Yaw planes of the lattice.
+    reach : int
+        The padding of ``ext``.
+    live : numpy.ndarray
+        Boolean per row.
+    scale, add : float
+        The margin factor of every sum and the mass added after it (the upper bound's tail).
+    blocked : numpy.ndarray
+        ``(planes, ny, nx)`` mass subtracted after the scaling, or ``(0, 0, 0)`` for none.
+    out : numpy.ndarray
+        ``(planes, ny, nx)`` float64 output.
+    """
+    ny, nx = out.shape[1], out.shape[2]
+    has_blocked = blocked.shape[0] > 0
+    acc = np.zeros(nx, ext.dtype)
+    for p in range(lo, hi):
+        j = p % n_psi
+        for y in range(ny):
+            acc[:] = 0
+            if live[y]:
+                for e in range(ptr[p], ptr[p + 1]):
+                    x0 = reach + e_dx[e]
+                    row = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, reach + y + e_dy[e],
+                              x0:x0 + nx]
+                    _axpy(acc, e_w[e], row, nx)
+            for x in range(nx):
+                val = scale * acc[x] + add
+                if has_blocked:
+                    val -= blocked[p, y, x]
+                out[p, y, x] = min(1.0, max(0.0, val))
+
+
+@njit(nogil=True, cache=True)
+def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, land, j, n_psi,
+                   dead_sum, p_low, margin, out):  # pragma: no cover - compiled
+    """Cells ``cells[lo..hi-1]`` of one (action, yaw plane j) plane of the unicycle's blocked
+    mass (:meth:`reach_ros.core.bounds.UnicycleBoundOperator.blocked_mass`): ``out[b]`` = the
+    sum of the lower-rounded masses of the noise pairs whose swept footprint meets an unsafe
+    (x, y) lattice cell while their (x, y, yaw) landing window holds no dead cell, rounded up.
+
+    The footprint of a pair (the union of its pieces' windows) is 4-connected and holds b, so
+    from a safe b it meets the unsafe set exactly where it meets the unsafe cells with a safe
+    4-neighbour (the border, per padded row in ``row_ptr``/``row_x``); from an unsafe b every
+    pair is blocked.
+
+    Parameters
+    ----------
+    lo, hi : int
+        The range of ``cells``.
+    cells : numpy.ndarray
+        Flat (x, y) lattice cells to fill.
+    unsafe : numpy.ndarray
+        ``(ny + 2 reach, nx + 2 reach)`` the padded unsafe mask.
+    row_ptr, row_x : numpy.ndarray
+        The border cells of each padded row.
+    reach : int
+        The padding.
+    offset_bits : numpy.ndarray
+        ``(2 reach + 1, 2 reach + 1, n_words)`` uint64: bit i set where pair i's footprint
+        holds the offset (dx, dy), at ``[dy + reach, dx + reach]``.
+    land : numpy.ndarray
+        ``(P, 6)`` int32 landing windows (anchor x, y, yaw; widths).
+    j, n_psi : int
+        The yaw plane and the number of yaw planes.
+    dead_sum : numpy.ndarray
+        ``(2 n_psi + 1, ny + 2 reach + 1, nx + 2 reach + 1)`` summed-area table of the dead
+        mask, padded in x, y and doubled in yaw.
+    p_low : numpy.ndarray
+        ``(P,)`` lower-rounded pair masses.
+    margin : float
+        Relative round-up of the sum.
+    out : numpy.ndarray
+        ``(ny nx,)`` zeros on entry.
+    """
+    n_words = offset_bits.shape[2]
+    n_pair = land.shape[0]
+    nx = unsafe.shape[1] - 2 * reach
+    side = 2 * reach + 1
+    bits = np.zeros(n_words, np.uint64)
+    zero = np.uint64(0)
+    for i in range(lo, hi):
+        b = cells[i]
+        by, bx = b // nx + reach, b % nx + reach
+        if unsafe[by, bx]:
+            bits[:] = ~zero
+        else:
+            bits[:] = zero
+            for dy in range(side):
+                prow = by + dy - reach
+                first, last = row_ptr[prow], row_ptr[prow + 1]
+                while first < last:
+                    mid = (first + last) // 2
+                    if row_x[mid] < bx - reach:
+                        first = mid + 1
+                    else:
+                        last = mid
+                t = first
+                while t < row_ptr[prow + 1] and row_x[t] <= bx + reach:
+                    ob = offset_bits[dy, row_x[t] - bx + reach]
+                    for k in range(n_words):
+                        bits[k] |= ob[k]
+                    t += 1
+        total = 0.0
+        for k in range(n_words):
+            word = bits[k]
+            while word != zero:
+                low = word & (~word + np.uint64(1))
+                word ^= low
+                it = k * 64 + _BIT_INDEX[(low * _DE_BRUIJN) >> np.uint64(58)]
+                if it >= n_pair:
+                    break
+                x0, y0 = bx + land[it, 0], by + land[it, 1]
+                z0 = (j + land[it, 2]) % n_psi
+                x1, y1, z1 = x0 + land[it, 3], y0 + land[it, 4], z0 + land[it, 5]
+                dead = (dead_sum[z1, y1, x1] - dead_sum[z0, y1, x1] - dead_sum[z1, y0, x1]
+                        - dead_sum[z1, y1, x0] + dead_sum[z0, y0, x1] + dead_sum[z0, y1, x0]
+                        + dead_sum[z1, y0, x0] - dead_sum[z0, y0, x0])
+                if dead != 0:
+                    continue
+                total += p_low[it]
+        if total > 0:
+            out[b] = total * (1.0 + margin)

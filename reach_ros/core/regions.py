@@ -483,6 +483,8 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
         return ~outer, ~inner
     if isinstance(region, Planar):  # only the cells' (x, y) extent counts
         return _classes(region.inner, grid, lo[:, :2], hi[:, :2])
+    if isinstance(region, HeadingWindow):
+        return _heading_classes(region, lo[:, 2], hi[:, 2])
     if isinstance(region, (Union, Intersection)):
         parts = [_classes(p, grid, lo, hi) for p in region.parts]
         if isinstance(region, Union):
@@ -522,6 +524,24 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
     if isinstance(region, OccupancyRegion):
         return _occupancy_classes(region, lo, hi)
     raise TypeError(f"{type(region).__name__} has no conservative cell classification")
+
+
+def _heading_classes(region: HeadingWindow, lo: np.ndarray, hi: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Yaw intervals (lo, hi) against the closed window [c - tol, c + tol] (wrapped): inner
+    where the interval lies in it, outer where it may meet it; 1e-12 rad of slack against
+    the round-off of the reduction, always on the cautious side."""
+    n = len(lo)
+    tol = region.tolerance
+    if tol >= np.pi:
+        return np.ones(n, bool), np.ones(n, bool)
+    turn = 2 * np.pi
+    width = hi - lo
+    start = np.mod(lo - (region.centre - tol), turn)
+    inner = start + width <= 2 * tol - 1e-12
+    after = np.mod(lo - (region.centre + tol), turn)
+    misses = after + width <= turn - 2 * tol - 1e-12
+    return inner, ~misses
 
 
 def _occupancy_classes(region: OccupancyRegion, lo: np.ndarray, hi: np.ndarray

@@ -82,6 +82,7 @@ from .settings import (
     check_bounds,
     check_bounds_system,
 )
+from .unicycle import UnicycleBoundOperator
 
 __all__ = [
     "BOUND_MODES",
@@ -89,6 +90,7 @@ __all__ = [
     "BoundSettings",
     "BoundTables",
     "HeadingBoundOperator",
+    "UnicycleBoundOperator",
     "block_reduce",
     "bound_memory_bytes",
     "bound_sets",

@@ -24,7 +24,7 @@ from ..grid import Grid
 from ..systems import HeadingRobot
 from .settings import MASS_MARGIN, PRODUCT_MARGIN, ROUND_REL, BoundError, BoundSettings
 
-__all__ = ["HeadingBoundOperator", "interval_masses"]
+__all__ = ["HeadingBoundOperator", "interval_masses", "window_cells"]
 
 
 def interval_masses(robot: HeadingRobot, n_intervals: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,6 +99,10 @@ def _window(b_lo: np.ndarray, b_hi: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarr
     first = np.floor(lo).astype(np.int64)
     last = np.ceil(hi).astype(np.int64) - 1
     return first, last - first + 1
+
+
+#: the public name of the window rule (the unicycle's operator uses it on three axes)
+window_cells = _window
 
 
 @dataclass

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..compiled import (
     rank_candidates,
+    robust_cells,
     run_split,
     screened_cells,
 )
@@ -22,40 +23,46 @@ from ..problems import Problem
 from ..regions import Region, cell_classes
 from ..solvers.instance import ContinuousInstance
 from ..solvers.policy import PolicyPass
-from ..systems import HeadingRobot
+from ..systems import HeadingRobot, Unicycle
 from .heading import HeadingBoundOperator
 from .linear import LinearBoundOperator
 from .settings import BoundSettings, check_bounds
+from .unicycle import UnicycleBoundOperator
 
 __all__ = ["BoundTables", "block_reduce", "bound_sets", "solve_bounds"]
 
 
-def block_reduce(a: np.ndarray, factor: int, reduce) -> np.ndarray:
-    """Reduce the last two axes of ``a`` over ``factor x factor`` blocks (lattice -> cells).
+def block_reduce(a: np.ndarray, factor, reduce) -> np.ndarray:
+    """Reduce the last axes of ``a`` over blocks (lattice -> cells): ``factor x factor``
+    blocks of the last two axes for an int, or one factor per trailing axis for a tuple
+    (``(f_yaw, f, f)`` on an (x, y, yaw) lattice laid out (yaw, y, x)).
 
     Parameters
     ----------
-    a : ndarray (..., factor * ny, factor * nx)
+    a : ndarray (..., f_1 n_1, ..., f_k n_k)
         Values on the lattice.
-    factor : int
-        Lattice cells per table cell and axis.
+    factor : int or tuple of int
+        Lattice cells per table cell along each of the last two (or k) axes.
     reduce : callable
         ``numpy.min``, ``numpy.max``, ``numpy.any`` or ``numpy.all``.
 
     Returns
     -------
-    ndarray (..., ny, nx)
+    ndarray (..., n_1, ..., n_k)
         The reduction over each cell's lattice cells.
     """
-    if factor == 1:
+    factors = (int(factor),) * 2 if np.ndim(factor) == 0 else tuple(int(f) for f in factor)
+    if all(f == 1 for f in factors):
         return a
     pair = {np.min: np.minimum, np.max: np.maximum, np.any: np.logical_or,
             np.all: np.logical_and}[reduce]
-    out = a[..., ::factor, ::factor].copy()
-    for dy in range(factor):
-        for dx in range(factor):
-            if dy or dx:
-                pair(out, a[..., dy::factor, dx::factor], out=out)
+    k = len(factors)
+    lead = (slice(None),) * (a.ndim - k)
+    out = a[lead + tuple(slice(None, None, f) for f in factors)].copy()
+    for offs in np.ndindex(*factors):
+        if any(offs):
+            pair(out, a[lead + tuple(slice(o, None, f) for o, f in zip(offs, factors))],
+                 out=out)
     return out
 
 
@@ -94,8 +101,8 @@ def _half_operator(op: HeadingBoundOperator | LinearBoundOperator, grid: Grid,
     (both bounds on the lattice, every action computed there) for an odd ``subboxes`` or a
     linear-Gaussian system."""
     s = settings.subboxes
-    if not isinstance(op, HeadingBoundOperator) or s % 2:
-        return None
+    if not isinstance(op, HeadingBoundOperator) or s % 2:  # the unicycle: every action, one
+        return None  # lattice
     return HeadingBoundOperator.build(op.robot, grid,
                                       BoundSettings(s // 2, settings.intervals, 0))
 
@@ -113,12 +120,12 @@ class _BoundStep:
     by the worst screening bound over the cell are computed on the lattice, each tightened by
     its screening bound; the policy rule chooses among them only."""
 
-    op: HeadingBoundOperator | LinearBoundOperator
+    op: HeadingBoundOperator | LinearBoundOperator | UnicycleBoundOperator
     screen: HeadingBoundOperator | None
     lower: bool
     blocked: np.ndarray | None
     screen_blocked: np.ndarray | None
-    f: int
+    f: int | tuple[int, int, int]
     k: int
     maximise: bool
     tie_tol: float
@@ -135,6 +142,19 @@ class _BoundStep:
         sign = 1.0 if self.maximise else -1.0
         cells = self.cont.shape
         cq = np.empty((self.op.n_actions, *cells)) if policy else None
+        if isinstance(self.op, UnicycleBoundOperator):  # (x, y, yaw): every action
+            q = self.op.q_values(v, self.lower, self.blocked)
+            if not robust:
+                best = q.max(axis=0) if self.maximise else q.min(axis=0)
+            else:
+                best = np.empty(q.shape[1:])
+            if policy or robust:
+                scratch = cq if policy else np.empty((self.op.n_actions, *cells))
+                tmp = np.empty(q.shape[1:]) if not robust else best
+                fz, f = self.f[0], self.f[1]
+                run_split(robust_cells, cells[0] * cells[1], q, self.lattice_cont, self.cont,
+                          fz, f, sign, self.tie_tol, scratch, tmp)
+            return cq, best
         if self.screen is None or not robust:
             q = self.op.q_values(v, self.lower, self.blocked)
             best = np.empty(q.shape[1:])
@@ -164,7 +184,7 @@ class _Bound:
     (final, ones, continue) sets there, its lattice values and its table."""
 
     lower: bool
-    f: int
+    f: int | tuple[int, int, int]
     final: np.ndarray
     ones: np.ndarray
     cont: np.ndarray
@@ -257,6 +277,8 @@ def solve_bounds(
     both = mode == "both"
     if operator is not None:
         op = operator
+    elif isinstance(robot, Unicycle):
+        op = UnicycleBoundOperator.build(robot, grid, settings)
     elif isinstance(robot, HeadingRobot):
         op = HeadingBoundOperator.build(robot, grid, settings)
     else:
@@ -269,7 +291,7 @@ def solve_bounds(
     # exists; the companion bound holds for any policy and runs on the screen's half lattice
     by_lower = prob.maximise or not both
     robust = prob.maximise == by_lower  # the policy's bound holds under the policy itself
-    f = settings.subboxes
+    f = settings.subboxes if grid.ndim == 2 else settings.factors(grid)[::-1]
     comp_op = half if half is not None else op
     comp_f = half.settings.subboxes if half is not None else f
     sets: dict[int, tuple] = {}
@@ -322,7 +344,9 @@ def solve_bounds(
     policy = policies.finish(further)
     info = {"subboxes": settings.subboxes, "intervals": settings.intervals,
             "candidates": settings.candidates if screen is not None else 0,
-            "companion_subboxes": comp_f if both else None, "path": path,
+            "companion_subboxes": (comp_f if np.ndim(comp_f) == 0 else settings.subboxes)
+            if both else None, "yaw_subboxes": settings.yaw_subboxes if grid.ndim == 3 else None,
+            "path": path,
             "mode": mode, "memory_estimate_bytes": need, "columns": int(len(op.columns)),
             "shapes": [list(s) for s in op.shapes]}
     return BoundTables(low.table, up.table if both else None, policy, info)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..grid import Grid
 from ..resources import available_memory
-from ..systems import DoubleIntegrator, HeadingRobot, LinearGaussian, System
+from ..systems import DoubleIntegrator, HeadingRobot, LinearGaussian, System, Unicycle
 from .linear import noise_boxes
 
 __all__ = [
@@ -44,15 +44,19 @@ class BoundError(ValueError):
 @dataclass(frozen=True)
 class BoundSettings:
     """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
-    computed on), ``intervals`` n_I (of the heading) and ``candidates`` k (the actions per
-    cell computed on the lattice after screening on the half lattice; 0: every action)."""
+    computed on), ``intervals`` n_I (of the heading; for the unicycle the most equal
+    intervals per noise axis), ``candidates`` k (the actions per cell computed on the
+    lattice after screening on the half lattice; 0: every action; the unicycle computes
+    every action) and ``yaw_subboxes`` (an (x, y, yaw) cell is split into s x s x
+    yaw_subboxes sub-boxes)."""
 
     subboxes: int = 4
     intervals: int = 2880
     candidates: int = 1
+    yaw_subboxes: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("subboxes", "intervals", "candidates"):
+        for name in ("subboxes", "intervals", "candidates", "yaw_subboxes"):
             v = getattr(self, name)
             low = 0 if name == "candidates" else 1
             if isinstance(v, bool) or int(v) != v or v < low:
@@ -60,13 +64,19 @@ class BoundSettings:
                 raise ValueError(f"bounds.{name} must be a {kind} integer, got {v!r}")
 
     def lattice(self, grid: Grid) -> Grid:
-        """The sub-box lattice of ``grid``: same origin, ``subboxes`` times finer per axis."""
-        s = self.subboxes
-        return Grid(grid.origin, tuple(r / s for r in grid.resolution),
-                    tuple(c * s for c in grid.counts))
+        """The sub-box lattice of ``grid``: same origin, ``subboxes`` times finer in x and y
+        (and ``yaw_subboxes`` times in the yaw of an (x, y, yaw) grid)."""
+        f = self.factors(grid)
+        return Grid(grid.origin, tuple(r / s for r, s in zip(grid.resolution, f)),
+                    tuple(c * s for c, s in zip(grid.counts, f)), grid.periodic)
+
+    def factors(self, grid: Grid) -> tuple[int, ...]:
+        """Sub-boxes per cell along each state axis of ``grid`` (x, y[, yaw])."""
+        return (self.subboxes,) * 2 + (self.yaw_subboxes,) * (grid.ndim - 2)
 
 
-def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot | LinearGaussian:
+def check_bounds_system(system: System, path: str = "landing"
+                        ) -> HeadingRobot | LinearGaussian | Unicycle:
     """The system, or :class:`BoundError` where no certificate exists here: a system whose
     capabilities refuse bounds (user callables: no model to certify), and swept semantics for
     a linear-Gaussian system whose motion within the step is not known (only the double
@@ -81,7 +91,7 @@ def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot |
 
     Returns
     -------
-    HeadingRobot or LinearGaussian
+    HeadingRobot, LinearGaussian or Unicycle
         The same object, when it can be certified.
     """
     why = system.capabilities.refusal("bounds")
@@ -96,7 +106,7 @@ def check_bounds_system(system: System, path: str = "landing") -> HeadingRobot |
         if system.state_dim != 2:
             raise BoundError(f"linear-Gaussian bounds need a 2-D state, got {system.state_dim}")
         return system
-    if isinstance(system, HeadingRobot):
+    if isinstance(system, (HeadingRobot, Unicycle)):
         return system
     raise BoundError(f"sound bounds have no operator for {type(system).__name__}, which "
                      "declares them available; set bounds.mode: none")
@@ -130,7 +140,18 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
         Estimated bytes.
     """
     n = grid.n_cells
-    n_lattice = settings.subboxes ** 2 * n
+    n_lattice = int(np.prod(settings.factors(grid))) * n
+    if grid.ndim == 3:  # the unicycle (module unicycle): every action on the lattice
+        tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
+        # Q of every action (float64), the blocked mass (float64, swept), the window extremes
+        # (float32, about 16 shapes, padded), the lattice values, sets and best, the policy
+        # pass's three (m, cells) arrays, the noise pairs' windows per yaw plane
+        pad = (grid.counts[0] * settings.subboxes + 2 * reach) * (
+            grid.counts[1] * settings.subboxes + 2 * reach) * grid.counts[2] * settings.yaw_subboxes
+        pairs = min(settings.intervals + 2, 64) ** 2
+        ops = n_actions * grid.counts[2] * settings.yaw_subboxes * pairs * 24
+        return int(tables + n_actions * n_lattice * 8 * (2 if swept else 1) + 16 * pad * 4
+                   + 12 * n_lattice * 8 + 4 * n_actions * n * 8 + ops)
     tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
     blocked = n_actions * n_lattice * 8 * (1 if swept else 0)
     # every action's Q on the lattice (the last step's tie-break pass; a screened step holds
@@ -145,7 +166,7 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
 
 def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
                  path: str, mode: str, memory: int | None = None
-                 ) -> tuple[HeadingRobot | LinearGaussian, int]:
+                 ) -> tuple[HeadingRobot | LinearGaussian | Unicycle, int]:
     """Every refusal of :func:`solve_bounds`, before any work (docs/bounds.md).
 
     Raises :class:`BoundError` for a system that cannot be certified, a bad mode or path, or
@@ -180,10 +201,19 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
     robot = check_bounds_system(system, path)
     if mode not in ("lower", "both"):
         raise BoundError(f"bounds mode must be 'lower' or 'both' to solve, got {mode!r}")
-    if grid.ndim != 2:
-        raise BoundError(f"sound bounds need a 2-D grid, got {grid.ndim} axes")
+    if isinstance(robot, Unicycle):
+        if grid.ndim != 3 or not grid.periodic[2]:
+            raise BoundError("the unicycle's bounds need an (x, y, yaw) grid with periodic yaw, "
+                             f"got {grid.ndim} axes")
+    elif grid.ndim != 2:
+        raise BoundError(f"sound bounds need a 2-D grid for {type(robot).__name__}, got "
+                         f"{grid.ndim} axes")
     reach = 0
-    if isinstance(robot, HeadingRobot):
+    if isinstance(robot, Unicycle):
+        std = robot.noise_std(robot.actions)
+        v_max = float((np.abs(robot.actions[:, 0]) + 8 * std[:, 0]).max())
+        reach = int(np.ceil(v_max * robot.dt / min(settings.lattice(grid).resolution[:2]))) + 3
+    elif isinstance(robot, HeadingRobot):
         reach = int(np.ceil(robot.step_length / min(settings.lattice(grid).resolution))) + 2
     need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
                               mode == "both", reach)

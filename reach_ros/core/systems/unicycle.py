@@ -2,7 +2,9 @@
 
 Its state has a heading axis, so its kernel is the per-yaw-bin stencil
 (:mod:`reach_ros.core.kernels.heading`), its regions are planar and its maps are projections
-over yaw; the RBF approximation, sound bounds and the blocked DP are planar only.
+over yaw; its sound bounds are on an (x, y, yaw) sub-box lattice
+(:mod:`reach_ros.core.bounds.unicycle`); the RBF approximation and the blocked DP are planar
+only.
 """
 
 from __future__ import annotations
@@ -54,7 +56,6 @@ class Unicycle(System):
     capabilities: ClassVar[Capabilities] = Capabilities(
         heading_axis=True,
         no_rbf="the RBF approximation is planar",
-        no_bounds="sound bounds are certified for planar systems only",
         no_blocked_dp="the blocked DP computes (x, y) tables only",
         no_shield=None)
 

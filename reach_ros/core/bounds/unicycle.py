@@ -1,0 +1,454 @@
+"""The differential-drive robot's bound operator on an (x, y, yaw) sub-box lattice.
+
+The package docstring's construction, one axis more (docs/bounds.md, "The differential-drive
+robot"). The lattice splits every (x, y, yaw) cell into ``s x s x s_yaw`` sub-boxes
+(``BoundSettings.subboxes``, ``yaw_subboxes``). For an action (v, omega) the realised speed
+and turn rate are v + sigma_v z_v and omega + sigma_w z_w with z_v, z_w independent standard
+normals held over the step (:meth:`reach_ros.core.systems.Unicycle.noise_std`):
+
+* **Noise intervals** (:func:`axis_intervals`): each axis with sigma > 0 is cut into ``k``
+  equal intervals of z over [-:data:`CORE`, :data:`CORE`] plus the two tails
+  [-:data:`NOISE_RANGE`, -CORE] and [CORE, NOISE_RANGE]; their normal masses are rounded down
+  (V_low) and up (V_up), and the mass beyond NOISE_RANGE counts 0 for V_low and 1 for V_up
+  (:attr:`UnicycleBoundOperator.tail`). A command with sigma = 0 is a point mass. ``k`` is
+  chosen so that one interval moves the landing point by about half a lattice cell
+  (:data:`INTERVALS_PER_CELL`), at most ``bounds.intervals``.
+* **Landing box** (:func:`arc_box`): from (x, y, yaw) in a sub-box B with yaw in
+  [psi0, psi1], speed in [va, vb] and turn rate in [wa, wb], the exact arc ends at
+  x + L (cos phi, sin phi), L = v t sinc(omega t / 2) (numpy's sinc of omega t / (2 pi)),
+  phi = yaw + omega t / 2, yaw' = yaw + omega t. L is enclosed over the (v, omega) box
+  (sinc(u) is even and decreasing in |u| on [0, pi]; beyond |u| = pi, i.e. a turn of more
+  than 2 pi in a step, the global range [-0.2173, 1] is used), phi over [psi0 + wa t / 2,
+  psi1 + wb t / 2], cos and sin by their exact ranges over that interval (the extremes at the
+  multiples of pi / 2 inside it), and the displacement box L x (cos, sin) by interval
+  products; everything is widened outwards (:data:`ANGLE_MARGIN`, :data:`VALUE_MARGIN`, and
+  the relative :data:`reach_ros.core.bounds.settings.ROUND_REL` of ``_window``). The lattice
+  cells that the box meets form a window (anchor, widths in x, y and yaw); yaw wraps.
+* **Translation invariance**: the window depends on the action, the noise pair and the yaw
+  plane of B only, so the operator is one stencil per (action, yaw lattice plane) over the
+  window extremes of V (:func:`reach_ros.core.compiled.bound_planes`), noise pairs with the
+  same window merged into one column.
+* **Swept blocking**: the motion for t in [0, dt] is cut into pieces of at most one lattice
+  cell; each piece (t in [t0, t1]) is enclosed the same way (L over the (t, v, omega) box).
+  Where a piece's box meets an (x, y) lattice cell that is not certainly safe (the regions are
+  already grown by the robot's radius) or leaves the grid, the lower bound charges the pair 0
+  (``landing part - blocked mass``, :meth:`UnicycleBoundOperator.blocked_mass`, the pairs
+  whose landing window meets a cell where V is 0 at every stage not charged twice).
+
+Sound for the continuous unicycle from every start point of the sub-box, for the model's
+noise (what is not guaranteed: docs/bounds.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter
+from scipy.special import ndtr
+
+from ..compiled import blocked_planes, bound_planes, run_split
+from ..grid import Grid
+from ..systems import Unicycle
+from .heading import window_cells
+from .settings import MASS_MARGIN, BoundError, BoundSettings
+
+__all__ = ["CORE", "NOISE_RANGE", "UnicycleBoundOperator", "arc_box", "axis_intervals",
+           "chord_factor_range", "sincos_range"]
+
+#: each standard-normal noise axis is cut to [-8, 8]; beyond: 0 for V_low, 1 for V_up
+NOISE_RANGE = 8.0
+#: the equal intervals cover [-CORE, CORE]; [CORE, NOISE_RANGE] and its mirror are one each
+CORE = 4.0
+#: intervals per lattice cell that the central range of a noise axis moves the landing point
+INTERVALS_PER_CELL = 2.0
+#: absolute widening of every angle before its sine and cosine are taken (radians)
+ANGLE_MARGIN = 1e-12
+#: absolute widening of every sin, cos and sinc value (all within [-1, 1], accurate to ulps)
+VALUE_MARGIN = 1e-15
+#: the smallest value of sinc (numpy's sin(pi x)/(pi x): -0.21723362821... at x = 1.4303),
+#: rounded down
+SINC_MIN = -0.21724
+_EPS = float(np.finfo(float).eps)
+
+
+def axis_intervals(sigma: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The intervals of one noise axis: edges of the realised offset ``sigma z`` and masses.
+
+    Parameters
+    ----------
+    sigma : float
+        Standard deviation (0: a point mass at 0).
+    k : int
+        Equal intervals of z over [-CORE, CORE]; the two tails come on top.
+
+    Returns
+    -------
+    edges : ndarray (n + 1,)
+        Interval edges of the offset (``sigma z``), ascending; ``[0, 0]`` for sigma = 0.
+    low, up : ndarray (n,)
+        Normal masses rounded down (clipped at 0) and up.
+    """
+    if sigma == 0:
+        return np.zeros(2), np.ones(1), np.ones(1)
+    z = np.concatenate([[-NOISE_RANGE], np.linspace(-CORE, CORE, int(k) + 1), [NOISE_RANGE]])
+    mass = ndtr(z[1:]) - ndtr(z[:-1])
+    low = np.clip(mass - MASS_MARGIN, 0.0, 1.0)
+    up = np.clip(mass + MASS_MARGIN, 0.0, 1.0)
+    edges = sigma * z
+    # the products sigma z are within half an ulp: widen the edges outwards by one ulp
+    edges = np.concatenate([[np.nextafter(edges[0], -np.inf)], edges[1:-1],
+                            [np.nextafter(edges[-1], np.inf)]])
+    return edges, low, up
+
+
+def interval_product(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
+    """[a] x [b] by the four corner products, widened by 2 eps relative (one rounding)."""
+    c = np.stack(np.broadcast_arrays(a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi))
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    return lo - 2 * _EPS * np.abs(lo), hi + 2 * _EPS * np.abs(hi)
+
+
+def chord_factor_range(u_lo: np.ndarray, u_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The range of sin(u) / u (1 at 0) over [u_lo, u_hi], widened outwards.
+
+    Even, decreasing in |u| on [0, pi] (so exact from the end points and 0 there); where the
+    interval reaches beyond |u| = pi the global range [:data:`SINC_MIN`, 1] is used."""
+    u_lo, u_hi = np.broadcast_arrays(np.asarray(u_lo, float), np.asarray(u_hi, float))
+    far = np.maximum(np.abs(u_lo), np.abs(u_hi))
+    near = np.where((u_lo <= 0) & (u_hi >= 0), 0.0, np.minimum(np.abs(u_lo), np.abs(u_hi)))
+    hi = np.sinc(near / np.pi) + VALUE_MARGIN
+    lo = np.sinc(np.minimum(far, np.pi) / np.pi) - VALUE_MARGIN
+    monotone = far <= np.pi
+    lo = np.where(monotone, lo, SINC_MIN)
+    hi = np.where(monotone, hi, 1.0 + VALUE_MARGIN)
+    return lo, hi
+
+
+def sincos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Exact ranges ``(s_lo, s_hi, c_lo, c_hi)`` of sin and cos over [a, b] (any a <= b),
+    the interval first widened by :data:`ANGLE_MARGIN` (which covers the reduction's
+    round-off) and the values by :data:`VALUE_MARGIN`."""
+    a = np.asarray(a, float) - ANGLE_MARGIN
+    b = np.asarray(b, float) + ANGLE_MARGIN
+    a, b = np.broadcast_arrays(a, b)
+    turn = 2 * np.pi
+    k = np.floor(a / turn)
+    a0, b0 = a - k * turn, b - k * turn  # a0 in [0, 2 pi), b0 < a0 + 2 pi unless full
+
+    def holds(t: float) -> np.ndarray:
+        return ((a0 <= t) & (t <= b0)) | ((a0 <= t + turn) & (t + turn <= b0))
+
+    sa, sb, ca, cb = np.sin(a), np.sin(b), np.cos(a), np.cos(b)
+    s_lo, s_hi = np.minimum(sa, sb), np.maximum(sa, sb)
+    c_lo, c_hi = np.minimum(ca, cb), np.maximum(ca, cb)
+    full = (b - a) >= turn
+    s_hi = np.where(full | holds(np.pi / 2), 1.0, s_hi + VALUE_MARGIN)
+    s_lo = np.where(full | holds(3 * np.pi / 2), -1.0, s_lo - VALUE_MARGIN)
+    c_hi = np.where(full | holds(0.0) | holds(turn), 1.0, c_hi + VALUE_MARGIN)
+    c_lo = np.where(full | holds(np.pi), -1.0, c_lo - VALUE_MARGIN)
+    return (np.maximum(s_lo, -1.0), np.minimum(s_hi, 1.0), np.maximum(c_lo, -1.0),
+            np.minimum(c_hi, 1.0))
+
+
+def arc_box(psi_lo, psi_hi, v_lo, v_hi, w_lo, w_hi, t_lo, t_hi) -> tuple[np.ndarray, ...]:
+    """The box of the unicycle's displacement and turn over a box of (start yaw, speed, turn
+    rate, time): ``(dx_lo, dx_hi, dy_lo, dy_hi, turn_lo, turn_hi)`` (module docstring),
+    rounded outwards (the final sums with a sub-box edge are rounded by ``_window``).
+
+    Every argument broadcasts; times are >= 0."""
+    turn_lo, turn_hi = interval_product(w_lo, w_hi, t_lo, t_hi)
+    c_lo, c_hi = chord_factor_range(turn_lo / 2, turn_hi / 2)
+    vt_lo, vt_hi = interval_product(v_lo, v_hi, t_lo, t_hi)
+    L_lo, L_hi = interval_product(vt_lo, vt_hi, c_lo, c_hi)
+    s_lo, s_hi, co_lo, co_hi = sincos_range(psi_lo + turn_lo / 2, psi_hi + turn_hi / 2)
+    dx_lo, dx_hi = interval_product(L_lo, L_hi, co_lo, co_hi)
+    dy_lo, dy_hi = interval_product(L_lo, L_hi, s_lo, s_hi)
+    return dx_lo, dx_hi, dy_lo, dy_hi, turn_lo, turn_hi
+
+
+@dataclass
+class UnicycleBoundOperator:
+    """The map-free part of the unicycle's bound operator on the (x, y, yaw) lattice.
+
+    ``grid`` is the lattice; ``pairs`` per action the noise pairs ``(v_lo, v_hi, w_lo, w_hi)``
+    (realised speed and turn rate) with masses ``pair_low``/``pair_up``; ``land`` (m, n_psi,
+    P, 6) int32 the landing window of each (action, yaw plane, pair): anchor (x, y, yaw) and
+    widths (x, y, yaw), relative to the sub-box; ``shapes`` the window widths (wx, wy, wyaw);
+    the stencil entries sorted by plane p = a n_psi + j: ``ptr``, ``e_sid``, ``e_dpsi`` (yaw
+    offset modulo n_psi), ``e_dy``, ``e_dx``, ``e_low``, ``e_up``.
+    """
+
+    grid: Grid
+    robot: Unicycle
+    settings: BoundSettings
+    pairs: list[np.ndarray]
+    pair_low: list[np.ndarray]
+    pair_up: list[np.ndarray]
+    land: np.ndarray
+    shapes: list[tuple[int, int, int]]
+    ptr: np.ndarray
+    e_sid: np.ndarray
+    e_dpsi: np.ndarray
+    e_dy: np.ndarray
+    e_dx: np.ndarray
+    e_low: np.ndarray
+    e_up: np.ndarray
+    tail: float
+    reach: int
+    pieces: int
+
+    @property
+    def n_actions(self) -> int:
+        return self.robot.n_actions
+
+    @property
+    def columns(self) -> np.ndarray:
+        """Every stencil entry (for the solve's info: their count)."""
+        return self.e_sid
+
+    @property
+    def n_psi(self) -> int:
+        return self.grid.counts[2]
+
+    @classmethod
+    def build(cls, robot: Unicycle, grid: Grid, settings: BoundSettings | None = None
+              ) -> UnicycleBoundOperator:
+        """Precompute the per-(action, yaw plane) stencils on the lattice of ``grid``."""
+        if grid.ndim != 3 or grid.periodic != (False, False, True):
+            raise BoundError("the unicycle's bounds need an (x, y, yaw) grid with periodic yaw")
+        settings = settings or BoundSettings()
+        lattice = settings.lattice(grid)
+        rx, ry, rpsi = lattice.resolution
+        n_psi = lattice.counts[2]
+        dt = robot.dt
+        std = robot.noise_std(robot.actions)
+        pairs, lows, ups = [], [], []
+        v_max = 0.0
+        for a, (v, w) in enumerate(robot.actions):
+            sv, sw = std[a]
+            k_v = _count(CORE * 2 * sv * dt / min(rx, ry), settings.intervals)
+            reach_l = (abs(v) + NOISE_RANGE * sv) * dt
+            k_w = _count(CORE * 2 * sw * dt * max(1.0 / rpsi, reach_l / (2 * min(rx, ry))),
+                         settings.intervals)
+            ev, lv, uv = axis_intervals(sv, k_v)
+            ew, lw, uw = axis_intervals(sw, k_w)
+            iv, iw = np.meshgrid(np.arange(len(lv)), np.arange(len(lw)), indexing="ij")
+            iv, iw = iv.reshape(-1), iw.reshape(-1)
+            pairs.append(np.stack([v + ev[iv], v + ev[iv + 1], w + ew[iw], w + ew[iw + 1]],
+                                  axis=1))
+            lows.append(lv[iv] * lw[iw] * (1 - 4 * _EPS))
+            ups.append(np.minimum(uv[iv] * uw[iw] * (1 + 4 * _EPS), 1.0))
+            v_max = max(v_max, float(np.abs(pairs[-1][:, :2]).max()))
+        tail = 2 * 2.0 * float(ndtr(-NOISE_RANGE)) * (1 + 1e-6) + 1e-15
+        pieces = max(1, int(np.ceil(v_max * dt / min(rx, ry))))
+        n_pair = max(len(p) for p in pairs)
+        land = np.zeros((robot.n_actions, n_psi, n_pair, 6), np.int32)
+        land[..., 3:] = 0  # padding pairs (none has mass) get empty windows
+        psi0 = lattice.origin[2] + np.arange(n_psi) * rpsi
+        for a in range(robot.n_actions):
+            p = pairs[a]
+            box = arc_box(psi0[:, None], psi0[:, None] + rpsi, p[None, :, 0], p[None, :, 1],
+                          p[None, :, 2], p[None, :, 3], dt, dt)
+            land[a, :, :len(p)] = _land_windows(box, (rx, ry, rpsi), n_psi)
+        # stencil entries: per plane the distinct windows, masses summed (rounded by the
+        # margin of the product, which adds one float64 rounding per term)
+        keys_all, sid_map = [], {}
+        plane_of, low_of, up_of = [], [], []
+        for a in range(robot.n_actions):
+            n = len(pairs[a])
+            win = land[a, :, :n].reshape(-1, 6)
+            planes = np.repeat(a * n_psi + np.arange(n_psi), n)
+            keys = np.concatenate([planes[:, None], win], axis=1)
+            uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+            inv = inv.reshape(-1)
+            keys_all.append(uniq)
+            low_of.append(np.bincount(inv, np.tile(lows[a], n_psi), len(uniq)))
+            up_of.append(np.bincount(inv, np.tile(ups[a], n_psi), len(uniq)))
+            plane_of.append(uniq[:, 0])
+        keys = np.concatenate(keys_all)
+        shapes_arr, sid = np.unique(keys[:, 4:7], axis=0, return_inverse=True)
+        for i, s in enumerate(shapes_arr):
+            sid_map[i] = tuple(int(x) for x in s)
+        planes = keys[:, 0]
+        order = np.argsort(planes, kind="stable")
+        ptr = np.searchsorted(planes[order], np.arange(robot.n_actions * n_psi + 1))
+        e_low = np.concatenate(low_of)[order]
+        e_up = np.concatenate(up_of)[order]
+        reach = int(max(np.abs(land[..., :2]).max(initial=0),
+                        np.abs(land[..., :2] + land[..., 3:5]).max(initial=0)))
+        reach = max(reach, pieces + 2) + 1
+        return cls(lattice, robot, settings, pairs, lows, ups, land,
+                   [sid_map[i] for i in range(len(shapes_arr))], ptr.astype(np.int64),
+                   sid.reshape(-1)[order].astype(np.int64),
+                   np.mod(keys[order, 3], n_psi).astype(np.int64),
+                   keys[order, 2].astype(np.int64), keys[order, 1].astype(np.int64),
+                   e_low, e_up, tail, reach, pieces)
+
+    # -- map-dependent part ---------------------------------------------------------------
+    def footprints(self, a: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """The (x, y) windows of the pieces of the swept motion of action ``a`` from yaw plane
+        ``j``: anchors and widths ``(P, K, 2)`` each (lattice cells, relative to B)."""
+        rx, ry, rpsi = self.grid.resolution
+        p = self.pairs[a]
+        dt = self.robot.dt
+        t = np.arange(self.pieces + 1) / self.pieces * dt
+        psi0 = self.grid.origin[2] + j * rpsi
+        box = arc_box(psi0, psi0 + rpsi, p[:, None, 0], p[:, None, 1], p[:, None, 2],
+                      p[:, None, 3], t[None, :-1], t[None, 1:])
+        box = np.broadcast_arrays(*box)
+        d_lo = np.stack([box[0] / rx, box[2] / ry], axis=-1)
+        d_hi = np.stack([box[1] / rx, box[3] / ry], axis=-1)
+        return window_cells(np.zeros(2), np.ones(2), d_lo, d_hi)
+
+    def blocked_mass(self, safe_low: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """``(m n_psi, ny, nx)`` float64: per (action, yaw plane) and (x, y) lattice cell the
+        mass (rounded up) of the noise pairs whose swept motion meets an (x, y) lattice cell
+        outside ``safe_low`` (or leaves the grid) while their landing window holds no cell
+        outside ``live`` (module docstring). Only cells within reach of an unsafe cell and in
+        ``live`` are filled (elsewhere nothing is blocked, or the value is 0 anyway).
+
+        ``safe_low`` is the (x, y) (or (yaw, y, x), reduced with all over yaw) certainly safe
+        mask, ``live`` the (yaw, y, x) cells where V may be nonzero."""
+        safe = np.asarray(safe_low, bool)
+        if safe.ndim == 3:
+            safe = safe.all(axis=0)
+        live = np.asarray(live, bool).reshape(self.grid.shape)
+        n_psi, ny, nx = self.grid.shape
+        r = self.reach
+        m = self.n_actions
+        out = np.zeros((m * n_psi, ny, nx))
+        unsafe = np.pad(~safe, r, constant_values=True)
+        near = maximum_filter(unsafe.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
+        cells = np.flatnonzero((near & live.any(axis=0)).reshape(-1)).astype(np.int64)
+        if cells.size == 0:
+            return out
+        safe_nb = np.zeros_like(unsafe)
+        sp_ = ~unsafe
+        safe_nb[1:] |= sp_[:-1]
+        safe_nb[:-1] |= sp_[1:]
+        safe_nb[:, 1:] |= sp_[:, :-1]
+        safe_nb[:, :-1] |= sp_[:, 1:]
+        ys, xs = np.nonzero(unsafe & safe_nb)
+        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))])
+        # dead cells (V = 0 at every stage), padded by r in x, y (off the grid) and doubled in
+        # yaw so that every wrapped yaw window is contiguous; a 3-D summed-area table
+        dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
+        dead = np.concatenate([dead, dead], axis=0).astype(np.int32)
+        sat = np.pad(dead, [(1, 0), (1, 0), (1, 0)]).cumsum(0).cumsum(1).cumsum(2)
+        margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
+        d = np.arange(-r, r + 1)
+        for a in range(m):
+            n = len(self.pairs[a])
+            n_words = -(-n // 64)
+            p_low = np.ascontiguousarray(self.pair_low[a])
+            for j in range(n_psi):
+                (px, py), (qx, qy) = (np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
+                if (min(px.min(), py.min()) < -r or max((px + qx).max(), (py + qy).max()) > r + 1):
+                    raise BoundError("a swept footprint leaves the operator's reach")
+                foot = np.zeros((n, 2 * r + 1, 2 * r + 1), bool)
+                for k in range(px.shape[1]):
+                    in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
+                    in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
+                    foot |= in_y[:, :, None] & in_x[:, None, :]
+                packed = np.packbits(foot, axis=0, bitorder="little")
+                packed = np.pad(packed, [(0, n_words * 8 - packed.shape[0]), (0, 0), (0, 0)])
+                bits = np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8")
+                land = np.ascontiguousarray(self.land[a, j, :n])
+                run_split(blocked_planes, cells.size, cells, unsafe, row_ptr.astype(np.int64),
+                          xs.astype(np.int64), r, bits.astype(np.uint64), land, j, n_psi,
+                          sat, p_low, margin, out[a * n_psi + j].reshape(-1))
+        return out
+
+    # -- the one-step operator ------------------------------------------------------------
+    def window_extremes(self, v: np.ndarray, lower: bool) -> np.ndarray:
+        """``(n_shapes, n_psi, ny + 2R, nx + 2R)`` float32: per window shape the min
+        (``lower``) or max of v over the window anchored at each lattice cell, padded by
+        R = reach zeros in x and y (off the grid V = 0), yaw wrapping."""
+        vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
+                    [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
+        op = np.minimum if lower else np.maximum
+
+        def grow(a: np.ndarray, axis: int) -> np.ndarray:
+            out = a.copy()
+            if axis == 0:  # yaw wraps
+                op(a, np.roll(a, -1, axis=0), out=out)
+                return out
+            a_, o_ = np.swapaxes(a, axis, -1), np.swapaxes(out, axis, -1)
+            op(a_[..., :-1], a_[..., 1:], out=o_[..., :-1])
+            op(a_[..., -1], 0.0, out=o_[..., -1])
+            return out
+
+        cache: dict[tuple[int, int, int], np.ndarray] = {(1, 1, 1): vp}
+
+        def get(wx: int, wy: int, wpsi: int) -> np.ndarray:
+            key = (wx, wy, wpsi)
+            if key not in cache:
+                if wpsi > 1:
+                    base = get(wx, wy, wpsi - 1)
+                    cache[key] = (op(base, np.roll(get(wx, wy, 1), -(wpsi - 1), axis=0))
+                                  if wpsi <= self.n_psi else base)
+                elif wy > 1:
+                    cache[key] = grow(get(wx, wy - 1, 1), 1)
+                else:
+                    cache[key] = grow(get(wx - 1, 1, 1), 2)
+            return cache[key]
+
+        out = np.empty((len(self.shapes), *vp.shape), np.float32)
+        for k, (wx, wy, wpsi) in enumerate(self.shapes):
+            out[k] = get(wx, wy, min(wpsi, self.n_psi))
+        return out
+
+    def margin(self) -> float:
+        """gamma_{k+2} for the largest plane's k entries in float32, plus the float64
+        roundings of the merged masses and of the scaling."""
+        u = float(np.finfo(np.float32).eps) / 2
+        k2 = int(np.diff(self.ptr).max(initial=0)) + 2
+        n_pair = max(len(p) for p in self.pairs)
+        return k2 * u / (1.0 - k2 * u) + (n_pair + 2) * _EPS
+
+    def q_values(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """Q_low (``lower``: rounded down, minus the blocked mass) or Q_up (rounded up, plus
+        the mass beyond the noise range) of every lattice cell against V_{k+1} = ``v``,
+        shaped ``(m, n_psi, ny, nx)`` (:func:`reach_ros.core.compiled.bound_planes`)."""
+        ext = self.window_extremes(v, lower)
+        n_psi, ny, nx = self.grid.shape
+        r = self.reach
+        rows = ext.any(axis=(0, 1, 3))
+        cum = np.concatenate([[0], np.cumsum(rows)])
+        lo_y, hi_y = int(self.e_dy.min(initial=0)), int(self.e_dy.max(initial=0))
+        first = r + np.arange(ny) + lo_y
+        live = cum[np.minimum(first + (hi_y - lo_y) + 1, len(rows))] > cum[first]
+        gamma = self.margin()
+        w = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
+        if lower:
+            scale, add = 1.0 - gamma, 0.0
+            # float32 weights rounded to nearest: the margin's one rounding per input covers it
+        else:
+            scale, add = 1.0 + 2.0 * gamma, self.tail
+        extra = blocked if lower and blocked is not None else np.zeros((0, 0, 0))
+        out = np.empty((self.n_actions * n_psi, ny, nx))
+        run_split(bound_planes, len(out), ext, self.ptr, self.e_sid, self.e_dpsi, self.e_dy,
+                  self.e_dx, w, n_psi, r, live, scale, add, extra, out)
+        return out.reshape(self.n_actions, n_psi, ny, nx)
+
+
+def _count(spread: float, cap: int) -> int:
+    """Intervals of a noise axis whose central range moves the landing point ``spread``
+    lattice cells: :data:`INTERVALS_PER_CELL` per cell, at least 1, at most ``cap``."""
+    return int(min(cap, max(1, np.ceil(INTERVALS_PER_CELL * spread))))
+
+
+def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], n_psi: int
+                  ) -> np.ndarray:
+    """``(..., 6)`` int32: the lattice window (anchor x, y, yaw; widths x, y, yaw) that the
+    landing box from one lattice cell meets (open cells, rounded outwards), yaw widths
+    capped at ``n_psi``."""
+    rx, ry, rpsi = res
+    dx_lo, dx_hi, dy_lo, dy_hi, t_lo, t_hi = np.broadcast_arrays(*box)
+    d_lo = np.stack([dx_lo / rx, dy_lo / ry, t_lo / rpsi], axis=-1)
+    d_hi = np.stack([dx_hi / rx, dy_hi / ry, t_hi / rpsi], axis=-1)
+    anchor, width = window_cells(np.zeros(3), np.ones(3), d_lo, d_hi)
+    width[..., 2] = np.minimum(width[..., 2], n_psi)
+    return np.concatenate([anchor, width], axis=-1).astype(np.int32)
