@@ -195,7 +195,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "the landing point counts).", choices=PATH_SEMANTICS),
     _p("bounds.mode", "string", "none",
        "Sound bounds on the continuous robot's probability (docs/bounds.md): none, lower "
-       "(certified V_low and the robust policy) or both (also V_up). Heading robot only.",
+       "(certified V_low and the robust policy) or both (also V_up). Heading robot, double "
+       "integrator and unicycle.",
        choices=("none", "lower", "both")),
     _p("bounds.subboxes", "int", 4,
        "Sound bounds: each cell is split into subboxes x subboxes sub-boxes, the lattice "
@@ -203,7 +204,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "even value also puts the other bound (bounds.mode both) on the half lattice.",
        minimum=1, maximum=16),
     _p("bounds.intervals", "int", 2880,
-       "Sound bounds: equal heading-noise intervals of [0, 2 pi).", minimum=8, maximum=8192),
+       "Sound bounds: equal heading-noise intervals of [0, 2 pi) (the unicycle: at most that "
+       "many equal intervals per noise axis, fewer where half a lattice cell each suffices).",
+       minimum=8, maximum=8192),
+    _p("bounds.yaw_subboxes", "int", 1,
+       "Sound bounds on an (x, y, yaw) grid (the unicycle): each cell's yaw bin is split into "
+       "this many sub-boxes (with bounds.subboxes in x and y).", minimum=1, maximum=16),
     _p("bounds.candidates", "int", 1,
        "Sound bounds: actions per cell computed on the lattice after every action is "
        "bounded on the half lattice (even bounds.subboxes); 0: every action on the lattice.",

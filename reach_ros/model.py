@@ -485,7 +485,7 @@ def _bounds_request(model: Model, horizon: int):
     from .core.bounds import BoundError, BoundSettings, check_bounds
 
     settings = BoundSettings(cfg["bounds.subboxes"], cfg["bounds.intervals"],
-                             cfg["bounds.candidates"])
+                             cfg["bounds.candidates"], cfg["bounds.yaw_subboxes"])
     try:
         check_bounds(model.system, model.grid, horizon, settings, cfg["safety.path"],
                      cfg["bounds.mode"])
