@@ -2,7 +2,8 @@
 
 The gridded value is an estimate (every start point of a cell behaves like its centre or like
 the cell average). This package computes, for the heading robot (and, in :mod:`.linear`,
-linear-Gaussian systems), tables V_low <= W <= V_up where W is the continuous system's
+linear-Gaussian systems, in :mod:`.unicycle` the differential-drive robot), tables
+V_low <= W <= V_up where W is the continuous system's
 probability from *every* start point of the cell, by an induction carried on a **sub-box
 lattice**: each cell C is split into s x s sub-boxes B (``BoundSettings.subboxes``), and the
 bound is kept per sub-box. If V_low,k+1(B') <= W_k+1(x') for every x' in every sub-box B', then
@@ -67,9 +68,21 @@ probability >= V_low (max problems; for min problems the robust policy minimises
 V_low bounds every policy from below). What is not: model error (the real noise, step length
 and map).
 
+**The differential-drive robot** (:mod:`.unicycle`, issue 19): the same induction on an
+(x, y, yaw) lattice of ``s x s x yaw_subboxes`` sub-boxes per cell (yaw periodic). The noise
+is a pair of independent normals (speed, turn rate) whose standard deviations grow with the
+command, each cut into intervals of rigorously rounded mass (tails beyond 8 sigma: 0 for
+V_low, 1 for V_up; a zero std is a point mass); each (sub-box, interval pair) lands in the box
+enclosed from the exact arc (chord v t sinc(omega t / 2) in the direction yaw + omega t / 2,
+turn omega t), rounded outwards; swept blocking encloses the arc over time pieces of one
+lattice cell. The stencil is per (action, yaw plane), every action is computed on the lattice
+(no screening, no half lattice), and the policy pass runs on the (yaw, y, x) cells
+(:func:`.robust.block_reduce` over three axes).
+
 The family: :mod:`.settings` (what is asked, what can be certified, the memory it takes),
 :mod:`.heading` (the heading robot's operator), :mod:`.linear` (the linear-Gaussian operator),
-:mod:`.robust` (the robust DP over the stages). This package exports their public names.
+:mod:`.unicycle` (the unicycle's), :mod:`.robust` (the robust DP over the stages). This
+package exports their public names.
 """
 
 from .heading import HeadingBoundOperator, interval_masses

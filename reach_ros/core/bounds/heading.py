@@ -101,8 +101,25 @@ def _window(b_lo: np.ndarray, b_hi: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarr
     return first, last - first + 1
 
 
-#: the public name of the window rule (the unicycle's operator uses it on three axes)
-window_cells = _window
+def window_cells(b_lo: np.ndarray, b_hi: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The window rule of the landing boxes on any number of axes (the unicycle's operator
+    uses it on x, y and yaw): the open lattice cells the box [b_lo + d_lo, b_hi + d_hi] meets,
+    rounded outwards rigorously (``_window``).
+
+    Parameters
+    ----------
+    b_lo, b_hi : numpy.ndarray
+        The sub-box's corners, in lattice cells.
+    d_lo, d_hi : numpy.ndarray
+        The displacement box, in lattice cells, the last axis one entry per state axis.
+
+    Returns
+    -------
+    first, width : numpy.ndarray
+        Per axis the first cell met and the number of cells.
+    """
+    return _window(b_lo, b_hi, d_lo, d_hi)
 
 
 @dataclass

@@ -102,7 +102,7 @@ def axis_intervals(sigma: float, k: int) -> tuple[np.ndarray, np.ndarray, np.nda
     return edges, low, up
 
 
-def interval_product(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
+def _interval_product(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
     """[a] x [b] by the four corner products, widened by 2 eps relative (one rounding)."""
     c = np.stack(np.broadcast_arrays(a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi))
     lo, hi = c.min(axis=0), c.max(axis=0)
@@ -113,7 +113,18 @@ def chord_factor_range(u_lo: np.ndarray, u_hi: np.ndarray) -> tuple[np.ndarray, 
     """The range of sin(u) / u (1 at 0) over [u_lo, u_hi], widened outwards.
 
     Even, decreasing in |u| on [0, pi] (so exact from the end points and 0 there); where the
-    interval reaches beyond |u| = pi the global range [:data:`SINC_MIN`, 1] is used."""
+    interval reaches beyond |u| = pi the global range [:data:`SINC_MIN`, 1] is used.
+
+    Parameters
+    ----------
+    u_lo, u_hi : numpy.ndarray
+        The interval of u (half the turn).
+
+    Returns
+    -------
+    lo, hi : numpy.ndarray
+        The enclosure of sin(u) / u.
+    """
     u_lo, u_hi = np.broadcast_arrays(np.asarray(u_lo, float), np.asarray(u_hi, float))
     far = np.maximum(np.abs(u_lo), np.abs(u_hi))
     near = np.where((u_lo <= 0) & (u_hi >= 0), 0.0, np.minimum(np.abs(u_lo), np.abs(u_hi)))
@@ -128,7 +139,18 @@ def chord_factor_range(u_lo: np.ndarray, u_hi: np.ndarray) -> tuple[np.ndarray, 
 def sincos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, ...]:
     """Exact ranges ``(s_lo, s_hi, c_lo, c_hi)`` of sin and cos over [a, b] (any a <= b),
     the interval first widened by :data:`ANGLE_MARGIN` (which covers the reduction's
-    round-off) and the values by :data:`VALUE_MARGIN`."""
+    round-off) and the values by :data:`VALUE_MARGIN`.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        The angle interval, radians.
+
+    Returns
+    -------
+    s_lo, s_hi, c_lo, c_hi : numpy.ndarray
+        Enclosures of sin and cos over it.
+    """
     a = np.asarray(a, float) - ANGLE_MARGIN
     b = np.asarray(b, float) + ANGLE_MARGIN
     a, b = np.broadcast_arrays(a, b)
@@ -156,14 +178,27 @@ def arc_box(psi_lo, psi_hi, v_lo, v_hi, w_lo, w_hi, t_lo, t_hi) -> tuple[np.ndar
     rate, time): ``(dx_lo, dx_hi, dy_lo, dy_hi, turn_lo, turn_hi)`` (module docstring),
     rounded outwards (the final sums with a sub-box edge are rounded by ``_window``).
 
-    Every argument broadcasts; times are >= 0."""
-    turn_lo, turn_hi = interval_product(w_lo, w_hi, t_lo, t_hi)
+    Parameters
+    ----------
+    psi_lo, psi_hi : numpy.ndarray
+        Start yaw interval, radians.
+    v_lo, v_hi, w_lo, w_hi : numpy.ndarray
+        Realised speed (m/s) and turn rate (rad/s) intervals.
+    t_lo, t_hi : numpy.ndarray
+        Time interval, seconds, >= 0.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``dx_lo, dx_hi, dy_lo, dy_hi`` (metres) and ``turn_lo, turn_hi`` (radians), broadcast.
+    """
+    turn_lo, turn_hi = _interval_product(w_lo, w_hi, t_lo, t_hi)
     c_lo, c_hi = chord_factor_range(turn_lo / 2, turn_hi / 2)
-    vt_lo, vt_hi = interval_product(v_lo, v_hi, t_lo, t_hi)
-    L_lo, L_hi = interval_product(vt_lo, vt_hi, c_lo, c_hi)
+    vt_lo, vt_hi = _interval_product(v_lo, v_hi, t_lo, t_hi)
+    L_lo, L_hi = _interval_product(vt_lo, vt_hi, c_lo, c_hi)
     s_lo, s_hi, co_lo, co_hi = sincos_range(psi_lo + turn_lo / 2, psi_hi + turn_hi / 2)
-    dx_lo, dx_hi = interval_product(L_lo, L_hi, co_lo, co_hi)
-    dy_lo, dy_hi = interval_product(L_lo, L_hi, s_lo, s_hi)
+    dx_lo, dx_hi = _interval_product(L_lo, L_hi, co_lo, co_hi)
+    dy_lo, dy_hi = _interval_product(L_lo, L_hi, s_lo, s_hi)
     return dx_lo, dx_hi, dy_lo, dy_hi, turn_lo, turn_hi
 
 
@@ -440,6 +475,14 @@ def _count(spread: float, cap: int) -> int:
     return int(min(cap, max(1, np.ceil(INTERVALS_PER_CELL * spread))))
 
 
+def _round_width(width: np.ndarray) -> np.ndarray:
+    """Each width rounded up to the next of 1, 2, 3, 4, 6, 8, 12, 16, 24, ... (2^k and
+    3 2^(k-1))."""
+    w = np.maximum(np.asarray(width, np.int64), 1)
+    p = 2 ** np.floor(np.log2(w)).astype(np.int64)  # the power of 2 at or below
+    return np.where(w == p, w, np.where(w <= 3 * p // 2, 3 * p // 2, 2 * p))
+
+
 def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], n_psi: int
                   ) -> np.ndarray:
     """``(..., 6)`` int32: the lattice window (anchor x, y, yaw; widths x, y, yaw) that the
@@ -450,5 +493,8 @@ def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], 
     d_lo = np.stack([dx_lo / rx, dy_lo / ry, t_lo / rpsi], axis=-1)
     d_hi = np.stack([dx_hi / rx, dy_hi / ry, t_hi / rpsi], axis=-1)
     anchor, width = window_cells(np.zeros(3), np.ones(3), d_lo, d_hi)
+    # widths rounded up to 1, 2, 3, 4, 6, 8, 12, 16, ...: a window grown beyond the box is
+    # still a sound window (its min is lower, its max higher) and the shapes stay few
+    width = _round_width(width)
     width[..., 2] = np.minimum(width[..., 2], n_psi)
     return np.concatenate([anchor, width], axis=-1).astype(np.int32)
