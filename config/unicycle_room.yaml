@@ -1,8 +1,12 @@
 # The paper's 50 m x 50 m room (config/paper_room.yaml: the same walls and target corner) with a
 # small differential-drive robot instead of the paper's heading robot: state (x, y, yaw), yaw
-# in 72 bins of 5 deg, actions = 3 forward speeds x 5 turn rates held for dt = 0.5 s, Gaussian
-# noise on speed and turn rate, the exact unicycle arc within a step (docs/design.md,
-# "Heading tables"). 0.25 m cells: 200 x 200 x 72 = 2.88 M states.
+# in 72 bins of 5 deg, actions = 3 forward speeds x 5 turn rates held for dt = 3 s (the decision
+# period), Gaussian noise on speed and turn rate, the exact unicycle arc within a step
+# (docs/design.md, "Heading tables"). 0.25 m cells: 200 x 200 x 72 = 2.88 M states.
+# Why 3 s: one decision's motion (up to 1.5 m) spans several cells and its noise is wider than
+# a cell, so the table's re-spreading of the robot over its landing cell no longer dominates;
+# against the continuous robot the served values are then within 0.017 on average (0.125 at
+# 0.5 s; docs/benchmarks.md, "The differential drive"). 100 steps are 300 s.
 /**:
   ros__parameters:
     frame_id: map
@@ -13,7 +17,7 @@
     method: dp
     # get_plan stamps one pose per system step
     plan:
-      step_period: 0.5
+      step_period: 3.0
     grid:
       origin: [0.0, 0.0]
       size: [50.0, 50.0]
@@ -21,7 +25,7 @@
       yaw_bins: 72
     system:
       type: unicycle
-      dt: 0.5
+      dt: 3.0
       speeds: [0.0, 0.25, 0.5]
       turn_rates: [-1.0, -0.5, 0.0, 0.5, 1.0]
       # Gaussian noise held over a step, growing with the command (slip scales with the

@@ -7,8 +7,11 @@ from pathlib import Path
 from reach_ros.config import load_params_file
 
 REPO = Path(__file__).resolve().parents[1]
-#: config/unicycle_room.yaml coarsened: seconds to compute
-COARSE = {"grid.resolution": 1.0, "grid.yaw_bins": 16, "horizon": 40, "default_horizon": 40}
+#: config/unicycle_room.yaml coarsened: seconds to compute. The shield's logic is tested at a
+#: 0.5 s step (a closed-loop episode of 40 steps is 20 s of simulated time; the shipped 3 s
+#: decision period is the same code with another ``dt``, run by ``bench --suite shield``)
+COARSE = {"grid.resolution": 1.0, "grid.yaw_bins": 16, "horizon": 40, "default_horizon": 40,
+          "system.dt": 0.5, "plan.step_period": 0.5}
 
 
 def coarse_config(**changes):

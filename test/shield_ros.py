@@ -27,6 +27,8 @@ def shield_params(tmp, **shield):
     params["grid"]["resolution"] = COARSE["grid.resolution"]
     params["grid"]["yaw_bins"] = COARSE["grid.yaw_bins"]
     params["horizon"] = params["default_horizon"] = COARSE["horizon"]
+    params["system"]["dt"] = COARSE["system.dt"]
+    params["plan"]["step_period"] = COARSE["plan.step_period"]
     params["cache_dir"] = str(tmp / "cache")
     # staying safe for a mission of 40 steps (20 s): the dock is too far for reach-avoid
     params["problems"] = ["invariance_max"]

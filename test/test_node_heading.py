@@ -7,7 +7,6 @@ markers at ``marker_yaw``; checked over DDS against the real node on a small roo
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -339,7 +338,8 @@ def test_policy_markers_show_the_arcs_of_the_marker_yaw_bin(ros, model, tables):
 
 def test_node_serves_the_shipped_unicycle_config(tmp_path):
     """config/unicycle_room.yaml starts (coarsened on the command line so that it computes in
-    seconds) and serves plans and heading maps; bounds stay refused for it."""
+    seconds) and serves plans and heading maps (its certified bounds:
+    test_node_unicycle_bounds.py)."""
     cfg = REPO / "config" / "unicycle_room.yaml"
     shipped = f"{NAMESPACE}/reach_shipped"
     quick = ["-r", "__node:=reach_shipped", "-p", "grid.resolution:=5.0",
@@ -359,9 +359,3 @@ def test_node_serves_the_shipped_unicycle_config(tmp_path):
             client.close()
     finally:
         assert proc.stop() == 0, proc.log()
-    bounded = NodeProcess(cfg, tmp_path / "bounded.log", *quick, "-p", "bounds.mode:=lower")
-    deadline = time.monotonic() + 30
-    while bounded.proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert bounded.stop() == 2
-    assert "parameter 'bounds.mode'" in bounded.log() and "unicycle" in bounded.log()

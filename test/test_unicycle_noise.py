@@ -69,11 +69,13 @@ def test_a_negative_noise_growth_is_refused_with_the_field(tmp_path):
 def test_policy_does_not_creep_into_the_dock_from_below_it():
     """The shipped room's dock corner at its resolution (0.25 m x 72 yaw bins), cropped to
     8 m x 10 m: from x [4.25, 4.5), y [41.75, 42), just below the dock, facing away from it
-    (yaw -pi/2) one step cannot reach it; a constant speed noise made V_1 > 0 there (the
-    robot at v = 0 crept backwards over the edge) and the policy chose to stand still."""
+    (yaw -pi/2) one step of 0.5 s cannot reach it; a constant speed noise made V_1 > 0 there
+    (the robot at v = 0 crept backwards over the edge) and the policy chose to stand still.
+    The step is 0.5 s (the shipped 3 s turns a robot round within a step: it may reach the
+    dock by driving, which is not creep)."""
     cfg = load_params_file(paper_params_file("unicycle_room.yaml")).replace(
         **{"grid.origin": [0.0, 38.0], "grid.size": [8.0, 8.0], "horizon": 2,
-           "default_horizon": 2, "kernel.samples": 300})
+           "default_horizon": 2, "kernel.samples": 300, "system.dt": 0.5})
     table = solve(build_model(cfg), "reach_avoid_max")
     pose = np.array([[4.375, 41.875, -np.pi / 2]])
     assert table.value_at(pose, 1)[0] == 0.0
