@@ -1,5 +1,5 @@
 """reach_node serves the unicycle's certified bounds (issue 19, item 2; docs/node.md, "Sound
-bounds on heading tables"): the certified maps (V_low at the best heading), ``query_map``'s
+bounds on heading tables"): the certified maps (V_low at the worst heading), ``query_map``'s
 ``bound=lower`` with a yaw, ``get_plan`` under ``plan.policy: robust`` and the gap on
 /diagnostics, over DDS against the real node (the unicycle room at 2 m cells x 8 yaw bins,
 dt 2 s, horizon 5, one sub-box per cell)."""
@@ -59,8 +59,8 @@ def _grid(msg: OccupancyGrid, table) -> np.ndarray:
     return np.asarray(msg.data, np.int8).reshape(table.grid.planar().shape)
 
 
-def test_certified_maps_are_v_low_at_the_best_heading(ros, table):
-    low = heading_view(table.values_lower[0], table.grid, PROBLEM, None, "best")
+def test_certified_maps_are_v_low_at_the_worst_heading(ros, table):
+    low = heading_view(table.values_lower[0], table.grid, PROBLEM, None, "worst")
     assert (low > 0).any()  # otherwise the maps could not tell V_low from nothing
     risk = ros.wait_for_message(OccupancyGrid, f"{NODE}/{PROBLEM}/certified_risk_map")
     safe = ros.wait_for_message(OccupancyGrid, f"{NODE}/{PROBLEM}/certified_safe_set")
@@ -68,7 +68,7 @@ def test_certified_maps_are_v_low_at_the_best_heading(ros, table):
     assert np.array_equal(_grid(safe, table), safe_set_mask(low, P))
     got = ros.call(GetMap, f"{NODE}/{PROBLEM}/get_certified_risk_map", GetMap.Request()).map
     assert np.array_equal(_grid(got, table), risk_percent(low))
-    nominal = heading_view(table.values[0], table.grid, PROBLEM, None, "best")
+    nominal = heading_view(table.values[0], table.grid, PROBLEM, None, "worst")
     assert (_grid(risk, table) >= risk_percent(nominal)).all()
 
 

@@ -362,16 +362,20 @@ def unicycle_config(resolution: float = 1.0, yaw_bins: int = 16, horizon: int = 
 
 
 def bench_unicycle(resolution: float = 1.0, yaw_bins: int = 16, pairs: int = 150,
-                   rollouts: int = 300, max_h: int = 40, seed: int = 0) -> list[Row]:
-    """One row: the unicycle room on a (resolution, yaw_bins) grid against the truth."""
+                   rollouts: int = 300, max_h: int = 40, seed: int = 0, label: str = "",
+                   **changes) -> list[Row]:
+    """One row: the unicycle room on a (resolution, yaw_bins) grid, with the parameter
+    ``changes`` (e.g. ``{"system.dt": 0.5}``), against the truth."""
     from ..model import build_model, solve
 
-    cfg = unicycle_config(resolution, yaw_bins, max_h)
+    cfg = unicycle_config(resolution, yaw_bins, max_h, **changes)
     t0 = time.perf_counter()
     table = solve(build_model(cfg), "reach_avoid_max", horizon=max_h)
     solve_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     stats = physical_table(table, cfg, pairs, rollouts, max_h, seed)
     stats["solve_s"] = solve_s
-    name = f"physics unicycle {resolution:g} m x {yaw_bins} yaw, h<={max_h}"
+    stats["dt"] = float(cfg["system.dt"])
+    name = (f"physics unicycle {resolution:g} m x {yaw_bins} yaw, dt {cfg['system.dt']:g} s, "
+            f"h<={max_h}{' ' + label if label else ''}")
     return [Row(name, time.perf_counter() - t1, 0.0, stats)]

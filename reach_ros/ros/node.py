@@ -438,7 +438,7 @@ class ReachServing:
                     for name, (layer, best) in HEADING_TOPICS.items():
                         pubs[name].publish(state.map_msg(
                             served, problem, state.default_query(layer, heading=best)))
-                    # the certified maps of an (x, y, yaw) table: V_low at the best heading
+                    # the certified maps of an (x, y, yaw) table: V_low at the worst heading
                     for name, layer in CERTIFIED_TOPICS.items():
                         if name in pubs and table.values_lower is not None:
                             pubs[name].publish(state.map_msg(

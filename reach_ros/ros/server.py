@@ -153,9 +153,11 @@ class ServingState:
     def default_query(self, layer: str, bound: str = "nominal",
                       heading: str | None = None) -> MapQuery:
         """The layer at ``default_horizon`` and ``threshold`` (on a heading table the
-        ``heading`` reduction, ``best`` where None)."""
+        ``heading`` reduction; where None, ``best`` for V and ``worst`` for a certified bound:
+        a certified map certifies every heading of the cell, never only the best one)."""
         s = self.settings
-        return MapQuery(layer, s.default_horizon, s.threshold, bound, None, heading or "best")
+        heading = heading or ("worst" if bound == "lower" else "best")
+        return MapQuery(layer, s.default_horizon, s.threshold, bound, None, heading)
 
 
 def has_bound(served: Served, problem: str, bound: str) -> bool:
