@@ -1,12 +1,14 @@
 # The paper's 50 m x 50 m room (config/paper_room.yaml: the same walls and target corner) with a
 # small differential-drive robot instead of the paper's heading robot: state (x, y, yaw), yaw
-# in 72 bins of 5 deg, actions = 3 forward speeds x 5 turn rates held for dt = 3 s (the decision
-# period), Gaussian noise on speed and turn rate, the exact unicycle arc within a step
-# (docs/design.md, "Heading tables"). 0.25 m cells: 200 x 200 x 72 = 2.88 M states.
+# in 36 bins of 10 deg, actions = 3 forward speeds x 5 turn rates held for dt = 3 s (the
+# decision period), Gaussian noise on speed and turn rate, the exact unicycle arc within a step
+# (docs/design.md, "Heading tables"). 0.25 m cells: 200 x 200 x 36 = 1.44 M states.
 # Why 3 s: one decision's motion (up to 1.5 m) spans several cells and its noise is wider than
-# a cell, so the table's re-spreading of the robot over its landing cell no longer dominates;
-# against the continuous robot the served values are then within 0.017 on average (0.125 at
-# 0.5 s; docs/benchmarks.md, "The differential drive"). 100 steps are 300 s.
+# a cell, so the table's re-spreading of the robot over its landing cell no longer dominates
+# (at 0.5 s the served values were 0.125 off the continuous robot on average and 29 % of
+# cells optimistic by 0.1; at 3 s 0.025 and none). Why 36 bins: a 3 s step's heading noise
+# (0.3 rad driving straight) is three bins wide, so 72 bins bought 0.006 of accuracy for 3.4x
+# the time (docs/benchmarks.md, "The differential drive"). 100 steps are 300 s.
 /**:
   ros__parameters:
     frame_id: map
@@ -22,7 +24,7 @@
       origin: [0.0, 0.0]
       size: [50.0, 50.0]
       resolution: 0.25
-      yaw_bins: 72
+      yaw_bins: 36
     system:
       type: unicycle
       dt: 3.0

@@ -67,7 +67,7 @@ def test_a_negative_noise_growth_is_refused_with_the_field(tmp_path):
 
 @pytest.mark.slow
 def test_policy_does_not_creep_into_the_dock_from_below_it():
-    """The shipped room's dock corner at its resolution (0.25 m x 72 yaw bins), cropped to
+    """The shipped room's dock corner at its resolution (0.25 m x 36 yaw bins), cropped to
     8 m x 10 m: from x [4.25, 4.5), y [41.75, 42), just below the dock, facing away from it
     (yaw -pi/2) one step of 0.5 s cannot reach it; a constant speed noise made V_1 > 0 there
     (the robot at v = 0 crept backwards over the edge) and the policy chose to stand still.

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated suites from {','.join(SUITES)} (default grid,site,lp)")
     p.add_argument("--quick", action="store_true", help="smaller cases, for a smoke run")
     p.add_argument("--full", action="store_true",
-                   help="physics: the unicycle on its shipped grid (0.25 m x 72 yaw bins; "
+                   help="physics: the unicycle on its shipped grid (0.25 m x 36 yaw bins; "
                         "minutes and about 4 GB) instead of the coarse 1 m x 16")
     p.add_argument("--unicycle-grid", metavar="RES,YAW_BINS", type=_unicycle_grid,
                    help="physics: the unicycle on this grid, e.g. 0.5,16 (overrides --full)")

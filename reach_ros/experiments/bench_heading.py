@@ -27,7 +27,7 @@ from .common import Row, paper_params_file
 #: nonzero, about 15 actions x 14 nonzeros per state, plus the build's temporaries)
 BASELINE_MAX_STATES = 800_000
 #: the target case first (the machine is shared: a long run may be cut short)
-CASES = ((0.25, 72), (0.5, 36), (0.5, 72), (0.25, 36))
+CASES = ((0.25, 36), (0.25, 72), (0.5, 36), (0.5, 72))
 QUICK_CASES = ((0.5, 36), (0.5, 72))
 
 

@@ -11,7 +11,8 @@ than 0.02, the mean and the worst (empirical - V), and the mean's standard error
 For the differential drive (``config/unicycle_room.yaml``) the served table is measured
 against the independent simulator of :mod:`reach_ros.experiments.unicycle_truth` on a
 chosen grid (default the README's coarse 1 m x 16 yaw bins; ``--full`` the shipped
-0.25 m x 72).
+0.25 m x 36), each before (the 0.5 s decision period it shipped with until issue 19) and
+after (the shipped 3 s).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def physical_gap(served: ReachConfig, truth: Model, horizon: int, starts: np.nda
 
 #: the unicycle grid (resolution m, yaw bins) of the README's coarse example and as shipped
 UNICYCLE_COARSE = (1.0, 16)
-UNICYCLE_SHIPPED = (0.25, 72)
+UNICYCLE_SHIPPED = (0.25, 36)
 
 
 def bench_physics(quick: bool = False, unicycle_grid: tuple[float, int] = UNICYCLE_COARSE
@@ -72,14 +73,24 @@ def bench_physics(quick: bool = False, unicycle_grid: tuple[float, int] = UNICYC
     return bench_paper_room(quick) + bench_unicycle_room(quick, unicycle_grid)
 
 
+#: the decision period the unicycle room shipped with before issue 19 (the "before" row)
+UNICYCLE_DT_BEFORE = 0.5
+
+
 def bench_unicycle_room(quick: bool = False,
                         unicycle_grid: tuple[float, int] = UNICYCLE_COARSE) -> list[Row]:
-    """The differential drive's served table against its continuous simulator."""
+    """The differential drive's served table against its continuous simulator, before (the
+    0.5 s decision period) and after (the shipped one), on the same grid and starts, h <= 100
+    (quick: h <= 40)."""
     from .unicycle_truth import bench_unicycle
 
-    pairs, rollouts = (40, 100) if quick else (150, 300)
+    pairs, rollouts, max_h = (40, 100, 40) if quick else (150, 300, 100)
     resolution, yaw_bins = unicycle_grid
-    return bench_unicycle(resolution, yaw_bins, pairs=pairs, rollouts=rollouts)
+    rows = bench_unicycle(resolution, yaw_bins, pairs=pairs, rollouts=rollouts, max_h=max_h,
+                          label="(before)", **{"system.dt": UNICYCLE_DT_BEFORE,
+                                               "plan.step_period": UNICYCLE_DT_BEFORE})
+    return rows + bench_unicycle(resolution, yaw_bins, pairs=pairs, rollouts=rollouts,
+                                 max_h=max_h, label="(shipped)")
 
 
 def bench_paper_room(quick: bool = False) -> list[Row]:
