@@ -438,7 +438,7 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
-    bounds = _bounds_request(model, n)  # refused before any work
+    bounds = _bounds_request(model, n, Problem(problem).maximise)  # refused before any work
     meta = table_metadata(model, problem)
     inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
@@ -477,7 +477,7 @@ def solve(
     return table
 
 
-def _bounds_request(model: Model, horizon: int):
+def _bounds_request(model: Model, horizon: int, maximise: bool = True):
     """The bound settings where ``bounds.mode`` asks for bounds (checked: system, memory)."""
     cfg = model.config
     if cfg["bounds.mode"] == "none":
@@ -488,7 +488,7 @@ def _bounds_request(model: Model, horizon: int):
                              cfg["bounds.candidates"], cfg["bounds.yaw_subboxes"])
     try:
         check_bounds(model.system, model.grid, horizon, settings, cfg["safety.path"],
-                     cfg["bounds.mode"])
+                     cfg["bounds.mode"], maximise=maximise)
     except BoundError as exc:
         raise ConfigError(cfg.source, "bounds.mode", f"bounds that can be certified ({exc})",
                           cfg["bounds.mode"]) from None

@@ -1,6 +1,6 @@
 """Compiled loops of the DP's hot paths (numba, ``nogil``), run on a pool of threads.
 
-Eight loops are compiled here, in three groups, because numpy's and scipy's generic kernels are
+The loops compiled here fall in three groups, because numpy's and scipy's generic kernels are
 memory-bound or single-threaded on them (docs/benchmarks.md, "Robots with a heading"):
 
 * :func:`stencil_planes`: the heading stencil kernel's expectation (paper section 4.1,
@@ -10,7 +10,10 @@ memory-bound or single-threaded on them (docs/benchmarks.md, "Robots with a head
 * :func:`bound_rows`, :func:`candidate_rows`, :func:`rank_candidates`, :func:`screened_cells`
   and :func:`blocked_cells`: the sound bounds' stencil product over window extremes (for every
   action, or for each cell's candidate actions), the choice of the candidates, the robust
-  policy step and the blocked mass (:mod:`reach_ros.core.bounds`);
+  policy step and the blocked mass (:mod:`reach_ros.core.bounds`); the unicycle's (x, y, yaw)
+  counterparts :func:`shape_planes` and :func:`finish_planes` (the candidates' product, one
+  window shape at a time, then the margins and float32 rounding outwards),
+  :func:`screened_planes` and :func:`blocked_planes`;
 * :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy`
   cell by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
@@ -32,14 +35,15 @@ from numba import njit
 __all__ = [
     "blocked_cells",
     "blocked_planes",
-    "bound_planes",
     "bound_rows",
     "candidate_rows",
+    "finish_planes",
     "policy_cells",
     "rank_candidates",
-    "robust_cells",
     "run_split",
     "screened_cells",
+    "screened_planes",
+    "shape_planes",
     "spread_cells",
     "stencil_planes",
     "threads",
@@ -694,64 +698,6 @@ def blocked_cells(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wor
                 out[u, b] += cum_p[last + 1, u] - cum_p[start, u] + run_margin
 
 
-@njit(nogil=True, cache=True)
-def robust_cells(lo, hi, q, lattice_cont, cont, fz, f, sign, tie_tol, cq, best
-                 ):  # pragma: no cover - compiled
-    """Cell rows ``lo..hi-1`` (flat over (yaw, y)) of the robust DP step on an (x, y, yaw)
-    lattice of ``fz x f x f`` lattice cells per cell, every action a candidate (the 3-D
-    :func:`screened_cells`): with ``s = sign``, an action's ``cq`` is its worst
-    (``s``-smallest) bound over the cell's lattice cells in ``lattice_cont`` (0 outside
-    ``cont``); each lattice cell keeps the worst bound over the actions within ``tie_tol`` of
-    the cell's best ``cq`` (whichever of them the policy rule picks, that value holds).
-
-    Parameters
-    ----------
-    lo, hi : int
-        Rows of cells, ``row = yaw * ny + y``.
-    q : numpy.ndarray
-        ``(m, fz nz, f ny, f nx)`` the actions' bounds on the lattice.
-    lattice_cont, cont : numpy.ndarray
-        Boolean continue sets on the lattice and on the cells ``(nz, ny, nx)``.
-    fz, f : int
-        Lattice cells per cell in yaw and in x and y.
-    sign : float
-        1 or -1.
-    tie_tol : float
-        The policy rule's tie tolerance.
-    cq : numpy.ndarray
-        ``(m, nz, ny, nx)`` output.
-    best : numpy.ndarray
-        ``(fz nz, f ny, f nx)`` output.
-    """
-    m = q.shape[0]
-    ny, nx = cont.shape[1], cont.shape[2]
-    worst = np.empty(m)
-    for row in range(lo, hi):
-        cz, cy = row // ny, row % ny
-        for cx in range(nx):
-            top = -np.inf
-            for u in range(m):
-                w = 0.0
-                if cont[cz, cy, cx]:
-                    w = np.inf
-                    for z in range(cz * fz, cz * fz + fz):
-                        for i in range(cy * f, cy * f + f):
-                            for jj in range(cx * f, cx * f + f):
-                                if lattice_cont[z, i, jj]:
-                                    w = min(w, sign * q[u, z, i, jj])
-                worst[u] = w
-                top = max(top, w)
-                cq[u, cz, cy, cx] = sign * w
-            for z in range(cz * fz, cz * fz + fz):
-                for i in range(cy * f, cy * f + f):
-                    for jj in range(cx * f, cx * f + f):
-                        val = np.inf
-                        for u in range(m):
-                            if worst[u] >= top - tie_tol:
-                                val = min(val, sign * q[u, z, i, jj])
-                        best[z, i, jj] = sign * val
-
-
 def warm_up() -> None:
     """Compile (or load from numba's cache) every loop of this module on tiny inputs, so that
     a timing that follows measures the loops and not their first-call compilation."""
@@ -782,68 +728,238 @@ def warm_up() -> None:
     screened_cells(0, 1, cand, np.zeros((1, 1, 1)), lattice, lattice, 1, 1.0, 1e-12,
                    np.zeros((1, 1, 1)), np.zeros((1, 1)))
     cube = np.ones((1, 1, 1), np.bool_)
-    robust_cells(0, 1, np.zeros((1, 1, 1, 1)), cube, cube, 1, 1, 1.0, 1e-12,
-                 np.zeros((1, 1, 1, 1)), np.zeros((1, 1, 1)))
-    bound_planes(0, 1, np.zeros((1, 1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
-                 cols, cols, np.zeros(1, np.float32), 1, 0, np.ones(1, np.bool_), 1.0, 0.0,
-                 np.zeros((0, 0, 0)), np.zeros((1, 1, 1)))
+    cand4 = np.zeros((1, 1, 1, 1), np.int64)
+    acc = np.zeros((1, 1, 1, 1), np.float32)
+    screened_planes(0, 1, cand4, acc, cube, cube, 1, 1, 1.0, 1e-12, np.zeros((1, 1, 1, 1)),
+                    np.zeros((1, 1, 1), np.float32))
+    shape_planes(0, 1, np.zeros((1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
+                 cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_),
+                 np.zeros((1, 1, 1, 1), np.int8), 1, 1, acc)
+    for lower in (True, False):
+        finish_planes(0, 1, acc, cand4, 1, 1, 1.0, 0.0, np.zeros((1, 1, 1), np.float32),
+                      np.zeros((1, 1, 1, 1), np.float32), 1, 1, lower)
     blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
                    np.zeros((1, 1, 1), np.uint64), np.zeros((1, 6), np.int32), 0, 1,
-                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1))
+                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1, np.float32))
 
 
 @njit(nogil=True, cache=True, fastmath={"contract"})
-def bound_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, reach, live, scale,
-                 add, blocked, out):  # pragma: no cover - compiled
-    """Planes ``lo..hi-1`` of the unicycle's bound product (:meth:`reach_ros.core.bounds.
-    UnicycleBoundOperator.q_values`): plane p = a n_psi + j (action a from yaw lattice plane
-    j), ``out[p, y, x] = clip(scale * sum_e w[e] ext[sid[e], (j + dpsi[e]) % n_psi,
-    reach + y + dy[e], reach + x + dx[e]] + add - blocked[p, y, x], 0, 1)``.
+def shape_planes(lo, hi, ext, ptr, e_dpsi, e_dy, e_dx, e_w, n_psi, m, reach, live, slot, fz,
+                 f, acc):  # pragma: no cover - compiled
+    """Items ``lo..hi-1`` (item i = (yaw lattice plane j = i // m, action a = i % m)) of one
+    window shape's share of the unicycle's bound product (:meth:`reach_ros.core.bounds.
+    UnicycleBoundOperator.candidate_values`): for each lattice cell (j, y, x) whose cell has
+    ``a`` as a candidate (``slot[a, cell] = s >= 0``),
+    ``acc[s, j, y, x] += sum_e w[e] ext[(j + dpsi[e]) % n_psi, reach + y + dy[e],
+    reach + x + dx[e]]`` over the entries e of plane p = a n_psi + j with this shape
+    (``ptr[p]:ptr[p+1]``). Runs of cells with the same slot share one pass over x.
 
-    The sum runs in float32 (the precision of ``ext`` and ``w``); every term is non-negative,
-    so whatever the order its round-off stays within the relative gamma that ``scale``
-    removes. Rows that are not ``live`` have a sum of exactly 0.
+    The sum runs in float32 (the precision of ``ext``, ``w`` and ``acc``); every term is
+    non-negative, so whatever the order (shape by shape, entry by entry) its round-off stays
+    within the relative gamma of the entries per plane that :func:`finish_planes` removes.
+    Distinct items write distinct elements of ``acc`` (a cell's candidates are distinct), so
+    the items can run on any threads.
 
     Parameters
     ----------
     lo, hi : int
-        The planes.
+        The items.
     ext : numpy.ndarray
-        ``(n_shapes, n_psi, ny + 2 reach, nx + 2 reach)`` window extremes.
-    ptr, e_sid, e_dpsi, e_dy, e_dx, e_w : numpy.ndarray
-        The entries sorted by plane (plane p's are ``ptr[p]:ptr[p+1]``): window shape, yaw
-        offset (modulo n_psi), y and x offsets, weight (float32).
-    n_psi : int
-        Yaw planes of the lattice.
+        ``(n_psi, ny + 2 reach, nx + 2 reach)`` float32: this shape's window extremes.
+    ptr, e_dpsi, e_dy, e_dx, e_w : numpy.ndarray
+        This shape's entries sorted by plane: yaw offset (modulo n_psi), y and x offsets,
+        weight (float32).
+    n_psi, m : int
+        Yaw planes of the lattice and actions.
     reach : int
         The padding of ``ext``.
     live : numpy.ndarray
-        Boolean per row.
+        Boolean per lattice row: False where every extreme read is 0 (the sum is 0).
+    slot : numpy.ndarray
+        ``(m, nz, ncy, ncx)`` int8: the candidate index of each action per cell, -1 if none.
+    fz, f : int
+        Lattice cells per cell in yaw and in x and y.
+    acc : numpy.ndarray
+        ``(k, n_psi, ny, nx)`` float32 sums, added to.
+    """
+    ny = acc.shape[2]
+    ncx = slot.shape[3]
+    run_slot = np.empty(ncx, np.int64)
+    run_x0 = np.empty(ncx, np.int64)
+    run_n = np.empty(ncx, np.int64)
+    for i in range(lo, hi):
+        j = i // m
+        a = i % m
+        p = a * n_psi + j
+        e0, e1 = ptr[p], ptr[p + 1]
+        if e0 == e1:
+            continue
+        cz = j // fz
+        for y in range(ny):
+            if not live[y]:
+                continue
+            cy = y // f
+            nr = 0
+            cx = 0
+            while cx < ncx:
+                sl = slot[a, cz, cy, cx]
+                if sl < 0:
+                    cx += 1
+                    continue
+                start = cx
+                while cx < ncx and slot[a, cz, cy, cx] == sl:
+                    cx += 1
+                run_slot[nr] = sl
+                run_x0[nr] = start * f
+                run_n[nr] = (cx - start) * f
+                nr += 1
+            if nr == 0:
+                continue
+            for e in range(e0, e1):
+                row = ext[(j + e_dpsi[e]) % n_psi, reach + y + e_dy[e]]
+                w = e_w[e]
+                off = reach + e_dx[e]
+                for r in range(nr):
+                    x0 = run_x0[r]
+                    n = run_n[r]
+                    _axpy(acc[run_slot[r], j, y, x0:x0 + n], w, row[off + x0:off + x0 + n], n)
+
+
+@njit(nogil=True, cache=True)
+def _round32(val, down):  # pragma: no cover - compiled
+    """``val`` (float64) as a float32 rounded down (``down``) or up."""
+    r = np.float32(val)
+    if down:
+        if np.float64(r) > val:
+            r = np.nextafter(r, np.float32(-np.inf))
+    elif np.float64(r) < val:
+        r = np.nextafter(r, np.float32(np.inf))
+    return r
+
+
+@njit(nogil=True, cache=True)
+def finish_planes(lo, hi, acc, cand, fz, f, scale, add, blocked, screen, gz, g, lower
+                  ):  # pragma: no cover - compiled
+    """Rows ``lo..hi-1`` (flat over (slot, yaw, y)) of the unicycle's bound from the sums of
+    :func:`shape_planes`, in place: ``acc[s, z, y, x] = clip(scale * acc + add -
+    blocked[a n_psi + z, y, x], 0, 1)`` for the cell's s-th candidate a, rounded to float32
+    downwards (``lower``) or upwards, then tightened by the screening bound
+    ``screen[a, z // gz, y // g, x // g]`` (a bound for every point of the coarser box that
+    holds the lattice cell): the larger of the two for a lower bound, the smaller for an upper
+    bound.
+
+    Parameters
+    ----------
+    lo, hi : int
+        Rows.
+    acc : numpy.ndarray
+        ``(k, n_psi, ny, nx)`` float32 sums, overwritten with the bounds.
+    cand : numpy.ndarray
+        ``(k, nz, ncy, ncx)`` int64 candidates per cell.
+    fz, f : int
+        Lattice cells per cell in yaw and in x and y.
     scale, add : float
         The margin factor of every sum and the mass added after it (the upper bound's tail).
     blocked : numpy.ndarray
-        ``(planes, ny, nx)`` mass subtracted after the scaling, or ``(0, 0, 0)`` for none.
-    out : numpy.ndarray
-        ``(planes, ny, nx)`` float64 output.
+        ``(m n_psi, ny, nx)`` float32 mass (rounded up) subtracted after the scaling, or
+        ``(0, 0, 0)`` for none.
+    screen : numpy.ndarray
+        ``(m, n_psi / gz, ny / g, nx / g)`` float32 screening bounds, or ``(0, 0, 0, 0)``.
+    gz, g : int
+        Lattice cells per screening box in yaw and in x and y.
+    lower : bool
+        Whether this is the lower bound.
     """
-    ny, nx = out.shape[1], out.shape[2]
+    _, n_psi, ny, nx = acc.shape
     has_blocked = blocked.shape[0] > 0
-    acc = np.zeros(nx, ext.dtype)
-    for p in range(lo, hi):
-        j = p % n_psi
-        for y in range(ny):
-            acc[:] = 0
-            if live[y]:
-                for e in range(ptr[p], ptr[p + 1]):
-                    x0 = reach + e_dx[e]
-                    row = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, reach + y + e_dy[e],
-                              x0:x0 + nx]
-                    _axpy(acc, e_w[e], row, nx)
-            for x in range(nx):
-                val = scale * acc[x] + add
-                if has_blocked:
-                    val -= blocked[p, y, x]
-                out[p, y, x] = min(1.0, max(0.0, val))
+    tighten = screen.shape[0] > 0
+    per = n_psi * ny
+    for i in range(lo, hi):
+        s = i // per
+        z = (i % per) // ny
+        y = i % ny
+        cz, cy = z // fz, y // f
+        row = acc[s, z, y]
+        for x in range(nx):
+            a = cand[s, cz, cy, x // f]
+            val = scale * np.float64(row[x]) + add
+            if has_blocked:
+                # the subtraction's own rounding (half an ulp of 1) rounded away too
+                val = val - np.float64(blocked[a * n_psi + z, y, x]) - 2.3e-16
+            val = min(1.0, max(0.0, val))
+            r = _round32(val, lower)
+            if tighten:
+                other = screen[a, z // gz, y // g, x // g]
+                r = max(r, other) if lower else min(r, other)
+            row[x] = r
+
+
+@njit(nogil=True, cache=True)
+def screened_planes(lo, hi, cand, fine, lattice_cont, cont, fz, f, sign, tie_tol, cq, best
+                    ):  # pragma: no cover - compiled
+    """Cell rows ``lo..hi-1`` (flat over (yaw, y)) of the robust DP step on an (x, y, yaw)
+    lattice of ``fz x f x f`` lattice cells per cell, among each cell's candidates (the 3-D
+    :func:`screened_cells`): with ``s = sign``, a candidate's ``cq`` is its worst
+    (``s``-smallest) bound over the cell's lattice cells in ``lattice_cont`` (0 outside
+    ``cont``); each lattice cell keeps the worst bound over the candidates within ``tie_tol``
+    of the cell's best ``cq`` (whichever of them the policy rule picks, that value holds);
+    every other action gets a ``cq`` worse than the worst candidate's by 1, so the policy
+    rule never picks it.
+
+    Parameters
+    ----------
+    lo, hi : int
+        Rows of cells, ``row = yaw * ny + y``.
+    cand : numpy.ndarray
+        ``(k, nz, ny, nx)`` int64 candidates per cell (distinct).
+    fine : numpy.ndarray
+        ``(k, fz nz, f ny, f nx)`` the candidates' bounds on the lattice.
+    lattice_cont, cont : numpy.ndarray
+        Boolean continue sets on the lattice and on the cells ``(nz, ny, nx)``.
+    fz, f : int
+        Lattice cells per cell in yaw and in x and y.
+    sign : float
+        1 or -1.
+    tie_tol : float
+        The policy rule's tie tolerance.
+    cq : numpy.ndarray
+        ``(m, nz, ny, nx)`` output.
+    best : numpy.ndarray
+        ``(fz nz, f ny, f nx)`` output.
+    """
+    m = cq.shape[0]
+    k = cand.shape[0]
+    ny, nx = cont.shape[1], cont.shape[2]
+    worst = np.empty(k)
+    for row in range(lo, hi):
+        cz, cy = row // ny, row % ny
+        for cx in range(nx):
+            top = -np.inf
+            bottom = np.inf
+            for j in range(k):
+                w = 0.0
+                if cont[cz, cy, cx]:
+                    w = np.inf
+                    for z in range(cz * fz, cz * fz + fz):
+                        for i in range(cy * f, cy * f + f):
+                            for jj in range(cx * f, cx * f + f):
+                                if lattice_cont[z, i, jj]:
+                                    w = min(w, sign * np.float64(fine[j, z, i, jj]))
+                worst[j] = w
+                top = max(top, w)
+                bottom = min(bottom, w)
+            for u in range(m):
+                cq[u, cz, cy, cx] = sign * (bottom - 1.0)
+            for j in range(k):
+                cq[cand[j, cz, cy, cx], cz, cy, cx] = sign * worst[j]
+            for z in range(cz * fz, cz * fz + fz):
+                for i in range(cy * f, cy * f + f):
+                    for jj in range(cx * f, cx * f + f):
+                        val = np.inf
+                        for j in range(k):
+                            if worst[j] >= top - tie_tol:
+                                val = min(val, sign * np.float64(fine[j, z, i, jj]))
+                        best[z, i, jj] = sign * val
 
 
 @njit(nogil=True, cache=True)
@@ -886,7 +1002,7 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
     margin : float
         Relative round-up of the sum.
     out : numpy.ndarray
-        ``(ny nx,)`` zeros on entry.
+        ``(ny nx,)`` float32 zeros on entry; each filled cell's sum rounded up to float32.
     """
     n_words = offset_bits.shape[2]
     n_pair = land.shape[0]
@@ -935,4 +1051,4 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
                     continue
                 total += p_low[it]
         if total > 0:
-            out[b] = total * (1.0 + margin)
+            out[b] = _round32(total * (1.0 + margin), False)

@@ -14,9 +14,9 @@ import numpy as np
 
 from ..compiled import (
     rank_candidates,
-    robust_cells,
     run_split,
     screened_cells,
+    screened_planes,
 )
 from ..grid import Grid
 from ..problems import Problem
@@ -94,15 +94,31 @@ def bound_sets(problem: Problem, safe_region: Region, target_region: Region, gri
     return (problem.sets(safe_in, target_in), problem.sets(safe_out, target_out), safe_in)
 
 
-def _half_operator(op: HeadingBoundOperator | LinearBoundOperator, grid: Grid,
-                   settings: BoundSettings) -> HeadingBoundOperator | None:
-    """The operator on the half lattice (s / 2 sub-boxes per cell and axis), which carries
-    the companion bound and screens the actions (module docstring, "Two lattices"), or None
-    (both bounds on the lattice, every action computed there) for an odd ``subboxes`` or a
-    linear-Gaussian system."""
+def _half_operator(op: HeadingBoundOperator | LinearBoundOperator | UnicycleBoundOperator,
+                   grid: Grid, settings: BoundSettings,
+                   screen_factors: tuple[int, int] | None = None
+                   ) -> HeadingBoundOperator | UnicycleBoundOperator | None:
+    """The operator on the half lattice, which carries the companion bound and screens the
+    actions (module docstring, "Two lattices"), or None (both bounds on the lattice, every
+    action computed there) for an odd ``subboxes`` or a linear-Gaussian system. For the
+    unicycle: half of each even factor (x and y, yaw; an odd one becomes 1), None where the
+    lattice is the cell grid itself; ``screen_factors`` (x and y, yaw) chooses another
+    (each a divisor of the lattice's)."""
     s = settings.subboxes
-    if not isinstance(op, HeadingBoundOperator) or s % 2:  # the unicycle: every action, one
-        return None  # lattice
+    if isinstance(op, UnicycleBoundOperator):
+        s_half = s // 2 if s % 2 == 0 else 1
+        z = settings.yaw_subboxes
+        z_half = z // 2 if z % 2 == 0 else 1
+        if screen_factors is not None:
+            s_half, z_half = (int(x) for x in screen_factors)
+            if s % s_half or z % z_half:
+                raise ValueError(f"screen factors {screen_factors} must divide ({s}, {z})")
+        if s == 1 and z == 1:
+            return None
+        return UnicycleBoundOperator.build(op.robot, grid, BoundSettings(
+            s_half, settings.intervals, 0, z_half))
+    if not isinstance(op, HeadingBoundOperator) or s % 2:
+        return None
     return HeadingBoundOperator.build(op.robot, grid,
                                       BoundSettings(s // 2, settings.intervals, 0))
 
@@ -121,7 +137,7 @@ class _BoundStep:
     its screening bound; the policy rule chooses among them only."""
 
     op: HeadingBoundOperator | LinearBoundOperator | UnicycleBoundOperator
-    screen: HeadingBoundOperator | None
+    screen: HeadingBoundOperator | UnicycleBoundOperator | None
     lower: bool
     blocked: np.ndarray | None
     screen_blocked: np.ndarray | None
@@ -142,19 +158,8 @@ class _BoundStep:
         sign = 1.0 if self.maximise else -1.0
         cells = self.cont.shape
         cq = np.empty((self.op.n_actions, *cells)) if policy else None
-        if isinstance(self.op, UnicycleBoundOperator):  # (x, y, yaw): every action
-            q = self.op.q_values(v, self.lower, self.blocked)
-            if not robust:
-                best = q.max(axis=0) if self.maximise else q.min(axis=0)
-            else:
-                best = np.empty(q.shape[1:])
-            if policy or robust:
-                scratch = cq if policy else np.empty((self.op.n_actions, *cells))
-                tmp = np.empty(q.shape[1:]) if not robust else best
-                fz, f = self.f[0], self.f[1]
-                run_split(robust_cells, cells[0] * cells[1], q, self.lattice_cont, self.cont,
-                          fz, f, sign, self.tie_tol, scratch, tmp)
-            return cq, best
+        if isinstance(self.op, UnicycleBoundOperator):  # (x, y, yaw)
+            return self._planes(v, policy, robust, previous, sign, cells, cq)
         if self.screen is None or not robust:
             q = self.op.q_values(v, self.lower, self.blocked)
             best = np.empty(q.shape[1:])
@@ -176,6 +181,55 @@ class _BoundStep:
         run_split(screened_cells, cells[0], cand, fine, self.lattice_cont, self.cont, self.f,
                   sign, self.tie_tol, cq, best)
         return cq, best
+
+    def _planes(self, v: np.ndarray, policy: bool, robust: bool, previous: np.ndarray | None,
+                sign: float, cells: tuple[int, ...], cq: np.ndarray | None
+                ) -> tuple[np.ndarray | None, np.ndarray]:
+        """The unicycle's step (:meth:`__call__` on the (yaw, y, x) lattice): every action
+        on the lattice for a bound that holds for any policy (or without a screen), else the
+        screen on the half lattice, each cell's ``k`` best by its worst screening bound, and
+        only those on the lattice (:meth:`UnicycleBoundOperator.candidate_values`)."""
+        op, m = self.op, self.op.n_actions
+        fz, f = self.f[0], self.f[1]
+        if not robust:
+            q = op.q_values(v, self.lower, self.blocked)
+            best = q.max(axis=0) if self.maximise else q.min(axis=0)
+            if policy:
+                every = np.ascontiguousarray(np.broadcast_to(
+                    np.arange(m).reshape(m, 1, 1, 1), (m, *cells)))
+                run_split(screened_planes, cells[0] * cells[1], every, q, self.lattice_cont,
+                          self.cont, fz, f, sign, self.tie_tol, cq,
+                          np.empty(q.shape[1:], np.float32))
+            return cq, best
+        if self.screen is None:
+            cand = np.ascontiguousarray(np.broadcast_to(np.arange(m).reshape(m, 1, 1, 1),
+                                                        (m, *cells)))
+            fine = op.candidate_values(v, self.lower, self.blocked, cand)
+        else:
+            hz, h = self.screen.settings.yaw_subboxes, self.screen.settings.subboxes
+            ratio = (fz // hz, f // h)
+            coarse = block_reduce(v, (ratio[0], ratio[1], ratio[1]),
+                                  np.min if self.lower else np.max)
+            screen = self.screen.q_values(coarse, self.lower, self.screen_blocked)
+            # each action's worst screening bound over the cell's boxes ranks it
+            worst = block_reduce(screen, (hz, h, h), np.min if sign > 0 else np.max)
+            flat = np.ascontiguousarray(worst, np.float64).reshape(m, cells[0] * cells[1],
+                                                                   cells[2])
+            prev = (np.zeros((0, 0, 0)) if previous is None else
+                    np.ascontiguousarray(previous).reshape(m, cells[0] * cells[1], cells[2]))
+            k = min(self.k, m)
+            cand = np.empty((k, cells[0] * cells[1], cells[2]), np.int64)
+            run_split(rank_candidates, cells[0] * cells[1], flat, 1, sign, prev, cand)
+            cand = cand.reshape(k, *cells)
+            del flat, worst
+            fine = op.candidate_values(v, self.lower, self.blocked, cand, screen, ratio)
+            del screen
+        if cq is None:
+            cq = np.empty((m, *cells))
+        best = np.empty(fine.shape[1:], np.float32)
+        run_split(screened_planes, cells[0] * cells[1], cand, fine, self.lattice_cont,
+                  self.cont, fz, f, sign, self.tie_tol, cq, best)
+        return (cq if policy else None), best
 
 
 @dataclass
@@ -225,6 +279,7 @@ def solve_bounds(
     operator: HeadingBoundOperator | LinearBoundOperator | None = None,
     memory: int | None = None,
     tie_tol: float = 1e-12,
+    screen_factors: tuple[int, int] | None = None,
 ) -> BoundTables:
     """Robust DP for V_low and V_up, for all six problems.
 
@@ -258,6 +313,9 @@ def solve_bounds(
         Bytes available (default: measured).
     tie_tol : float
         Tie tolerance of the policy rule.
+    screen_factors : tuple of int, optional
+        The unicycle: the screen's sub-boxes per cell (x and y, yaw), default half of each
+        even factor of the lattice (measurements of the choice, docs/benchmarks.md).
 
     Returns
     -------
@@ -273,7 +331,8 @@ def solve_bounds(
     prob, system, grid, horizon = instance.problem, instance.system, instance.grid, instance.horizon
     safe_region, target_region = instance.safe_region, instance.target_region
     settings = settings or BoundSettings()
-    robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory)
+    robot, need = check_bounds(system, grid, horizon, settings, path, mode, memory,
+                               prob.maximise)
     both = mode == "both"
     if operator is not None:
         op = operator
@@ -283,7 +342,7 @@ def solve_bounds(
         op = HeadingBoundOperator.build(robot, grid, settings)
     else:
         op = LinearBoundOperator.build(robot, grid, settings)
-    half = _half_operator(op, grid, settings)
+    half = _half_operator(op, grid, settings, screen_factors)
     k_cand = settings.candidates
     screen = half if half is not None and 0 < k_cand < op.n_actions else None
     # the policy is read from the lower bound (max problems, or lower only) or the upper
@@ -293,7 +352,8 @@ def solve_bounds(
     robust = prob.maximise == by_lower  # the policy's bound holds under the policy itself
     f = settings.subboxes if grid.ndim == 2 else settings.factors(grid)[::-1]
     comp_op = half if half is not None else op
-    comp_f = half.settings.subboxes if half is not None else f
+    comp_f = (f if half is None else half.settings.subboxes if grid.ndim == 2
+              else half.settings.factors(grid)[::-1])
     sets: dict[int, tuple] = {}
 
     def sets_on(factor: int) -> tuple:
@@ -318,13 +378,25 @@ def solve_bounds(
         (_, ones_s, cont_s), _, safe_s = sets_on(factor)
         return (op if factor == f else comp_op).blocked_mass(safe_s, ones_s | cont_s)
 
+    def screen_blocked() -> np.ndarray | None:
+        """The screen's blocked mass (the unicycle's): its safe and live boxes are those
+        whose every lattice cell is (so a box dead here holds a lattice cell where V_{k+1}
+        is 0, and the screen's input, the minimum over the box, is 0 there)."""
+        if path != "swept":
+            return None
+        (_, ones_s, cont_s), _, safe_s = sets_on(f)
+        ratio = tuple(a // b for a, b in zip(f, comp_f))
+        return comp_op.blocked_mass(block_reduce(safe_s, ratio, np.all),
+                                    block_reduce(ones_s | cont_s, ratio, np.all))
+
     def step(bound: _Bound) -> _BoundStep:
         fine = bound.f == f
         screened = fine and screen is not None and robust and bound is pol
         lower = bound.lower
         return _BoundStep(op if fine else comp_op, screen if screened else None, lower,
                           blocked_on(bound.f) if lower else None,
-                          blocked_on(comp_f) if screened and lower else None, bound.f,
+                          (screen_blocked() if grid.ndim == 3 else blocked_on(comp_f))
+                          if screened and lower else None, bound.f,
                           settings.candidates,
                           prob.maximise, tie_tol, np.ascontiguousarray(pol.cont), pol_cont)
 
@@ -340,11 +412,14 @@ def solve_bounds(
         if both:
             other.update(k, other_step(other.v, False, False)[1])
         previous = cq
-    further = pol_step(pol.v, True, False)[0] if horizon else None
+    # the last pass only breaks the ties of mu_0 (whichever it picks, V_0 holds): the
+    # unicycle's stays screened, the 2-D one computes every action
+    further = (pol_step(pol.v, True, robust and grid.ndim == 3, previous)[0]
+               if horizon else None)
     policy = policies.finish(further)
     info = {"subboxes": settings.subboxes, "intervals": settings.intervals,
             "candidates": settings.candidates if screen is not None else 0,
-            "companion_subboxes": (comp_f if np.ndim(comp_f) == 0 else settings.subboxes)
+            "companion_subboxes": (comp_f if np.ndim(comp_f) == 0 else comp_f[-1])
             if both else None, "yaw_subboxes": settings.yaw_subboxes if grid.ndim == 3 else None,
             "path": path,
             "mode": mode, "memory_estimate_bytes": need, "columns": int(len(op.columns)),

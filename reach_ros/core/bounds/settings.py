@@ -113,7 +113,8 @@ def check_bounds_system(system: System, path: str = "landing"
 
 
 def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: BoundSettings,
-                       swept: bool, both: bool = True, reach: int = 0) -> int:
+                       swept: bool, both: bool = True, reach: int = 0, pairs: int = 0,
+                       every_action: bool = False) -> int:
     """Estimated peak bytes of :func:`solve_bounds`: both value tables and the policy, the
     blocked mass (swept), the Q arrays of a step on the lattice and the operators' tables.
 
@@ -133,6 +134,11 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
         Whether V_up is computed too.
     reach : int
         The stencil's reach in lattice cells (the heading robot's step), 0 where unknown.
+    pairs : int
+        The unicycle: the most noise pairs of an action on the lattice.
+    every_action : bool
+        The unicycle: the policy's bound needs every action on the lattice (a min problem
+        with ``mode: lower``, or ``candidates`` 0), not only the candidates.
 
     Returns
     -------
@@ -141,17 +147,9 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
     """
     n = grid.n_cells
     n_lattice = int(np.prod(settings.factors(grid))) * n
-    if grid.ndim == 3:  # the unicycle (module unicycle): every action on the lattice
-        tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
-        # Q of every action (float64), the blocked mass (float64, swept), the window extremes
-        # (float32, about 16 shapes, padded), the lattice values, sets and best, the policy
-        # pass's three (m, cells) arrays, the noise pairs' windows per yaw plane
-        pad = (grid.counts[0] * settings.subboxes + 2 * reach) * (
-            grid.counts[1] * settings.subboxes + 2 * reach) * grid.counts[2] * settings.yaw_subboxes
-        pairs = min(settings.intervals + 2, 64) ** 2
-        ops = n_actions * grid.counts[2] * settings.yaw_subboxes * pairs * 24
-        return int(tables + n_actions * n_lattice * 8 * (2 if swept else 1) + 16 * pad * 4
-                   + 12 * n_lattice * 8 + 4 * n_actions * n * 8 + ops)
+    if grid.ndim == 3:
+        return _unicycle_bytes(grid, n_actions, horizon, settings, swept, both, reach, pairs,
+                               every_action)
     tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
     blocked = n_actions * n_lattice * 8 * (1 if swept else 0)
     # every action's Q on the lattice (the last step's tie-break pass; a screened step holds
@@ -164,8 +162,50 @@ def bound_memory_bytes(grid: Grid, n_actions: int, horizon: int, settings: Bound
     return int(tables + blocked + work + ops)
 
 
+def _unicycle_bytes(grid: Grid, m: int, horizon: int, settings: BoundSettings, swept: bool,
+                    both: bool, reach: int, pairs: int, every_action: bool) -> int:
+    """:func:`bound_memory_bytes` of the unicycle (module unicycle, robust.solve_bounds), an
+    upper bound: every array the solve holds counted as if all were alive at once, plus 25 %
+    and 64 MiB (measured against tracemalloc's peak of small solves in
+    test/test_unicycle_bounds.py)."""
+    n = grid.n_cells
+    fx, _, fz = settings.factors(grid)
+    hx = fx // 2 if fx % 2 == 0 else 1
+    hz = fz // 2 if fz % 2 == 0 else 1
+    screened = (fx, fz) != (1, 1) and 0 < settings.candidates < m and not every_action
+    k = min(settings.candidates, m) if screened else m
+
+    def padded(f: int, g: int) -> int:  # a lattice padded by the reach in x and y
+        return (grid.counts[0] * f + 2 * reach) * (grid.counts[1] * f + 2 * reach) * (
+            grid.counts[2] * g)
+
+    lat, lat_p = n * fx * fx * fz, padded(fx, fz)
+    half, half_p = (n * hx * hx * hz, padded(hx, hz)) if (fx, fz) != (1, 1) else (0, 0)
+    tables = (2 if both else 1) * (horizon + 1) * n * 8 + horizon * n * 2
+    # the policy pass: the step's cell Q, the one before (pending), the running sum of the
+    # later stages and the rule's temporaries, (m, cells) float64 each
+    policy = 6 * m * n * 8 + 8 * n * 8
+    # the lattice: V (float64) and its update's temporaries, best (float32), the sets of both
+    # bounds, the candidates' Q (float32), the candidates and their slots, the window
+    # extremes of one shape with the x and (x, y) extremes and the doubling's copies
+    fine = 40 * lat + k * lat * 4 + k * n * 8 + m * n + 6 * lat_p * 4
+    # the half lattice: the screen's Q of every action (float32), the ranking's copies, V,
+    # the sets and the companion's Q, the window extremes
+    coarse = (m * half * 4 * 2 + 2 * m * n * 8 + 40 * half + 6 * half_p * 4) if half else 0
+    # swept: the blocked mass (float32) of every action on both lattices, and its build's
+    # dead-cell summed-area table (int32, yaw doubled) and padded copies
+    blocked = (m * (lat + half) * 4 + 4 * 2 * lat_p * 4) if swept else 0
+    # the operators (the lattice's and the half lattice's): landing windows (int32, 6 per
+    # pair and yaw plane), the stencil entries (at most one per pair and yaw plane, 4 int64
+    # and 2 float64) and one action's build keys (7 int64) with np.unique's copies
+    planes = m * grid.counts[2] * (fz + hz)
+    ops = planes * max(pairs, 1) * (6 * 4 + 6 * 8) + grid.counts[2] * fz * max(pairs, 1) * 168
+    need = tables + policy + fine + coarse + blocked + ops
+    return int(1.25 * need) + 64 * 2 ** 20
+
+
 def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettings,
-                 path: str, mode: str, memory: int | None = None
+                 path: str, mode: str, memory: int | None = None, maximise: bool = True
                  ) -> tuple[HeadingRobot | LinearGaussian | Unicycle, int]:
     """Every refusal of :func:`solve_bounds`, before any work (docs/bounds.md).
 
@@ -188,6 +228,9 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
         ``lower`` or ``both``.
     memory : int, optional
         Bytes available (default: measured).
+    maximise : bool
+        Whether the problem maximises (a min problem with ``mode: lower`` computes every
+        action of the unicycle on the lattice).
 
     Returns
     -------
@@ -208,15 +251,28 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
     elif grid.ndim != 2:
         raise BoundError(f"sound bounds need a 2-D grid for {type(robot).__name__}, got "
                          f"{grid.ndim} axes")
-    reach = 0
+    reach, pairs, every_action = 0, 0, False
     if isinstance(robot, Unicycle):
         std = robot.noise_std(robot.actions)
         v_max = float((np.abs(robot.actions[:, 0]) + 8 * std[:, 0]).max())
         reach = int(np.ceil(v_max * robot.dt / min(settings.lattice(grid).resolution[:2]))) + 3
+        from .unicycle import interval_counts  # the lattice's noise pairs
+
+        pairs = max(((kv + 2) if sv > 0 else 1) * ((kw + 2) if sw > 0 else 1)
+                    for (kv, kw), (sv, sw) in zip(interval_counts(robot, settings.lattice(grid),
+                                                                  settings), std))
+        every_action = settings.candidates == 0 or (not maximise and mode == "lower")
     elif isinstance(robot, HeadingRobot):
         reach = int(np.ceil(robot.step_length / min(settings.lattice(grid).resolution))) + 2
+    if isinstance(robot, Unicycle):
+        f = settings.factors(grid)
+        padded = 2 * (grid.counts[0] * f[0] + 2 * reach) * (grid.counts[1] * f[1] + 2 * reach) * (
+            grid.counts[2] * f[2] + 1)
+        if padded >= 2 ** 31:  # the blocked mass's int32 summed-area table
+            raise BoundError(f"the unicycle's bound lattice of {padded // 2:,} padded cells is "
+                             "too large; use larger cells or fewer bounds.subboxes")
     need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
-                              mode == "both", reach)
+                              mode == "both", reach, pairs, every_action)
     if isinstance(robot, LinearGaussian):
         # the two sparse operators: at most one entry per (cell, action, noise box)
         n_z = len(noise_boxes(robot, settings.lattice(grid), settings.intervals)[2])

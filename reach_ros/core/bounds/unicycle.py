@@ -44,17 +44,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import maximum_filter, maximum_filter1d, minimum_filter1d
 from scipy.special import ndtr
 
-from ..compiled import blocked_planes, bound_planes, run_split
+from ..compiled import blocked_planes, finish_planes, run_split, shape_planes
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
 from .settings import MASS_MARGIN, BoundError, BoundSettings
 
 __all__ = ["CORE", "NOISE_RANGE", "UnicycleBoundOperator", "arc_box", "axis_intervals",
-           "chord_factor_range", "sincos_range"]
+           "chord_factor_range", "interval_counts", "sincos_range"]
 
 #: each standard-normal noise axis is cut to [-8, 8]; beyond: 0 for V_low, 1 for V_up
 NOISE_RANGE = 8.0
@@ -210,8 +210,10 @@ class UnicycleBoundOperator:
     (realised speed and turn rate) with masses ``pair_low``/``pair_up``; ``land`` (m, n_psi,
     P, 6) int32 the landing window of each (action, yaw plane, pair): anchor (x, y, yaw) and
     widths (x, y, yaw), relative to the sub-box; ``shapes`` the window widths (wx, wy, wyaw);
-    the stencil entries sorted by plane p = a n_psi + j: ``ptr``, ``e_sid``, ``e_dpsi`` (yaw
-    offset modulo n_psi), ``e_dy``, ``e_dx``, ``e_low``, ``e_up``.
+    the stencil entries sorted by (window shape, plane p = a n_psi + j): ``ptr[s, p]:ptr[s,
+    p + 1]`` are shape s's entries of plane p, ``e_sid`` (the shape), ``e_dpsi`` (yaw offset
+    modulo n_psi), ``e_dy``, ``e_dx``, ``e_low``, ``e_up``; ``plane_entries`` the entries of
+    each plane (the terms of one sum).
     """
 
     grid: Grid
@@ -224,6 +226,7 @@ class UnicycleBoundOperator:
     shapes: list[tuple[int, int, int]]
     ptr: np.ndarray
     e_sid: np.ndarray
+    plane_entries: np.ndarray
     e_dpsi: np.ndarray
     e_dy: np.ndarray
     e_dx: np.ndarray
@@ -260,12 +263,10 @@ class UnicycleBoundOperator:
         std = robot.noise_std(robot.actions)
         pairs, lows, ups = [], [], []
         v_max = 0.0
+        counts = interval_counts(robot, lattice, settings)
         for a, (v, w) in enumerate(robot.actions):
             sv, sw = std[a]
-            k_v = _count(CORE * 2 * sv * dt / min(rx, ry), settings.intervals)
-            reach_l = (abs(v) + NOISE_RANGE * sv) * dt
-            k_w = _count(CORE * 2 * sw * dt * max(1.0 / rpsi, reach_l / (2 * min(rx, ry))),
-                         settings.intervals)
+            k_v, k_w = counts[a]
             ev, lv, uv = axis_intervals(sv, k_v)
             ew, lw, uw = axis_intervals(sw, k_w)
             iv, iw = np.meshgrid(np.arange(len(lv)), np.arange(len(lw)), indexing="ij")
@@ -305,17 +306,25 @@ class UnicycleBoundOperator:
         shapes_arr, sid = np.unique(keys[:, 4:7], axis=0, return_inverse=True)
         for i, s in enumerate(shapes_arr):
             sid_map[i] = tuple(int(x) for x in s)
+        sid = sid.reshape(-1)
         planes = keys[:, 0]
-        order = np.argsort(planes, kind="stable")
-        ptr = np.searchsorted(planes[order], np.arange(robot.n_actions * n_psi + 1))
+        n_planes = robot.n_actions * n_psi
+        # entries sorted by (shape, plane): the product runs one window shape at a time
+        order = np.lexsort((planes, sid))
+        sid_o, planes_o = sid[order], planes[order]
+        ptr = np.empty((len(shapes_arr), n_planes + 1), np.int64)
+        start = np.searchsorted(sid_o, np.arange(len(shapes_arr) + 1))
+        for i in range(len(shapes_arr)):
+            ptr[i] = start[i] + np.searchsorted(planes_o[start[i]:start[i + 1]],
+                                                np.arange(n_planes + 1))
         e_low = np.concatenate(low_of)[order]
         e_up = np.concatenate(up_of)[order]
         reach = int(max(np.abs(land[..., :2]).max(initial=0),
                         np.abs(land[..., :2] + land[..., 3:5]).max(initial=0)))
         reach = max(reach, pieces + 2) + 1
         return cls(lattice, robot, settings, pairs, lows, ups, land,
-                   [sid_map[i] for i in range(len(shapes_arr))], ptr.astype(np.int64),
-                   sid.reshape(-1)[order].astype(np.int64),
+                   [sid_map[i] for i in range(len(shapes_arr))], ptr,
+                   sid_o.astype(np.int64), np.bincount(planes_o, minlength=n_planes),
                    np.mod(keys[order, 3], n_psi).astype(np.int64),
                    keys[order, 2].astype(np.int64), keys[order, 1].astype(np.int64),
                    e_low, e_up, tail, reach, pieces)
@@ -337,11 +346,12 @@ class UnicycleBoundOperator:
         return window_cells(np.zeros(2), np.ones(2), d_lo, d_hi)
 
     def blocked_mass(self, safe_low: np.ndarray, live: np.ndarray) -> np.ndarray:
-        """``(m n_psi, ny, nx)`` float64: per (action, yaw plane) and (x, y) lattice cell the
-        mass (rounded up) of the noise pairs whose swept motion meets an (x, y) lattice cell
-        outside ``safe_low`` (or leaves the grid) while their landing window holds no cell
-        outside ``live`` (module docstring). Only cells within reach of an unsafe cell and in
-        ``live`` are filled (elsewhere nothing is blocked, or the value is 0 anyway).
+        """``(m n_psi, ny, nx)`` float32: per (action, yaw plane) and (x, y) lattice cell the
+        mass (rounded up, to float32 too) of the noise pairs whose swept motion meets an
+        (x, y) lattice cell outside ``safe_low`` (or leaves the grid) while their landing
+        window holds no cell outside ``live`` (module docstring). Only cells within reach of
+        an unsafe cell and in ``live`` are filled (elsewhere nothing is blocked, or the
+        value is 0 anyway).
 
         ``safe_low`` is the (x, y) (or (yaw, y, x), reduced with all over yaw) certainly safe
         mask, ``live`` the (yaw, y, x) cells where V may be nonzero."""
@@ -352,7 +362,7 @@ class UnicycleBoundOperator:
         n_psi, ny, nx = self.grid.shape
         r = self.reach
         m = self.n_actions
-        out = np.zeros((m * n_psi, ny, nx))
+        out = np.zeros((m * n_psi, ny, nx), np.float32)
         unsafe = np.pad(~safe, r, constant_values=True)
         near = maximum_filter(unsafe.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
         cells = np.flatnonzero((near & live.any(axis=0)).reshape(-1)).astype(np.int64)
@@ -370,7 +380,10 @@ class UnicycleBoundOperator:
         # yaw so that every wrapped yaw window is contiguous; a 3-D summed-area table
         dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
         dead = np.concatenate([dead, dead], axis=0).astype(np.int32)
-        sat = np.pad(dead, [(1, 0), (1, 0), (1, 0)]).cumsum(0).cumsum(1).cumsum(2)
+        sat = np.pad(dead, [(1, 0), (1, 0), (1, 0)])
+        del dead
+        for axis in range(3):  # counts below 2^31 (the memory check refuses larger lattices)
+            np.cumsum(sat, axis=axis, out=sat)
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
         d = np.arange(-r, r + 1)
         for a in range(m):
@@ -396,77 +409,150 @@ class UnicycleBoundOperator:
         return out
 
     # -- the one-step operator ------------------------------------------------------------
-    def window_extremes(self, v: np.ndarray, lower: bool) -> np.ndarray:
-        """``(n_shapes, n_psi, ny + 2R, nx + 2R)`` float32: per window shape the min
-        (``lower``) or max of v over the window anchored at each lattice cell, padded by
-        R = reach zeros in x and y (off the grid V = 0), yaw wrapping."""
+    def window_extremes(self, v: np.ndarray, lower: bool):
+        """Yield ``(shape index, ext)`` for every window shape, one at a time: ``ext``
+        ``(n_psi, ny + 2R, nx + 2R)`` float32 the min (``lower``) or max of v over the window
+        anchored at each lattice cell, padded by R = reach zeros in x and y (off the grid
+        V = 0; beyond the padding too), yaw wrapping. The shapes come sorted by (wx, wy), so
+        that the x and the (x, y) extremes are computed once per width and kept only while
+        they are needed (a few arrays of the padded lattice at a time)."""
         vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
                     [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
         op = np.minimum if lower else np.maximum
-
-        def grow(a: np.ndarray, axis: int) -> np.ndarray:
-            out = a.copy()
-            if axis == 0:  # yaw wraps
-                op(a, np.roll(a, -1, axis=0), out=out)
-                return out
-            a_, o_ = np.swapaxes(a, axis, -1), np.swapaxes(out, axis, -1)
-            op(a_[..., :-1], a_[..., 1:], out=o_[..., :-1])
-            op(a_[..., -1], 0.0, out=o_[..., -1])
-            return out
-
-        cache: dict[tuple[int, int, int], np.ndarray] = {(1, 1, 1): vp}
-
-        def get(wx: int, wy: int, wpsi: int) -> np.ndarray:
-            key = (wx, wy, wpsi)
-            if key not in cache:
-                if wpsi > 1:
-                    base = get(wx, wy, wpsi - 1)
-                    cache[key] = (op(base, np.roll(get(wx, wy, 1), -(wpsi - 1), axis=0))
-                                  if wpsi <= self.n_psi else base)
-                elif wy > 1:
-                    cache[key] = grow(get(wx, wy - 1, 1), 1)
-                else:
-                    cache[key] = grow(get(wx - 1, 1, 1), 2)
-            return cache[key]
-
-        out = np.empty((len(self.shapes), *vp.shape), np.float32)
-        for k, (wx, wy, wpsi) in enumerate(self.shapes):
-            out[k] = get(wx, wy, min(wpsi, self.n_psi))
-        return out
+        order = sorted(range(len(self.shapes)), key=lambda i: self.shapes[i])
+        x_key, x_ext, xy_key, xy_ext = None, None, None, None
+        for i in order:
+            wx, wy, wpsi = self.shapes[i]
+            if x_key != wx:
+                x_key, x_ext, xy_key, xy_ext = wx, None, None, None
+                x_ext = _slide(vp, wx, 2, op, False)
+            if xy_key != wy:
+                xy_key, xy_ext = wy, None
+                xy_ext = _slide(x_ext, wy, 1, op, False)
+            yield i, _slide(xy_ext, min(wpsi, self.n_psi), 0, op, True)
 
     def margin(self) -> float:
         """gamma_{k+2} for the largest plane's k entries in float32, plus the float64
         roundings of the merged masses and of the scaling."""
         u = float(np.finfo(np.float32).eps) / 2
-        k2 = int(np.diff(self.ptr).max(initial=0)) + 2
+        k2 = int(self.plane_entries.max(initial=0)) + 2
         n_pair = max(len(p) for p in self.pairs)
         return k2 * u / (1.0 - k2 * u) + (n_pair + 2) * _EPS
 
     def q_values(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None = None
                  ) -> np.ndarray:
         """Q_low (``lower``: rounded down, minus the blocked mass) or Q_up (rounded up, plus
-        the mass beyond the noise range) of every lattice cell against V_{k+1} = ``v``,
-        shaped ``(m, n_psi, ny, nx)`` (:func:`reach_ros.core.compiled.bound_planes`)."""
-        ext = self.window_extremes(v, lower)
+        the mass beyond the noise range) of every action on every lattice cell against
+        V_{k+1} = ``v``, ``(m, n_psi, ny, nx)`` float32 (:meth:`candidate_values` with every
+        action a candidate of every cell)."""
+        m = self.n_actions
+        cells = tuple(c // f for c, f in zip(self.grid.shape, self.settings.factors(
+            self.grid)[::-1]))
+        every = np.broadcast_to(np.arange(m).reshape(m, 1, 1, 1), (m, *cells))
+        return self.candidate_values(v, lower, blocked, np.ascontiguousarray(every))
+
+    def candidate_values(self, v: np.ndarray, lower: bool, blocked: np.ndarray | None,
+                         cand: np.ndarray, screen: np.ndarray | None = None,
+                         ratio: tuple[int, int] = (1, 1)) -> np.ndarray:
+        """The bound of each cell's candidate actions on its lattice cells: ``out[s, z, y,
+        x]`` is Q_low (``lower``) or Q_up of action ``cand[s]`` of the cell holding lattice
+        cell (z, y, x), against V_{k+1} = ``v``, float32 rounded outwards
+        (:func:`reach_ros.core.compiled.shape_planes` window shape by window shape, then
+        :func:`reach_ros.core.compiled.finish_planes`), tightened by ``screen`` (``(m, *box
+        grid)`` float32 bounds for every point of the coarser boxes, ``ratio`` = (yaw, x and
+        y) lattice cells per box) where given.
+
+        Parameters
+        ----------
+        v : numpy.ndarray
+            V_{k+1} on the lattice.
+        lower : bool
+            The lower bound (else the upper bound).
+        blocked : numpy.ndarray or None
+            The lower bound's blocked mass (:meth:`blocked_mass`), or None.
+        cand : numpy.ndarray
+            ``(k, nz, ny, nx)`` int64 distinct candidate actions per cell.
+        screen : numpy.ndarray, optional
+            Screening bounds of every action on the coarser boxes.
+        ratio : tuple of int
+            Lattice cells per screening box in yaw and in x and y.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(k, n_psi, ny, nx)`` float32.
+        """
         n_psi, ny, nx = self.grid.shape
-        r = self.reach
-        rows = ext.any(axis=(0, 1, 3))
+        m, r = self.n_actions, self.reach
+        fx, _, fz = self.settings.factors(self.grid)
+        cand = np.ascontiguousarray(cand, np.int64)
+        k = cand.shape[0]
+        slot = np.full((m, *cand.shape[1:]), -1, np.int8)
+        for s in range(k):
+            np.put_along_axis(slot, cand[s][None], np.int8(s), axis=0)
+        # rows whose every window reads only zeros of v have a sum of exactly 0
+        rows = np.asarray(v).reshape(self.grid.shape).any(axis=(0, 2))
+        rows = np.pad(rows, r)
         cum = np.concatenate([[0], np.cumsum(rows)])
         lo_y, hi_y = int(self.e_dy.min(initial=0)), int(self.e_dy.max(initial=0))
+        span = hi_y - lo_y + max((wy for _, wy, _ in self.shapes), default=1)
         first = r + np.arange(ny) + lo_y
-        live = cum[np.minimum(first + (hi_y - lo_y) + 1, len(rows))] > cum[first]
+        live = cum[np.minimum(first + span, len(rows))] > cum[np.clip(first, 0, len(rows))]
+        w_all = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
+        acc = np.zeros((k, n_psi, ny, nx), np.float32)
+        for i, ext in self.window_extremes(v, lower):
+            ptr = np.ascontiguousarray(self.ptr[i])
+            run_split(shape_planes, m * n_psi, ext, ptr, self.e_dpsi, self.e_dy, self.e_dx,
+                      w_all, n_psi, m, r, live, slot, fz, fx, acc)
+            del ext
         gamma = self.margin()
-        w = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
         if lower:
-            scale, add = 1.0 - gamma, 0.0
             # float32 weights rounded to nearest: the margin's one rounding per input covers it
+            scale, add = 1.0 - gamma, 0.0
         else:
             scale, add = 1.0 + 2.0 * gamma, self.tail
-        extra = blocked if lower and blocked is not None else np.zeros((0, 0, 0))
-        out = np.empty((self.n_actions * n_psi, ny, nx))
-        run_split(bound_planes, len(out), ext, self.ptr, self.e_sid, self.e_dpsi, self.e_dy,
-                  self.e_dx, w, n_psi, r, live, scale, add, extra, out)
-        return out.reshape(self.n_actions, n_psi, ny, nx)
+        extra = blocked if lower and blocked is not None else np.zeros((0, 0, 0), np.float32)
+        tight = screen if screen is not None else np.zeros((0, 0, 0, 0), np.float32)
+        run_split(finish_planes, k * n_psi * ny, acc, cand, fz, fx, scale, add, extra,
+                  np.ascontiguousarray(tight, np.float32), ratio[0], ratio[1], lower)
+        return acc
+
+
+def _slide(a: np.ndarray, w: int, axis: int, op, wrap: bool) -> np.ndarray:
+    """``out[i] = op(a[i], ..., a[i + w - 1])`` along ``axis``: beyond the end 0 (``wrap``
+    False) or wrapping (True; a width of at least the axis' length is the whole axis), by
+    scipy's running minimum / maximum filters (exact: no arithmetic). ``a`` itself is
+    returned for w = 1."""
+    n = a.shape[axis]
+    if w <= 1:
+        return a
+    if wrap and w >= n:
+        whole = op.reduce(a, axis=axis, keepdims=True)
+        return np.ascontiguousarray(np.broadcast_to(whole, a.shape))
+    filt = minimum_filter1d if op is np.minimum else maximum_filter1d
+    # the window [i, i + w - 1]: the filter's centre w // 2 shifted back by origin
+    return filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
+                origin=-(w // 2))
+
+
+def interval_counts(robot: Unicycle, lattice: Grid, settings: BoundSettings
+                    ) -> list[tuple[int, int]]:
+    """Per action the equal intervals (k_v, k_w) of the speed and turn-rate noise on
+    ``lattice``: about :data:`INTERVALS_PER_CELL` per lattice cell that the central range
+    moves the landing point, at most ``settings.intervals`` (an axis with sigma = 0 is one
+    point mass whatever k). An action has (k_v + 2) (k_w + 2) noise pairs at most."""
+    rx, ry, rpsi = lattice.resolution
+    dt = robot.dt
+    std = robot.noise_std(robot.actions)
+    out = []
+    for a, (v, _) in enumerate(robot.actions):
+        sv, sw = std[a]
+        k_v = _count(CORE * 2 * sv * dt / min(rx, ry), settings.intervals)
+        reach_l = (abs(v) + NOISE_RANGE * sv) * dt
+        k_w = _count(CORE * 2 * sw * dt * max(1.0 / rpsi, reach_l / (2 * min(rx, ry))),
+                     settings.intervals)
+        out.append((k_v, k_w))
+    return out
 
 
 def _count(spread: float, cap: int) -> int:

@@ -1,0 +1,213 @@
+"""The unicycle bound's compiled pieces against direct references (issue 19, item 2):
+the window extremes, the screened candidates' product against every action's, the blocked
+mass against a check of every noise pair's footprint (which does not assume the footprint is
+4-connected) and that assumption itself, the screened robust DP against the unscreened
+operator, and the memory estimate against tracemalloc's peak."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+from scipy.ndimage import label
+
+from reach_ros.core.bounds import (
+    BoundSettings,
+    UnicycleBoundOperator,
+    block_reduce,
+    check_bounds,
+    solve_bounds,
+)
+from reach_ros.core.grid import Grid, heading_grid
+from reach_ros.core.systems import Unicycle
+from reach_ros.experiments.unicycle_truth import unicycle_config
+from reach_ros.model import build_model
+
+GRID = heading_grid(Grid((0.0, 0.0), (1.0, 1.0), (6, 6)), 8)
+
+
+def _op(dt: float = 2.0, settings: BoundSettings = BoundSettings(2, 16, 1, 2),
+        grid: Grid = GRID) -> UnicycleBoundOperator:
+    return UnicycleBoundOperator.build(Unicycle(dt=dt), grid, settings)
+
+
+def test_window_extremes_are_the_min_and_max_over_each_wrapped_window():
+    op = _op()
+    rng = np.random.default_rng(0)
+    v = rng.random(op.grid.shape).astype(np.float32)
+    r, n_psi = op.reach, op.n_psi
+    padded = np.pad(v, [(0, 0), (r, r), (r, r)])
+    big = np.pad(padded, [(0, 0), (0, 40), (0, 40)])  # beyond the padding: 0
+    for lower in (True, False):
+        reduce = np.min if lower else np.max
+        seen = 0
+        for i, ext in op.window_extremes(v, lower):
+            wx, wy, wpsi = op.shapes[i]
+            yaw = np.arange(n_psi)[:, None] + np.arange(min(wpsi, n_psi))[None] % n_psi
+            for z in range(n_psi):
+                block = big[np.mod(yaw[z], n_psi)]
+                ys, xs = padded.shape[1], padded.shape[2]
+                ref = np.array([[reduce(block[:, y:y + wy, x:x + wx]) for x in range(xs)]
+                                for y in range(ys)])
+                assert np.array_equal(ext[z], ref), (lower, op.shapes[i], z)
+            seen += 1
+        assert seen == len(op.shapes)
+
+
+@pytest.mark.parametrize("lower", [True, False])
+def test_candidates_are_every_actions_product_tightened_by_the_screen(lower):
+    cfg = unicycle_config(1.0, 8, 3, **{"system.dt": 2.0, "grid.size": [6.0, 6.0],
+                                        "safe_set.boxes": [0.0, 0.0, 6.0, 6.0],
+                                        "obstacles.boxes": [3.0, 0.0, 3.5, 3.0],
+                                        "target.boxes": [0.0, 4.0, 2.0, 6.0]})
+    model = build_model(cfg)
+    op = _op()
+    from reach_ros.core.bounds import bound_sets
+
+    (_, ones, cont), _, safe = bound_sets(model.continuous_instance("reach_avoid_max", 3)
+                                          .problem, model.safe_region, model.target_region,
+                                          op.grid)
+    blocked = op.blocked_mass(safe, ones | cont) if lower else None
+    rng = np.random.default_rng(1)
+    v = (rng.random(op.grid.shape) * (rng.random(op.grid.shape) < 0.8)).astype(np.float32)
+    every = op.q_values(v, lower, blocked)
+    assert every.dtype == np.float32 and every.shape == (op.n_actions, *op.grid.shape)
+    cells = GRID.shape
+    cand = np.stack([rng.permutation(op.n_actions)[:2] for _ in range(GRID.n_cells)], axis=1)
+    cand = np.ascontiguousarray(cand.reshape(2, *cells).astype(np.int64))
+    on_lattice = np.repeat(np.repeat(np.repeat(cand, 2, axis=1), 2, axis=2), 2, axis=3)
+    chosen = np.take_along_axis(every, on_lattice, axis=0)
+    # no screen: exactly the full product's values of those actions
+    assert np.array_equal(op.candidate_values(v, lower, blocked, cand), chosen)
+    screen = (rng.random((op.n_actions, *cells)) * 0.6).astype(np.float32)
+    got = op.candidate_values(v, lower, blocked, cand, screen, (2, 2))
+    tight = np.take_along_axis(np.repeat(np.repeat(np.repeat(screen, 2, axis=1), 2, axis=2),
+                                         2, axis=3), on_lattice, axis=0)
+    want = np.maximum(chosen, tight) if lower else np.minimum(chosen, tight)
+    assert np.array_equal(got, want)
+    assert ((got > chosen) if lower else (got < chosen)).any()  # the screen did tighten
+
+
+def _footprint_offsets(op: UnicycleBoundOperator, a: int, j: int) -> np.ndarray:
+    """``(P, 2r + 1, 2r + 1)`` the (x, y) lattice offsets each pair's swept pieces meet."""
+    (px, py), (qx, qy) = (np.moveaxis(arr, -1, 0) for arr in op.footprints(a, j))
+    r = op.reach
+    d = np.arange(-r, r + 1)
+    foot = np.zeros((px.shape[0], 2 * r + 1, 2 * r + 1), bool)
+    for k in range(px.shape[1]):
+        in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
+        in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
+        foot |= in_y[:, :, None] & in_x[:, None, :]
+    return foot
+
+
+@pytest.mark.parametrize("dt", [0.5, 3.0])
+def test_every_swept_footprint_holds_its_start_and_is_4_connected(dt):
+    op = _op(dt, BoundSettings(2, 16, 0, 1))
+    four = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]])
+    r = op.reach
+    checked = 0
+    for a in range(op.n_actions):
+        for j in range(op.n_psi):
+            foot = _footprint_offsets(op, a, j)
+            for f in foot:
+                assert f[r, r]  # the start's own lattice cell
+                assert label(f, structure=four)[1] == 1
+                checked += 1
+    assert checked > 100
+
+
+def test_blocked_mass_is_the_direct_check_of_every_pairs_footprint():
+    op = _op(2.0, BoundSettings(2, 16, 0, 1))
+    rng = np.random.default_rng(4)
+    n_psi, ny, nx = op.grid.shape
+    safe = np.ones((ny, nx), bool)
+    safe[3:5, 6:8] = False  # a block, a thin wall and isolated cells (any shape)
+    safe[8, 1:6] = False
+    safe[rng.integers(0, ny, 3), rng.integers(0, nx, 3)] = False
+    live = np.broadcast_to(safe, op.grid.shape).copy()
+    live[rng.random(live.shape) < 0.05] = False
+    fast = op.blocked_mass(safe, live)
+    r = op.reach
+    unsafe = np.pad(~safe, r, constant_values=True)
+    dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
+    margin = 4 * (max(len(p) for p in op.pairs) + 2) * float(np.finfo(float).eps)
+    worst = 0.0
+    for a in range(op.n_actions):
+        for j in range(n_psi):
+            foot = _footprint_offsets(op, a, j)
+            land = op.land[a, j, :len(op.pairs[a])]
+            for y in range(ny):
+                for x in range(nx):
+                    near = unsafe[y:y + 2 * r + 1, x:x + 2 * r + 1]
+                    hit = (foot & near[None]).any(axis=(1, 2))
+                    if not live[:, y, x].any() or not hit.any():
+                        assert fast[a * n_psi + j, y, x] == 0 or hit.any()
+                        continue
+                    total = 0.0
+                    for i in np.flatnonzero(hit):
+                        ax, ay, az, wx, wy, wz = land[i]
+                        zs = np.mod(j + az + np.arange(wz), n_psi)
+                        win = dead[zs][:, r + y + ay:r + y + ay + wy, r + x + ax:r + x + ax + wx]
+                        if not win.any():
+                            total += op.pair_low[a][i]
+                    ref = total * (1 + margin)
+                    got = float(fast[a * n_psi + j, y, x])
+                    if live[:, y, x].any() and (~safe[max(0, y - r):y + r + 1,
+                                                     max(0, x - r):x + r + 1]).any():
+                        assert got >= ref
+                        worst = max(worst, got - ref)
+    assert worst < 1e-6
+    assert fast.max() > 0.3  # the walls block a good share somewhere
+
+
+def _small_cfg(**changes):
+    base = {"system.dt": 2.0, "grid.size": [6.0, 6.0], "safe_set.boxes": [0.0, 0.0, 6.0, 6.0],
+            "obstacles.boxes": [3.0, 0.0, 3.5, 3.0], "target.boxes": [0.0, 4.0, 2.0, 6.0],
+            "robot.radius": 0.25}
+    base.update(changes)
+    return unicycle_config(0.5, 16, 4, **base)
+
+
+def test_screened_lower_bound_is_the_chosen_actions_unscreened_bound_tightened():
+    model = build_model(_small_cfg())
+    inst = model.continuous_instance("reach_avoid_max", 1)
+    settings = BoundSettings(2, 32, 1, 2)
+    raw = solve_bounds(inst, "swept", settings, "lower")
+    op = UnicycleBoundOperator.build(model.system, model.grid, settings)
+    half = UnicycleBoundOperator.build(model.system, model.grid, BoundSettings(1, 32, 0, 1))
+    from reach_ros.core.bounds import bound_sets
+
+    (final, ones, cont), _, safe = bound_sets(inst.problem, model.safe_region,
+                                              model.target_region, op.grid)
+    f = (2, 2, 2)
+    v = final.astype(float)
+    every = op.q_values(v, True, op.blocked_mass(safe, ones | cont))
+    screen = half.q_values(block_reduce(v, f, np.min), True, half.blocked_mass(
+        block_reduce(safe, f, np.all), block_reduce(ones | cont, f, np.all)))
+    chosen = np.repeat(np.repeat(np.repeat(raw.policy[0], 2, 0), 2, 1), 2, 2).astype(int)
+    value = np.maximum(np.take_along_axis(every, chosen[None], 0)[0],
+                       np.take_along_axis(np.repeat(np.repeat(np.repeat(screen, 2, 1), 2, 2),
+                                                    2, 3), chosen[None], 0)[0])
+    lattice = np.where(ones, 1.0, np.where(cont, value, 0.0))
+    assert np.array_equal(raw.values_lower[0], block_reduce(lattice, f, np.min))
+    assert (raw.values_lower[0] > 0).sum() > (raw.values_lower[1] > 0).sum()  # it reaches
+
+
+def test_memory_estimate_bounds_the_measured_peak_of_small_solves():
+    for changes, settings, mode in (({}, BoundSettings(2, 32, 1, 2), "lower"),
+                                    ({}, BoundSettings(2, 32, 0, 1), "both"),
+                                    ({"grid.resolution": 1.0}, BoundSettings(4, 32, 2, 2),
+                                     "both")):
+        cfg = _small_cfg(**changes)
+        model = build_model(cfg)
+        inst = model.continuous_instance("reach_avoid_max", 4)
+        _, need = check_bounds(model.system, model.grid, 4, settings, "swept", mode,
+                               memory=2 ** 40)
+        tracemalloc.start()
+        solve_bounds(inst, "swept", settings, mode)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak <= need, (settings, peak, need)
+        assert need - 64 * 2 ** 20 <= 8 * peak, (settings, peak, need)  # not far above
