@@ -139,8 +139,9 @@ def small():
     cfg = _small_cfg()
     model = build_model(cfg)
     table = solve(model, "reach_avoid_max", horizon=4)
+    # screened (1 candidate and the previous choice): the certificate must hold all the same
     raw = solve_bounds(model.continuous_instance("reach_avoid_max", 4), "swept",
-                       BoundSettings(2, 64, 0, 2), "both")
+                       BoundSettings(2, 64, 1, 2), "both")
     return cfg, model, table, raw
 
 

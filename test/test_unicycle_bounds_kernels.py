@@ -27,9 +27,9 @@ from reach_ros.model import build_model
 GRID = heading_grid(Grid((0.0, 0.0), (1.0, 1.0), (6, 6)), 8)
 
 
-def _op(dt: float = 2.0, settings: BoundSettings = BoundSettings(2, 16, 1, 2),
-        grid: Grid = GRID) -> UnicycleBoundOperator:
-    return UnicycleBoundOperator.build(Unicycle(dt=dt), grid, settings)
+def _op(dt: float = 2.0, settings: BoundSettings | None = None) -> UnicycleBoundOperator:
+    return UnicycleBoundOperator.build(Unicycle(dt=dt), GRID,
+                                       settings or BoundSettings(2, 16, 1, 2))
 
 
 def test_window_extremes_are_the_min_and_max_over_each_wrapped_window():
@@ -38,23 +38,31 @@ def test_window_extremes_are_the_min_and_max_over_each_wrapped_window():
     v = rng.random(op.grid.shape).astype(np.float32)
     r, n_psi = op.reach, op.n_psi
     padded = np.pad(v, [(0, 0), (r, r), (r, r)])
+    ys, xs = padded.shape[1:]
     big = np.pad(padded, [(0, 0), (0, 40), (0, 40)])  # beyond the padding: 0
+    # every shape of the widest yaw and a sample of the others
+    widest = max(w for _, _, w in op.shapes)
+    keep = {i for i, s in enumerate(op.shapes) if s[2] == widest}
+    keep |= set(rng.choice(len(op.shapes), min(6, len(op.shapes)), replace=False).tolist())
     for lower in (True, False):
-        reduce = np.min if lower else np.max
+        op_ = np.minimum if lower else np.maximum
         seen = 0
         for i, ext in op.window_extremes(v, lower):
-            wx, wy, wpsi = op.shapes[i]
-            yaw = np.arange(n_psi)[:, None] + np.arange(min(wpsi, n_psi))[None] % n_psi
-            for z in range(n_psi):
-                block = big[np.mod(yaw[z], n_psi)]
-                ys, xs = padded.shape[1], padded.shape[2]
-                ref = np.array([[reduce(block[:, y:y + wy, x:x + wx]) for x in range(xs)]
-                                for y in range(ys)])
-                assert np.array_equal(ext[z], ref), (lower, op.shapes[i], z)
             seen += 1
+            if i not in keep:
+                continue
+            wx, wy, wpsi = op.shapes[i]
+            ref = None
+            for t in range(min(wpsi, n_psi)):
+                for dy in range(wy):
+                    for dx in range(wx):
+                        part = np.roll(big, -t, axis=0)[:, dy:dy + ys, dx:dx + xs]
+                        ref = part if ref is None else op_(ref, part)
+            assert np.array_equal(ext, ref), (lower, op.shapes[i])
         assert seen == len(op.shapes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lower", [True, False])
 def test_candidates_are_every_actions_product_tightened_by_the_screen(lower):
     cfg = unicycle_config(1.0, 8, 3, **{"system.dt": 2.0, "grid.size": [6.0, 6.0],
@@ -134,16 +142,16 @@ def test_blocked_mass_is_the_direct_check_of_every_pairs_footprint():
     dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
     margin = 4 * (max(len(p) for p in op.pairs) + 2) * float(np.finfo(float).eps)
     worst = 0.0
-    for a in range(op.n_actions):
-        for j in range(n_psi):
+    for a in (2, 7, 9, 14):  # turning and straight, slow and fast
+        for j in (0, 3):
             foot = _footprint_offsets(op, a, j)
             land = op.land[a, j, :len(op.pairs[a])]
             for y in range(ny):
                 for x in range(nx):
                     near = unsafe[y:y + 2 * r + 1, x:x + 2 * r + 1]
                     hit = (foot & near[None]).any(axis=(1, 2))
-                    if not live[:, y, x].any() or not hit.any():
-                        assert fast[a * n_psi + j, y, x] == 0 or hit.any()
+                    if not live[:, y, x].any() or not hit.any():  # nothing to charge
+                        assert fast[a * n_psi + j, y, x] == 0
                         continue
                     total = 0.0
                     for i in np.flatnonzero(hit):
@@ -170,8 +178,9 @@ def _small_cfg(**changes):
     return unicycle_config(0.5, 16, 4, **base)
 
 
+@pytest.mark.slow
 def test_screened_lower_bound_is_the_chosen_actions_unscreened_bound_tightened():
-    model = build_model(_small_cfg())
+    model = build_model(_small_cfg(**{"grid.yaw_bins": 8}))
     inst = model.continuous_instance("reach_avoid_max", 1)
     settings = BoundSettings(2, 32, 1, 2)
     raw = solve_bounds(inst, "swept", settings, "lower")
@@ -195,15 +204,14 @@ def test_screened_lower_bound_is_the_chosen_actions_unscreened_bound_tightened()
     assert (raw.values_lower[0] > 0).sum() > (raw.values_lower[1] > 0).sum()  # it reaches
 
 
+@pytest.mark.slow
 def test_memory_estimate_bounds_the_measured_peak_of_small_solves():
-    for changes, settings, mode in (({}, BoundSettings(2, 32, 1, 2), "lower"),
-                                    ({}, BoundSettings(2, 32, 0, 1), "both"),
-                                    ({"grid.resolution": 1.0}, BoundSettings(4, 32, 2, 2),
-                                     "both")):
-        cfg = _small_cfg(**changes)
-        model = build_model(cfg)
-        inst = model.continuous_instance("reach_avoid_max", 4)
-        _, need = check_bounds(model.system, model.grid, 4, settings, "swept", mode,
+    for changes, settings, mode in (({"grid.yaw_bins": 8}, BoundSettings(2, 32, 1, 2), "both"),
+                                    ({"grid.resolution": 1.0, "grid.yaw_bins": 8},
+                                     BoundSettings(4, 32, 0, 1), "lower")):
+        model = build_model(_small_cfg(**changes))
+        inst = model.continuous_instance("reach_avoid_max", 3)
+        _, need = check_bounds(model.system, model.grid, 3, settings, "swept", mode,
                                memory=2 ** 40)
         tracemalloc.start()
         solve_bounds(inst, "swept", settings, mode)

@@ -27,10 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated suites from {','.join(SUITES)} (default grid,site,lp)")
     p.add_argument("--quick", action="store_true", help="smaller cases, for a smoke run")
     p.add_argument("--full", action="store_true",
-                   help="physics: the unicycle on its shipped grid (0.25 m x 72 yaw bins; "
-                        "minutes and about 4 GB) instead of the coarse 1 m x 16")
+                   help="physics and bounds: the unicycle on its shipped grid (0.25 m x 72 "
+                        "yaw bins; physics: minutes and about 4 GB; bounds: see "
+                        "docs/benchmarks.md) instead of the coarse 1 m x 16")
     p.add_argument("--unicycle-grid", metavar="RES,YAW_BINS", type=_unicycle_grid,
-                   help="physics: the unicycle on this grid, e.g. 0.5,16 (overrides --full)")
+                   help="physics and bounds: the unicycle on this grid, e.g. 0.5,16 "
+                        "(overrides --full)")
     p.add_argument("--json", help="also write the rows as JSON to this file")
     p.set_defaults(func=run)
 
@@ -95,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
             new = bench_large(args.quick)
         elif suite == "bounds":
             from ..experiments.bench_bounds import bench_bounds
+            from ..experiments.bench_physics import UNICYCLE_COARSE, UNICYCLE_SHIPPED
 
-            new = bench_bounds(args.quick)
+            grid = args.unicycle_grid or (UNICYCLE_SHIPPED if args.full else UNICYCLE_COARSE)
+            new = bench_bounds(args.quick, unicycle_grid=grid)
         elif suite == "heading":
             from ..experiments.bench_heading import bench_heading
 

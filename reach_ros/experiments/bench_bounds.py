@@ -2,7 +2,10 @@
 on Grid100 (0.5 m cells, the paper room), N = 100, in alternating pairs of the same run, and
 the tightness target:
 the share of the nominal Omega(0.9) that the certified Omega_low(0.9) keeps at 20, 40 and 100
-steps to go. It measures; it never asserts. ``reach-ros bench --suite bounds [--quick]``
+steps to go; and the differential-drive robot's certified bounds (issue 19, item 2:
+:func:`bench_unicycle_bounds`, config/unicycle_room.yaml at ``system.dt`` 3 s on the coarse
+1 m x 16 grid, or the grid of ``--unicycle-grid`` / ``--full``). It measures; it never
+asserts. ``reach-ros bench --suite bounds [--quick] [--full | --unicycle-grid RES,BINS]``
 (or ``python -m reach_ros.experiments.bench_bounds``).
 """
 
@@ -22,7 +25,8 @@ from .common import Row, paper_config
 
 
 def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
-                 config: ReachConfig | None = None, repeats: int | None = None) -> list[Row]:
+                 config: ReachConfig | None = None, repeats: int | None = None,
+                 unicycle_grid: tuple[float, int] | None = (1.0, 16)) -> list[Row]:
     """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratios to
     the nominal DP (wall and CPU seconds, the median of ``repeats`` alternating pairs, so that
     the two share the machine's load), the kept shares of Omega(0.9) (``keep_h20`` etc.), the
@@ -89,7 +93,66 @@ def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
             row["gap_p90"] = float(np.quantile(gap, 0.9))
         rows.append(row)
     rows.extend(gap_by_cell_size(cfg, settings, (1.0, 0.5) if quick else (1.0, 0.5, 0.25)))
-    return [Row(r.pop("name"), r.pop("seconds"), 0.0, r) for r in rows]
+    out = [Row(r.pop("name"), r.pop("seconds"), 0.0, r) for r in rows]
+    if unicycle_grid is not None:
+        out.extend(bench_unicycle_bounds(*unicycle_grid, horizon=40 if quick else 100))
+    return out
+
+
+#: the unicycle's bound settings of the bench: 2 x 2 sub-boxes, 2 in yaw, at most 64
+#: intervals per noise axis, 1 screened candidate (and the previous step's choice)
+UNICYCLE_SETTINGS = BoundSettings(2, 64, 1, 2)
+
+
+def bench_unicycle_bounds(resolution: float = 1.0, yaw_bins: int = 16, horizon: int = 100,
+                          settings: BoundSettings = UNICYCLE_SETTINGS, dt: float = 3.0,
+                          unscreened: bool = True) -> list[Row]:
+    """The unicycle's certified bounds (issue 19, item 2) on config/unicycle_room.yaml at
+    ``system.dt`` ``dt`` on a (resolution, yaw_bins) grid, reach_avoid_max, swept, lower
+    bound: the nominal DP and the robust DP in the same process (their ratio), the shares of
+    the nominal Omega(0.9) that Omega_low(0.9) keeps at 20 / 40 / 100 steps to go, the
+    memory estimate and the process's peak resident memory; with ``unscreened`` the same
+    with every action on the lattice (``candidates`` 0) beside it."""
+    import resource
+
+    from ..core.compiled import warm_up
+    from .unicycle_truth import unicycle_config
+
+    warm_up()
+    cfg = unicycle_config(resolution, yaw_bins, horizon, **{"system.dt": dt})
+    model = build_model(cfg)
+    problem = "reach_avoid_max"
+    c0, t0 = time.process_time(), time.perf_counter()
+    table = solve(model, problem, horizon, crop=False)
+    nominal_s, nominal_cpu = time.perf_counter() - t0, time.process_time() - c0
+    grid_label = f"unicycle {resolution:g} m x {yaw_bins} yaw, dt {dt:g} s, N={horizon}"
+    rows = [Row(f"nominal DP {grid_label}", nominal_s, 0.0,
+                {"cpu_seconds": nominal_cpu, "cells": model.grid.n_cells})]
+    cases = [settings] + ([BoundSettings(settings.subboxes, settings.intervals, 0,
+                                         settings.yaw_subboxes)]
+                          if unscreened and settings.candidates else [])
+    for case in cases:
+        c0, t0 = time.process_time(), time.perf_counter()
+        bt = solve_bounds(model.continuous_instance(problem, horizon), cfg["safety.path"],
+                          case, "lower")
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        extra = {"cpu_seconds": cpu, "ratio_to_nominal": wall / nominal_s,
+                 "cpu_ratio_to_nominal": cpu / nominal_cpu,
+                 "memory_estimate_mb": bt.info["memory_estimate_bytes"] / 2 ** 20,
+                 "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                 "columns": bt.info["columns"], "shapes": len(bt.info["shapes"])}
+        for h in (20, 40, 100):
+            if h > horizon:
+                continue
+            nom = table.values_at(h) >= 0.9
+            low = bt.values_lower[horizon - h] >= 0.9
+            extra[f"keep_h{h}"] = float((low & nom).sum() / max(1, nom.sum()))
+            extra[f"omega_nominal_h{h}"] = int(nom.sum())
+            extra[f"omega_low_h{h}"] = int(low.sum())
+        label = (f"s={case.subboxes}x{case.subboxes}x{case.yaw_subboxes} "
+                 f"n_I<={case.intervals} k={case.candidates}")
+        rows.append(Row(f"robust DP (lower, {label}) {grid_label}", wall, 0.0, extra))
+    return rows
 
 
 def gap_by_cell_size(cfg: ReachConfig, settings: BoundSettings, sizes: tuple[float, ...],
@@ -124,9 +187,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--intervals", type=int, default=default.intervals)
     p.add_argument("--candidates", type=int, default=default.candidates)
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--unicycle-grid", default="1.0,16",
+                   help="RES,YAW_BINS of the unicycle case, or 'none'")
     args = p.parse_args(argv)
     settings = BoundSettings(args.subboxes, args.intervals, args.candidates)
-    for row in bench_bounds(args.quick, settings, repeats=args.repeats):
+    grid = (None if args.unicycle_grid == "none" else
+            (float(args.unicycle_grid.split(",")[0]), int(args.unicycle_grid.split(",")[1])))
+    for row in bench_bounds(args.quick, settings, repeats=args.repeats, unicycle_grid=grid):
         print(json.dumps(row.__dict__, default=str))
     return 0
 

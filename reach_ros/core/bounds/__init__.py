@@ -75,8 +75,10 @@ command, each cut into intervals of rigorously rounded mass (tails beyond 8 sigm
 V_low, 1 for V_up; a zero std is a point mass); each (sub-box, interval pair) lands in the box
 enclosed from the exact arc (chord v t sinc(omega t / 2) in the direction yaw + omega t / 2,
 turn omega t), rounded outwards; swept blocking encloses the arc over time pieces of one
-lattice cell. The stencil is per (action, yaw plane), every action is computed on the lattice
-(no screening, no half lattice), and the policy pass runs on the (yaw, y, x) cells
+lattice cell. The stencil is per (action, yaw plane), summed one window shape at a time
+(:func:`reach_ros.core.compiled.shape_planes`), Q and the blocked mass stored as float32
+rounded outwards; screening as above on the half lattice (half of each even factor), plus
+the cell's previous choice as a candidate; the policy pass runs on the (yaw, y, x) cells
 (:func:`.robust.block_reduce` over three axes).
 
 The family: :mod:`.settings` (what is asked, what can be certified, the memory it takes),

@@ -46,8 +46,8 @@ class BoundSettings:
     """``subboxes`` s (each cell split into s x s sub-boxes: the lattice the bounds are
     computed on), ``intervals`` n_I (of the heading; for the unicycle the most equal
     intervals per noise axis), ``candidates`` k (the actions per cell computed on the
-    lattice after screening on the half lattice; 0: every action; the unicycle computes
-    every action) and ``yaw_subboxes`` (an (x, y, yaw) cell is split into s x s x
+    lattice after screening on the half lattice; 0: every action; the unicycle adds the
+    cell's choice of the step after) and ``yaw_subboxes`` (an (x, y, yaw) cell is split into s x s x
     yaw_subboxes sub-boxes)."""
 
     subboxes: int = 4
@@ -173,7 +173,7 @@ def _unicycle_bytes(grid: Grid, m: int, horizon: int, settings: BoundSettings, s
     hx = fx // 2 if fx % 2 == 0 else 1
     hz = fz // 2 if fz % 2 == 0 else 1
     screened = (fx, fz) != (1, 1) and 0 < settings.candidates < m and not every_action
-    k = min(settings.candidates, m) if screened else m
+    k = min(settings.candidates + 1, m) if screened else m  # the screen's k and the previous
 
     def padded(f: int, g: int) -> int:  # a lattice padded by the reach in x and y
         return (grid.counts[0] * f + 2 * reach) * (grid.counts[1] * f + 2 * reach) * (
