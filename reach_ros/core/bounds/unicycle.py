@@ -540,7 +540,22 @@ def interval_counts(robot: Unicycle, lattice: Grid, settings: BoundSettings
     """Per action the equal intervals (k_v, k_w) of the speed and turn-rate noise on
     ``lattice``: about :data:`INTERVALS_PER_CELL` per lattice cell that the central range
     moves the landing point, at most ``settings.intervals`` (an axis with sigma = 0 is one
-    point mass whatever k). An action has (k_v + 2) (k_w + 2) noise pairs at most."""
+    point mass whatever k). An action has (k_v + 2) (k_w + 2) noise pairs at most.
+
+    Parameters
+    ----------
+    robot : Unicycle
+        The robot (its actions, noise and decision period).
+    lattice : Grid
+        The sub-box lattice.
+    settings : BoundSettings
+        ``intervals``: the most per axis.
+
+    Returns
+    -------
+    list of tuple of int
+        (k_v, k_w) per action.
+    """
     rx, ry, rpsi = lattice.resolution
     dt = robot.dt
     std = robot.noise_std(robot.actions)
