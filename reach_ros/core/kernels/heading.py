@@ -405,15 +405,24 @@ def _swept_correction(grid: Grid, motions: list, trav: np.ndarray, share: float,
     has_block = np.asarray(blocked.sum(axis=1)).reshape(-1) > 0
     keep = has_block[gsets]
     groups, gw, gsets = groups[keep], gw[keep], gsets[keep]
-    mass = sp.csr_matrix((gw, (np.arange(len(gw)), gsets)), shape=(len(gw), len(sets)))
-    mass = sp.coo_matrix(mass @ blocked)  # (groups, candidates)
-    g, i = mass.row, mass.col
-    land_xy = groups[g, 2:4]
-    lands_on = ptrav[pflat[i] + land_xy[:, 1] * pw + land_xy[:, 0]]
-    g, i, data = g[lands_on], i[lands_on], mass.data[lands_on]
-    a_g, b_g, d_g = groups[g, 0], groups[g, 1], groups[g, 4]
-    src = b_g * n_xy + cand[i]
-    dst = (np.mod(b_g + d_g, n_yaw) * n_xy + cand[i] + groups[g, 3] * nx + groups[g, 2])
-    correction = sp.csr_matrix((data, (a_g * n + src, dst)), shape=(n_actions * n, n))
+    # action by action (the groups are sorted by action): the (group, candidate) product of
+    # one action is ~1/m of the whole, which bounds the build's peak memory; rows of different
+    # actions never meet, so every sum is the one of a single product
+    starts = np.searchsorted(groups[:, 0], np.arange(n_actions + 1))
+    gx, gy, g_bin, g_dyaw = (np.ascontiguousarray(groups[:, k]) for k in (2, 3, 1, 4))
+    parts = []
+    for a in range(n_actions):
+        lo, hi = starts[a], starts[a + 1]
+        mass = sp.csr_matrix((gw[lo:hi], (np.arange(hi - lo), gsets[lo:hi])),
+                             shape=(hi - lo, len(sets)))
+        mass = sp.coo_matrix(mass @ blocked)  # (groups of action a, candidates)
+        g, i = mass.row + lo, mass.col
+        lands_on = ptrav[pflat[i] + gy[g] * pw + gx[g]]
+        g, i, data = g[lands_on], i[lands_on], mass.data[lands_on]
+        b_g, cell = g_bin[g], cand[i]
+        src = b_g * n_xy + cell
+        dst = np.mod(b_g + g_dyaw[g], n_yaw) * n_xy + cell + gy[g] * nx + gx[g]
+        parts.append(sp.csr_matrix((data, (src, dst)), shape=(n, n)))
+    correction = sp.vstack(parts, format="csr")
     correction.sum_duplicates()
     return correction, reach
