@@ -28,8 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="smaller cases, for a smoke run")
     p.add_argument("--full", action="store_true",
                    help="physics and bounds: the unicycle on its shipped grid (0.25 m x 36 "
-                        "yaw bins; physics: minutes and about 8 GB; bounds: see "
-                        "docs/benchmarks.md) instead of the coarse 1 m x 16")
+                        "yaw bins; physics: minutes and about 3 GB; bounds: see "
+                        "docs/benchmarks.md) instead of the coarse 0.25 m x 24 (physics) or "
+                        "1 m x 16 (bounds)")
     p.add_argument("--unicycle-grid", metavar="RES,YAW_BINS", type=_unicycle_grid,
                    help="physics and bounds: the unicycle on this grid, e.g. 0.5,16 "
                         "(overrides --full)")
@@ -96,10 +97,11 @@ def run(args: argparse.Namespace) -> int:
 
             new = bench_large(args.quick)
         elif suite == "bounds":
-            from ..experiments.bench_bounds import bench_bounds
-            from ..experiments.bench_physics import UNICYCLE_COARSE, UNICYCLE_SHIPPED
+            from ..experiments.bench_bounds import UNICYCLE_BOUNDS_COARSE, bench_bounds
+            from ..experiments.bench_physics import UNICYCLE_SHIPPED
 
-            grid = args.unicycle_grid or (UNICYCLE_SHIPPED if args.full else UNICYCLE_COARSE)
+            grid = args.unicycle_grid or (UNICYCLE_SHIPPED if args.full
+                                          else UNICYCLE_BOUNDS_COARSE)
             new = bench_bounds(args.quick, unicycle_grid=grid)
         elif suite == "heading":
             from ..experiments.bench_heading import bench_heading

@@ -23,10 +23,13 @@ from ..core.regions import cell_classes
 from ..model import build_model, solve
 from .common import Row, paper_config
 
+#: the unicycle grid the bounds suite certifies by default (seconds to minutes; --full: shipped)
+UNICYCLE_BOUNDS_COARSE = (1.0, 16)
+
 
 def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
                  config: ReachConfig | None = None, repeats: int | None = None,
-                 unicycle_grid: tuple[float, int] | None = (1.0, 16)) -> list[Row]:
+                 unicycle_grid: tuple[float, int] | None = UNICYCLE_BOUNDS_COARSE) -> list[Row]:
     """Rows: nominal DP, bound operator build, robust DP (lower and both) with the ratios to
     the nominal DP (wall and CPU seconds, the median of ``repeats`` alternating pairs, so that
     the two share the machine's load), the kept shares of Omega(0.9) (``keep_h20`` etc.), the

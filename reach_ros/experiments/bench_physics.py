@@ -10,7 +10,7 @@ than 0.02, the mean and the worst (empirical - V), and the mean's standard error
 
 For the differential drive (``config/unicycle_room.yaml``) the served table is measured
 against the independent simulator of :mod:`reach_ros.experiments.unicycle_truth` on a
-chosen grid (default the README's coarse 1 m x 16 yaw bins; ``--full`` the shipped
+chosen grid (default the README's coarse example's 0.25 m x 24 yaw bins; ``--full`` the shipped
 0.25 m x 36), each before (the 0.5 s decision period it shipped with until issue 19) and
 after (the shipped 3 s).
 """
@@ -62,7 +62,7 @@ def physical_gap(served: ReachConfig, truth: Model, horizon: int, starts: np.nda
 
 
 #: the unicycle grid (resolution m, yaw bins) of the README's coarse example and as shipped
-UNICYCLE_COARSE = (1.0, 16)
+UNICYCLE_COARSE = (0.25, 24)
 UNICYCLE_SHIPPED = (0.25, 36)
 
 
