@@ -170,8 +170,12 @@ def _start(tmp_path, params: dict, name: str = "bad") -> subprocess.CompletedPro
     ({"target": {"boxes": [0, 1, 2]}}, "target.boxes"),
     ({"obstacles": {"boxes": [5, 5, 1, 1]}}, "obstacles.boxes"),
     ({"map": {"yaml_file": "missing_map.yaml"}}, "missing_map.yaml"),
-    # (x, y, yaw) tables are served, their sound bounds are not computed
-    ({"system": {"type": "unicycle"}, "bounds": {"mode": "lower"}}, "parameter 'bounds.mode'"),
+    # certified (x, y, yaw) bounds whose memory estimate (about 280 GB) cannot fit: refused
+    # before any work, naming the field
+    ({"system": {"type": "unicycle"}, "grid": {"yaw_bins": 128},
+      "bounds": {"mode": "lower", "subboxes": 16, "yaw_subboxes": 16}}, "parameter 'bounds.mode'"),
+    # a system whose bounds cannot be certified
+    ({"system": {"type": "point_robot"}, "bounds": {"mode": "lower"}}, "parameter 'bounds.mode'"),
 ])
 def test_bad_parameters_file_fails_start_up_naming_the_field(tmp_path, change, field):
     params = small_params(tmp_path)
