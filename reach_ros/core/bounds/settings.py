@@ -16,6 +16,7 @@ from ..grid import Grid
 from ..resources import available_memory
 from ..systems import DoubleIntegrator, HeadingRobot, LinearGaussian, System, Unicycle
 from .linear import noise_boxes
+from .noise import interval_counts
 
 __all__ = [
     "BOUND_MODES",
@@ -256,11 +257,9 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
         std = robot.noise_std(robot.actions)
         v_max = float((np.abs(robot.actions[:, 0]) + 8 * std[:, 0]).max())
         reach = int(np.ceil(v_max * robot.dt / min(settings.lattice(grid).resolution[:2]))) + 3
-        from .unicycle import interval_counts  # the lattice's noise pairs
-
         pairs = max(((kv + 2) if sv > 0 else 1) * ((kw + 2) if sw > 0 else 1)
                     for (kv, kw), (sv, sw) in zip(interval_counts(robot, settings.lattice(grid),
-                                                                  settings), std))
+                                                                  settings.intervals), std))
         every_action = settings.candidates == 0 or (not maximise and mode == "lower")
     elif isinstance(robot, HeadingRobot):
         reach = int(np.ceil(robot.step_length / min(settings.lattice(grid).resolution))) + 2

@@ -51,17 +51,12 @@ from ..compiled import blocked_planes, finish_planes, run_split, shape_planes
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
+from .noise import CORE, NOISE_RANGE, interval_counts
 from .settings import MASS_MARGIN, BoundError, BoundSettings
 
 __all__ = ["CORE", "NOISE_RANGE", "UnicycleBoundOperator", "arc_box", "axis_intervals",
            "chord_factor_range", "interval_counts", "sincos_range"]
 
-#: each standard-normal noise axis is cut to [-8, 8]; beyond: 0 for V_low, 1 for V_up
-NOISE_RANGE = 8.0
-#: the equal intervals cover [-CORE, CORE]; [CORE, NOISE_RANGE] and its mirror are one each
-CORE = 4.0
-#: intervals per lattice cell that the central range of a noise axis moves the landing point
-INTERVALS_PER_CELL = 2.0
 #: absolute widening of every angle before its sine and cosine are taken (radians)
 ANGLE_MARGIN = 1e-12
 #: absolute widening of every sin, cos and sinc value (all within [-1, 1], accurate to ulps)
@@ -263,7 +258,7 @@ class UnicycleBoundOperator:
         std = robot.noise_std(robot.actions)
         pairs, lows, ups = [], [], []
         v_max = 0.0
-        counts = interval_counts(robot, lattice, settings)
+        counts = interval_counts(robot, lattice, settings.intervals)
         for a, (v, w) in enumerate(robot.actions):
             sv, sw = std[a]
             k_v, k_w = counts[a]
@@ -533,47 +528,6 @@ def _slide(a: np.ndarray, w: int, axis: int, op, wrap: bool) -> np.ndarray:
     # the window [i, i + w - 1]: the filter's centre w // 2 shifted back by origin
     return filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
                 origin=-(w // 2))
-
-
-def interval_counts(robot: Unicycle, lattice: Grid, settings: BoundSettings
-                    ) -> list[tuple[int, int]]:
-    """Per action the equal intervals (k_v, k_w) of the speed and turn-rate noise on
-    ``lattice``: about :data:`INTERVALS_PER_CELL` per lattice cell that the central range
-    moves the landing point, at most ``settings.intervals`` (an axis with sigma = 0 is one
-    point mass whatever k). An action has (k_v + 2) (k_w + 2) noise pairs at most.
-
-    Parameters
-    ----------
-    robot : Unicycle
-        The robot (its actions, noise and decision period).
-    lattice : Grid
-        The sub-box lattice.
-    settings : BoundSettings
-        ``intervals``: the most per axis.
-
-    Returns
-    -------
-    list of tuple of int
-        (k_v, k_w) per action.
-    """
-    rx, ry, rpsi = lattice.resolution
-    dt = robot.dt
-    std = robot.noise_std(robot.actions)
-    out = []
-    for a, (v, _) in enumerate(robot.actions):
-        sv, sw = std[a]
-        k_v = _count(CORE * 2 * sv * dt / min(rx, ry), settings.intervals)
-        reach_l = (abs(v) + NOISE_RANGE * sv) * dt
-        k_w = _count(CORE * 2 * sw * dt * max(1.0 / rpsi, reach_l / (2 * min(rx, ry))),
-                     settings.intervals)
-        out.append((k_v, k_w))
-    return out
-
-
-def _count(spread: float, cap: int) -> int:
-    """Intervals of a noise axis whose central range moves the landing point ``spread``
-    lattice cells: :data:`INTERVALS_PER_CELL` per cell, at least 1, at most ``cap``."""
-    return int(min(cap, max(1, np.ceil(INTERVALS_PER_CELL * spread))))
 
 
 def _round_width(width: np.ndarray) -> np.ndarray:
