@@ -285,6 +285,35 @@ def test_a_pose_jump_restarts_the_episode(room):
     assert out.steps_left == 40
 
 
+def test_a_landing_next_to_the_sampled_support_is_the_models_step_not_a_jump(room):
+    """The stencil is a Monte Carlo sample: a landing one cell (x, y or yaw) beside its
+    support is the continuous robot's step and keeps the episode; three cells off is a jump."""
+    _, tables = room
+    step = tables.step
+    v_h = tables.table.values[0].reshape(-1)
+    cell = int(_cells_where(tables, tables.cont & (v_h > 0.6), 1, seed=4)[0])
+    action = int(np.argmax(tables.table.actions[:, 0]))  # the fastest straight-ish command
+    flat, w = step.landing(cell, action)
+    support = set(flat[w > 0].tolist())
+    n_yaw, ny, nx = tables.table.grid.shape
+    beside = far = None
+    for c in sorted(support):
+        b, i, j = step.cell_of(c)
+        for db, di, dj in ((0, 0, 1), (0, 1, 0), (1, 0, 0), (0, 0, -1), (0, -1, 0), (-1, 0, 0)):
+            if 0 <= i + di < ny and 0 <= j + dj < nx:
+                n = (((b + db) % n_yaw) * ny + i + di) * nx + j + dj
+                if n not in support and beside is None:
+                    beside = n
+    b, i, j = step.cell_of(max(support))
+    lo_i = min(step.cell_of(c)[1] for c in support)
+    if lo_i - 3 >= 0:
+        far = (b * ny + lo_i - 3) * nx + j
+    assert beside is not None and far is not None
+    assert step.reachable(cell, action, beside)
+    assert not step.reachable(cell, action, far)
+    assert not step.reachable(cell, action, beside, slack=0)
+
+
 def test_the_receding_rule_admits_on_the_threshold(room):
     _, tables = room
     shield = _shield(room, rule="receding", threshold=0.7, horizon=10)

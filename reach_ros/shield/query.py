@@ -16,8 +16,12 @@ import numpy as np
 
 from ..core.kernels.heading import HeadingStencilKernel
 
-__all__ = ["OneStep"]
+__all__ = ["JUMP_SLACK", "OneStep"]
 
+
+#: cells (in x, y and yaw bins) by which a landing may miss the stencil's sampled support and
+#: still be the model's step (:meth:`OneStep.reachable`)
+JUMP_SLACK = 1
 
 class OneStep:
     """The one-step distribution of every action from one (x, y, yaw) cell of a table's grid."""
@@ -115,8 +119,25 @@ class OneStep:
         keep = p > 1e-14
         return uniq[keep], p[keep]
 
-    def reachable(self, cell: int, action: int, landed: int) -> bool:
-        """Whether the model gives ``landed`` a positive probability after ``action`` from
-        ``cell`` (a pose that lands elsewhere jumped: the step was not the model's)."""
+    def reachable(self, cell: int, action: int, landed: int, slack: int = JUMP_SLACK) -> bool:
+        """Whether ``landed`` lies within ``slack`` cells (in x, in y and in yaw bins, yaw
+        wrapping) of a cell the model gives a positive probability after ``action`` from
+        ``cell``; a pose that lands farther jumped (the step was not the model's: a
+        relocalisation, a push).
+
+        The slack is there because the stencil is a Monte Carlo sample of the landing law
+        (``kernel.samples`` draws per action and yaw bin): at a long decision period (3 s,
+        motions of up to 1.5 m with heading noise of 0.3 rad and more) its support misses
+        cells the continuous robot does reach, and counting those as jumps restarted the
+        budget mid-episode (docs/benchmarks.md, "Shield")."""
         flat, w = self.landing(cell, action)
-        return bool(np.any((flat == int(landed)) & (w > 0)))
+        flat = flat[w > 0]
+        if flat.size == 0:
+            return False
+        plane = self.ny * self.nx
+        lb, rest = np.divmod(flat, plane)
+        li, lj = np.divmod(rest, self.nx)
+        b, i, j = self.cell_of(landed)
+        dyaw = np.abs(np.mod(lb - b + self.n_yaw // 2, self.n_yaw) - self.n_yaw // 2)
+        near = (np.abs(li - i) <= slack) & (np.abs(lj - j) <= slack) & (dyaw <= slack)
+        return bool(near.any())
