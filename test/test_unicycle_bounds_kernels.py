@@ -219,3 +219,28 @@ def test_memory_estimate_bounds_the_measured_peak_of_small_solves():
         tracemalloc.stop()
         assert peak <= need, (settings, peak, need)
         assert need - 64 * 2 ** 20 <= 8 * peak, (settings, peak, need)  # not far above
+
+
+def test_compiled_running_extremes_equal_scipy_filters_exactly():
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    from reach_ros.core.compiled import slide_axis
+
+    rng = np.random.default_rng(3)
+    for _ in range(150):
+        shape = tuple(int(s) for s in rng.integers(1, 10, 3))
+        a = rng.random(shape).astype(np.float32)
+        axis = int(rng.integers(0, 3))
+        n = shape[axis]
+        w, wrap, lower = int(rng.integers(2, 2 * n + 3)), bool(rng.integers(2)), bool(
+            rng.integers(2))
+        got = slide_axis(a, w, axis, lower, wrap)
+        if wrap and w >= n:  # the whole axis
+            red = (np.minimum if lower else np.maximum).reduce(a, axis=axis, keepdims=True)
+            ref = np.broadcast_to(red, a.shape)
+        else:  # the window [i, i + w - 1]: the filter's centre w // 2 moved back by origin
+            filt = minimum_filter1d if lower else maximum_filter1d
+            ref = filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
+                       origin=-(w // 2))
+        assert got.dtype == np.float32 and np.array_equal(got, ref), (shape, axis, w, wrap)
+    assert slide_axis(a, 1, 0, True, True) is a

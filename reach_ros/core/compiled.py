@@ -44,6 +44,9 @@ __all__ = [
     "screened_cells",
     "screened_planes",
     "shape_planes",
+    "slide_axis",
+    "slide_blocks",
+    "slide_rows",
     "spread_cells",
     "stencil_planes",
     "threads",
@@ -732,6 +735,9 @@ def warm_up() -> None:
     acc = np.zeros((1, 1, 1, 1), np.float32)
     screened_planes(0, 1, cand4, acc, cube, cube, 1, 1, 1.0, 1e-12, np.zeros((1, 1, 1, 1)),
                     np.zeros((1, 1, 1), np.float32))
+    for lower in (True, False):
+        slide_axis(np.zeros((1, 2, 2), np.float32), 2, 1, lower, False)
+        slide_axis(np.zeros((2, 1, 2), np.float32), 2, 2, lower, True)
     shape_planes(0, 1, np.zeros((1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
                  cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_),
                  np.zeros((1, 1, 1, 1), np.int8), 1, 1, acc)
@@ -1052,3 +1058,151 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
                 total += p_low[it]
         if total > 0:
             out[b] = _round32(total * (1.0 + margin), False)
+
+
+@njit(nogil=True, cache=True)
+def slide_blocks(lo, hi, src, w, lower, wrap, out):  # pragma: no cover - compiled
+    """Items ``lo..hi-1`` of the running extreme along the middle axis of ``src`` (``(no, n,
+    ni)``): ``out[o, i, :] = min`` (``lower``) or ``max`` of ``src[o, i + t, :]`` over t in
+    0..w-1, the rows beyond the end 0 (``wrap`` False) or wrapping (True; w <= n), by van
+    Herk / Gil-Werman (item = (o, block b of w rows): the suffix extremes of block b, then
+    the prefix extremes of block b + 1 merged in, about two comparisons per element whatever
+    w). Exact: comparisons only, no arithmetic. Items write distinct rows of ``out``,
+    so the ranges can run on any threads.
+
+    Parameters
+    ----------
+    lo, hi : int
+        The items: ``o * nb + b`` with nb = ceil(n / w) blocks.
+    src, out : numpy.ndarray
+        ``(no, n, ni)`` float32, distinct arrays.
+    w : int
+        The window, 1 <= w (<= n where ``wrap``).
+    lower, wrap : bool
+        Min (else max); wrapping rows (else 0 beyond the end).
+    """
+    no, n, ni = src.shape
+    nb = (n + w - 1) // w
+    run = np.empty(ni, np.float32)
+    zero = np.float32(0.0)
+    for item in range(lo, hi):
+        o = item // nb
+        b = item % nb
+        i0 = b * w
+        i1 = min(i0 + w, n)
+        # the suffix extremes of block b's rows i0..i1-1
+        for x in range(ni):
+            out[o, i1 - 1, x] = src[o, i1 - 1, x]
+        for i in range(i1 - 2, i0 - 1, -1):
+            for x in range(ni):
+                if lower:
+                    out[o, i, x] = min(src[o, i, x], out[o, i + 1, x])
+                else:
+                    out[o, i, x] = max(src[o, i, x], out[o, i + 1, x])
+        # the window of row i0 + t is the suffix from i0 + t, rows i1..i0+w-1 (a last block
+        # cut by the end: every window of the block holds them) and rows i0+w..i0+w+t-1
+        has_run = False
+        for t in range(0, i1 - i0):
+            first = i1 if t == 0 else i0 + w + t - 1
+            for j in range(first, i0 + w + t):
+                jj = j
+                if jj >= n:
+                    jj = jj - n if wrap else -1
+                for x in range(ni):
+                    val = src[o, jj, x] if jj >= 0 else zero
+                    if not has_run:
+                        run[x] = val
+                    elif lower:
+                        run[x] = min(run[x], val)
+                    else:
+                        run[x] = max(run[x], val)
+                has_run = True
+            if has_run:
+                for x in range(ni):
+                    if lower:
+                        out[o, i0 + t, x] = min(out[o, i0 + t, x], run[x])
+                    else:
+                        out[o, i0 + t, x] = max(out[o, i0 + t, x], run[x])
+
+
+@njit(nogil=True, cache=True)
+def slide_rows(lo, hi, src, w, lower, wrap, out):  # pragma: no cover - compiled
+    """Rows ``lo..hi-1`` of the running extreme along the last axis of ``src`` (``(no, n)``):
+    :func:`slide_blocks` with one element per row, by van Herk / Gil-Werman on the row
+    extended by w - 1 elements (0 or wrapped): ``out[i] = ext(h[i], g[i + w - 1])`` with h
+    the suffix and g the prefix extremes within blocks of w. Exact (comparisons only)."""
+    no, n = src.shape
+    m = n + w - 1
+    e = np.empty(m, np.float32)
+    g = np.empty(m, np.float32)
+    h = np.empty(m, np.float32)
+    for o in range(lo, hi):
+        for i in range(n):
+            e[i] = src[o, i]
+        for i in range(n, m):
+            e[i] = src[o, i - n] if wrap else np.float32(0.0)
+        for i in range(m):
+            if i % w == 0:
+                g[i] = e[i]
+            elif lower:
+                g[i] = min(g[i - 1], e[i])
+            else:
+                g[i] = max(g[i - 1], e[i])
+        for i in range(m - 1, -1, -1):
+            if i == m - 1 or (i + 1) % w == 0:
+                h[i] = e[i]
+            elif lower:
+                h[i] = min(h[i + 1], e[i])
+            else:
+                h[i] = max(h[i + 1], e[i])
+        for i in range(n):
+            if lower:
+                out[o, i] = min(h[i], g[i + w - 1])
+            else:
+                out[o, i] = max(h[i], g[i + w - 1])
+
+
+def slide_axis(a: np.ndarray, w: int, axis: int, lower: bool, wrap: bool,
+               out: np.ndarray | None = None) -> np.ndarray:
+    """``out[i] = min`` (``lower``) or ``max`` of ``a[i], ..., a[i + w - 1]`` along ``axis``
+    of a float32 array: beyond the end 0 (``wrap`` False) or wrapping (True; a width of at
+    least the axis' length is the whole axis), by :func:`slide_blocks` on every CPU
+    (:func:`run_split`). ``a`` itself is returned for w = 1.
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        C-contiguous float32.
+    w : int
+        The window.
+    axis : int
+        The axis.
+    lower, wrap : bool
+        Min (else max); wrapping (else 0 beyond the end).
+    out : numpy.ndarray, optional
+        A float32 array of ``a``'s shape to write (not ``a``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The running extremes (``out`` where given).
+    """
+    a = np.ascontiguousarray(a, np.float32)
+    n = a.shape[axis]
+    if w <= 1:
+        return a
+    if wrap:
+        w = min(w, n)
+    no = int(np.prod(a.shape[:axis], dtype=np.int64))
+    ni = int(np.prod(a.shape[axis + 1:], dtype=np.int64))
+    if out is None:
+        out = np.empty_like(a)
+    src3 = a.reshape(no, n, ni)
+    out3 = out.reshape(no, n, ni)
+    if ni == 1:  # the last axis: one row at a time
+        run_split(slide_rows, no, src3.reshape(no, n), int(w), bool(lower), bool(wrap),
+                  out3.reshape(no, n))
+        return out
+    nb = -(-n // w)
+    run_split(slide_blocks, no * nb, src3, int(w), bool(lower), bool(wrap), out3)
+    return out

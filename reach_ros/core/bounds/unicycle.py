@@ -44,10 +44,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter, maximum_filter1d, minimum_filter1d
+from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
-from ..compiled import blocked_planes, finish_planes, run_split, shape_planes
+from ..compiled import blocked_planes, finish_planes, run_split, shape_planes, slide_axis
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
@@ -413,23 +413,25 @@ class UnicycleBoundOperator:
         """Yield ``(shape index, ext)`` for every window shape, one at a time: ``ext``
         ``(n_psi, ny + 2R, nx + 2R)`` float32 the min (``lower``) or max of v over the window
         anchored at each lattice cell, padded by R = reach zeros in x and y (off the grid
-        V = 0; beyond the padding too), yaw wrapping. The shapes come sorted by (wx, wy), so
-        that the x and the (x, y) extremes are computed once per width and kept only while
-        they are needed (a few arrays of the padded lattice at a time)."""
+        V = 0; beyond the padding too), yaw wrapping; ``ext`` is overwritten by the next item.
+        The shapes come sorted by (wx, wy), so that the x and the (x, y) extremes are
+        computed once per width and kept only while they are needed (a few arrays of the
+        padded lattice at a time); each pass is :func:`reach_ros.core.compiled.slide_axis`
+        (van Herk / Gil-Werman, compiled, every CPU)."""
         vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
                     [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
-        op = np.minimum if lower else np.maximum
         order = sorted(range(len(self.shapes)), key=lambda i: self.shapes[i])
         x_key, x_ext, xy_key, xy_ext = None, None, None, None
+        yaw_out = np.empty_like(vp)  # reused: each shape's extremes live until the next
         for i in order:
             wx, wy, wpsi = self.shapes[i]
             if x_key != wx:
                 x_key, x_ext, xy_key, xy_ext = wx, None, None, None
-                x_ext = _slide(vp, wx, 2, op, False)
+                x_ext = slide_axis(vp, wx, 2, lower, False)
             if xy_key != wy:
                 xy_key, xy_ext = wy, None
-                xy_ext = _slide(x_ext, wy, 1, op, False)
-            yield i, _slide(xy_ext, min(wpsi, self.n_psi), 0, op, True)
+                xy_ext = slide_axis(x_ext, wy, 1, lower, False)
+            yield i, slide_axis(xy_ext, min(wpsi, self.n_psi), 0, lower, True, yaw_out)
 
     def margin(self) -> float:
         """gamma_{k+2} for the largest plane's k entries in float32, plus the float64
@@ -516,23 +518,6 @@ class UnicycleBoundOperator:
         run_split(finish_planes, k * n_psi * ny, acc, cand, fz, fx, scale, add, extra,
                   np.ascontiguousarray(tight, np.float32), ratio[0], ratio[1], lower)
         return acc
-
-
-def _slide(a: np.ndarray, w: int, axis: int, op, wrap: bool) -> np.ndarray:
-    """``out[i] = op(a[i], ..., a[i + w - 1])`` along ``axis``: beyond the end 0 (``wrap``
-    False) or wrapping (True; a width of at least the axis' length is the whole axis), by
-    scipy's running minimum / maximum filters (exact: no arithmetic). ``a`` itself is
-    returned for w = 1."""
-    n = a.shape[axis]
-    if w <= 1:
-        return a
-    if wrap and w >= n:
-        whole = op.reduce(a, axis=axis, keepdims=True)
-        return np.ascontiguousarray(np.broadcast_to(whole, a.shape))
-    filt = minimum_filter1d if op is np.minimum else maximum_filter1d
-    # the window [i, i + w - 1]: the filter's centre w // 2 shifted back by origin
-    return filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
-                origin=-(w // 2))
 
 
 def interval_counts(robot: Unicycle, lattice: Grid, settings: BoundSettings
