@@ -244,3 +244,33 @@ def test_compiled_running_extremes_equal_scipy_filters_exactly():
                        origin=-(w // 2))
         assert got.dtype == np.float32 and np.array_equal(got, ref), (shape, axis, w, wrap)
     assert slide_axis(a, 1, 0, True, True) is a
+
+
+def test_merged_tail_windows_hold_their_landing_windows_within_the_reach():
+    from reach_ros.core.bounds import unicycle as uni
+
+    robot = Unicycle(dt=2.0)
+    settings = BoundSettings(2, 16, 1, 2)
+    budget_op = UnicycleBoundOperator.build(robot, GRID, settings)
+    saved = uni.TAIL_MASS
+    try:
+        uni.TAIL_MASS = 0.0
+        exact = UnicycleBoundOperator.build(robot, GRID, settings)
+    finally:
+        uni.TAIL_MASS = saved
+    a, b = exact.land, budget_op.land
+    n_psi = exact.n_psi
+    changed = (a != b).any(axis=-1)
+    assert changed.any() and len(budget_op.shapes) < len(exact.shapes)
+    # each widened window holds the exact one (yaw modulo n_psi) and stays within the extent
+    for ax in (0, 1):
+        assert (b[..., ax] <= a[..., ax]).all()
+        assert (b[..., ax] + b[..., 3 + ax] >= a[..., ax] + a[..., 3 + ax]).all()
+    lo_z = np.mod(a[..., 2] - b[..., 2], n_psi)
+    assert ((b[..., 5] >= n_psi) | (lo_z + a[..., 5] <= b[..., 5])).all()
+    assert ((b[..., :2] + b[..., 3:5]).max() <= (a[..., :2] + a[..., 3:5]).max())
+    assert b[..., :2].min() >= a[..., :2].min()
+    # per (action, yaw plane) the widened pairs' upper masses sum to at most the budget
+    for act, up in enumerate(exact.pair_up):
+        moved = changed[act, :, :len(up)]
+        assert (moved.astype(float) @ up <= uni.TAIL_MASS + 1e-15).all()

@@ -70,6 +70,9 @@ VALUE_MARGIN = 1e-15
 #: rounded down
 SINC_MIN = -0.21724
 _EPS = float(np.finfo(float).eps)
+#: per (action, yaw plane), the noise pairs whose upper masses sum to at most this share one
+#: widened window shape (:func:`_merge_tails`): a loss of at most this much of V per step
+TAIL_MASS = 3e-4
 
 
 def axis_intervals(sigma: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -287,6 +290,7 @@ class UnicycleBoundOperator:
             box = arc_box(psi0[:, None], psi0[:, None] + rpsi, p[None, :, 0], p[None, :, 1],
                           p[None, :, 2], p[None, :, 3], dt, dt)
             land[a, :, :len(p)] = _land_windows(box, (rx, ry, rpsi), n_psi)
+        _merge_tails(land, ups, n_psi)
         # stencil entries: per plane the distinct windows, masses summed (rounded by the
         # margin of the product, which adds one float64 rounding per term)
         keys_all, sid_map = [], {}
@@ -567,6 +571,48 @@ def _round_width(width: np.ndarray) -> np.ndarray:
     w = np.maximum(np.asarray(width, np.int64), 1)
     p = 2 ** np.floor(np.log2(w)).astype(np.int64)  # the power of 2 at or below
     return np.where(w == p, w, np.where(w <= 3 * p // 2, 3 * p // 2, 2 * p))
+
+
+def _merge_tails(land: np.ndarray, ups: list[np.ndarray], n_psi: int,
+                 budget: float | None = None) -> None:
+    """Widen, in place, the landing windows of each (action, yaw plane)'s lightest noise pairs
+    (their upper masses summing to at most ``budget``, default :data:`TAIL_MASS`) to shapes
+    that the other windows have anyway: each to the smallest such shape that holds it (per
+    axis at least as wide), else to one common shape (per axis the widest of the rest). An
+    anchor in x or y moves back where needed so that the widened window stays within the
+    extent of all the windows (the operator's reach is unchanged) and still holds the
+    original one. Sound: a window that holds the landing box's cells still does (its min is
+    lower, its max higher, and the blocked mass reads the same windows). It removes most of
+    the window shapes of the noise tails (each one pass over the lattice per step) for a
+    loss of at most ``budget`` of V per step."""
+    budget = TAIL_MASS if budget is None else budget
+    m, _, n_pair, _ = land.shape
+    light = np.zeros(land.shape[:3], bool)
+    real = np.zeros(land.shape[:3], bool)
+    for a in range(m):
+        order = np.argsort(ups[a], kind="stable")
+        light[a, :, order[np.cumsum(ups[a][order]) <= budget]] = True
+        real[a, :, :len(ups[a])] = True
+    light &= real
+    if not light.any():
+        return
+    heavy = land[real & ~light][:, 3:]
+    kept = np.unique(heavy, axis=0) if len(heavy) else np.zeros((0, 3), land.dtype)
+    win = land[light]
+    hi = (land[..., :2] + land[..., 3:5])[real].max(axis=0)
+    shape = np.full((len(win), 3), -1, np.int64)
+    for k in kept[np.argsort(np.prod(kept.astype(np.int64), axis=1), kind="stable")]:
+        fits = (shape[:, 0] < 0) & (win[:, 3:] <= k).all(axis=1)
+        shape[fits] = k
+    rest = shape[:, 0] < 0
+    if rest.any():
+        common = win[rest, 3:].max(axis=0)
+        common[2] = min(int(common[2]), n_psi)
+        shape[rest] = common
+    for axis in (0, 1):
+        win[:, axis] = np.minimum(win[:, axis], hi[axis] - shape[:, axis])
+    win[:, 3:] = shape
+    land[light] = win
 
 
 def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], n_psi: int
