@@ -746,7 +746,7 @@ def warm_up() -> None:
                       np.zeros((1, 1, 1, 1), np.float32), 1, 1, lower)
     blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
                    np.zeros((1, 1, 1), np.uint64), np.zeros((1, 6), np.int32), 0, 1,
-                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1, np.float32))
+                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1, np.float32), 0)
 
 
 @njit(nogil=True, cache=True, fastmath={"contract"})
@@ -970,7 +970,7 @@ def screened_planes(lo, hi, cand, fine, lattice_cont, cont, fz, f, sign, tie_tol
 
 @njit(nogil=True, cache=True)
 def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, land, j, n_psi,
-                   dead_sum, p_low, margin, out):  # pragma: no cover - compiled
+                   dead_sum, p_low, margin, out, span):  # pragma: no cover - compiled
     """Cells ``cells[lo..hi-1]`` of one (action, yaw plane j) plane of the unicycle's blocked
     mass (:meth:`reach_ros.core.bounds.UnicycleBoundOperator.blocked_mass`): ``out[b]`` = the
     sum of the lower-rounded masses of the noise pairs whose swept footprint meets an unsafe
@@ -994,8 +994,8 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
     reach : int
         The padding.
     offset_bits : numpy.ndarray
-        ``(2 reach + 1, 2 reach + 1, n_words)`` uint64: bit i set where pair i's footprint
-        holds the offset (dx, dy), at ``[dy + reach, dx + reach]``.
+        ``(2 span + 1, 2 span + 1, n_words)`` uint64: bit i set where pair i's footprint
+        holds the offset (dx, dy), at ``[dy + span, dx + span]``.
     land : numpy.ndarray
         ``(P, 6)`` int32 landing windows (anchor x, y, yaw; widths).
     j, n_psi : int
@@ -1009,11 +1009,13 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
         Relative round-up of the sum.
     out : numpy.ndarray
         ``(ny nx,)`` float32 zeros on entry; each filled cell's sum rounded up to float32.
+    span : int
+        The footprints' reach (at most ``reach``): every footprint offset within +- span.
     """
     n_words = offset_bits.shape[2]
     n_pair = land.shape[0]
     nx = unsafe.shape[1] - 2 * reach
-    side = 2 * reach + 1
+    side = 2 * span + 1
     bits = np.zeros(n_words, np.uint64)
     zero = np.uint64(0)
     for i in range(lo, hi):
@@ -1024,17 +1026,17 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
         else:
             bits[:] = zero
             for dy in range(side):
-                prow = by + dy - reach
+                prow = by + dy - span
                 first, last = row_ptr[prow], row_ptr[prow + 1]
                 while first < last:
                     mid = (first + last) // 2
-                    if row_x[mid] < bx - reach:
+                    if row_x[mid] < bx - span:
                         first = mid + 1
                     else:
                         last = mid
                 t = first
-                while t < row_ptr[prow + 1] and row_x[t] <= bx + reach:
-                    ob = offset_bits[dy, row_x[t] - bx + reach]
+                while t < row_ptr[prow + 1] and row_x[t] <= bx + span:
+                    ob = offset_bits[dy, row_x[t] - bx + span]
                     for k in range(n_words):
                         bits[k] |= ob[k]
                     t += 1

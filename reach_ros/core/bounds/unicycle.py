@@ -368,10 +368,7 @@ class UnicycleBoundOperator:
         m = self.n_actions
         out = np.zeros((m * n_psi, ny, nx), np.float32)
         unsafe = np.pad(~safe, r, constant_values=True)
-        near = maximum_filter(unsafe.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
-        cells = np.flatnonzero((near & live.any(axis=0)).reshape(-1)).astype(np.int64)
-        if cells.size == 0:
-            return out
+        live_xy = live.any(axis=0)
         safe_nb = np.zeros_like(unsafe)
         sp_ = ~unsafe
         safe_nb[1:] |= sp_[:-1]
@@ -389,16 +386,32 @@ class UnicycleBoundOperator:
         for axis in range(3):  # counts below 2^31 (the memory check refuses larger lattices)
             np.cumsum(sat, axis=axis, out=sat)
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
-        d = np.arange(-r, r + 1)
+        near_of: dict[int, np.ndarray] = {}
         for a in range(m):
             n = len(self.pairs[a])
             n_words = -(-n // 64)
             p_low = np.ascontiguousarray(self.pair_low[a])
+            feet = [tuple(np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
+                    for j in range(n_psi)]
+            # this action's footprints reach +- span cells: only cells that near an unsafe
+            # cell can be blocked (every other cell's footprints are all safe)
+            span = max(max(-px.min(), -py.min(), (px + qx).max() - 1, (py + qy).max() - 1)
+                       for (px, py), (qx, qy) in feet)
+            span = int(max(span, 0))
+            if span > r:
+                raise BoundError("a swept footprint leaves the operator's reach")
+            if span not in near_of:
+                w = 2 * span + 1
+                near = maximum_filter(unsafe.astype(np.uint8), size=w)[r:-r, r:-r]
+                near_of[span] = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1)
+                                               ).astype(np.int64)
+            cells = near_of[span]
+            if cells.size == 0:
+                continue
+            d = np.arange(-span, span + 1)
             for j in range(n_psi):
-                (px, py), (qx, qy) = (np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
-                if (min(px.min(), py.min()) < -r or max((px + qx).max(), (py + qy).max()) > r + 1):
-                    raise BoundError("a swept footprint leaves the operator's reach")
-                foot = np.zeros((n, 2 * r + 1, 2 * r + 1), bool)
+                (px, py), (qx, qy) = feet[j]
+                foot = np.zeros((n, 2 * span + 1, 2 * span + 1), bool)
                 for k in range(px.shape[1]):
                     in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
                     in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
@@ -409,7 +422,7 @@ class UnicycleBoundOperator:
                 land = np.ascontiguousarray(self.land[a, j, :n])
                 run_split(blocked_planes, cells.size, cells, unsafe, row_ptr.astype(np.int64),
                           xs.astype(np.int64), r, bits.astype(np.uint64), land, j, n_psi,
-                          sat, p_low, margin, out[a * n_psi + j].reshape(-1))
+                          sat, p_low, margin, out[a * n_psi + j].reshape(-1), span)
         return out
 
     # -- the one-step operator ------------------------------------------------------------
