@@ -319,3 +319,30 @@ def test_double_integrator_rollouts_never_fall_below_the_lower_bound(path):
     sigma = np.sqrt(np.maximum(v * (1 - v), 1e-4) / runs)
     assert np.all(res.success_rate >= v - 3 * sigma), (res.success_rate - v).min()
     assert np.all(res.success_rate <= bt.values_upper[0].reshape(-1)[cells] + 3 * sigma)
+
+
+def test_screen_treats_a_box_as_dead_only_where_its_lattice_cells_include_a_dead_one(
+        monkeypatch):
+    # the screen's input is the minimum of the lattice's V over each half-lattice box, and
+    # its blocked mass skips the pairs whose landing window holds a dead box (V = 0 there, so
+    # the window's minimum is 0 already): sound only if every dead box holds a dead lattice
+    # cell. A target that reaches into a wall makes a box that is neither wholly in the
+    # target nor wholly safe (dead on its own) whose lattice cells are all live: the upper
+    # half in the target (V = 1), the lower half safe (continuing).
+    grid = Grid((0, 0), (1.0, 1.0), (16, 16))
+    safe = Box((0, 0), (16, 16)) - Box((6, 0), (7, 8.75))
+    target = Box((6.5, 8), (7.5, 8.75))
+    calls = []
+    original = HeadingBoundOperator.blocked_mass
+
+    def record(self, safe_low, live):
+        calls.append((self.settings.subboxes, np.asarray(live, bool).copy()))
+        return original(self, safe_low, live)
+
+    monkeypatch.setattr(HeadingBoundOperator, "blocked_mass", record)
+    solve_bounds(ContinuousInstance.of("reach_avoid_max", ROBOT, safe, target, grid, 1),
+                 path="swept", settings=BoundSettings(4, 90, 1), mode="lower")
+    live = dict(calls)
+    assert set(live) == {4, 2}
+    fine_dead_in_box = block_reduce(~live[4].reshape(64, 64), 2, np.any)
+    assert (fine_dead_in_box | live[2].reshape(32, 32)).all()

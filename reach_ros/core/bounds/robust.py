@@ -388,13 +388,19 @@ def solve_bounds(
         return (op if factor == f else comp_op).blocked_mass(safe_s, ones_s | cont_s)
 
     def screen_blocked() -> np.ndarray | None:
-        """The screen's blocked mass (the unicycle's): its safe and live boxes are those
-        whose every lattice cell is (so a box dead here holds a lattice cell where V_{k+1}
-        is 0, and the screen's input, the minimum over the box, is 0 there)."""
+        """The screen's blocked mass: its safe and live boxes are those whose every lattice
+        cell is, so a box dead here holds a lattice cell where V_{k+1} is 0, and the
+        screen's input, the minimum over the box, is 0 there (what the blocked mass's
+        "window holds a dead cell: not charged" needs). The half lattice's own classes would
+        not do: a box neither wholly in the target nor wholly safe is dead on its own, yet
+        where the target reaches into the unsafe set its lattice cells can all be live (in
+        the target, V = 1, or safe and continuing) and the screen would skip charging pairs
+        that its input does not zero (optimistic)."""
         if path != "swept":
             return None
         (_, ones_s, cont_s), _, safe_s = sets_on(f)
-        ratio = tuple(a // b for a, b in zip(f, comp_f))
+        ratio = (tuple(a // b for a, b in zip(f, comp_f)) if grid.ndim == 3
+                 else f // comp_f)
         return comp_op.blocked_mass(block_reduce(safe_s, ratio, np.all),
                                     block_reduce(ones_s | cont_s, ratio, np.all))
 
@@ -404,8 +410,7 @@ def solve_bounds(
         lower = bound.lower
         return _BoundStep(op if fine else comp_op, screen if screened else None, lower,
                           blocked_on(bound.f) if lower else None,
-                          (screen_blocked() if grid.ndim == 3 else blocked_on(comp_f))
-                          if screened and lower else None, bound.f,
+                          screen_blocked() if screened and lower else None, bound.f,
                           settings.candidates,
                           prob.maximise, tie_tol, np.ascontiguousarray(pol.cont), pol_cont)
 
