@@ -70,8 +70,9 @@ VALUE_MARGIN = 1e-15
 #: rounded down
 SINC_MIN = -0.21724
 _EPS = float(np.finfo(float).eps)
-#: per (action, yaw plane), the noise pairs whose upper masses sum to at most this share one
-#: widened window shape (:func:`_merge_tails`): a loss of at most this much of V per step
+#: per (action, yaw plane), the lightest noise pairs (upper masses summing to at most this)
+#: get their windows widened to shapes the other pairs use (:func:`_merge_tails`): a loss of
+#: at most this much of V per step
 TAIL_MASS = 3e-4
 
 
