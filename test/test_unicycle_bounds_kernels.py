@@ -219,3 +219,58 @@ def test_memory_estimate_bounds_the_measured_peak_of_small_solves():
         tracemalloc.stop()
         assert peak <= need, (settings, peak, need)
         assert need - 64 * 2 ** 20 <= 8 * peak, (settings, peak, need)  # not far above
+
+
+def test_compiled_running_extremes_equal_scipy_filters_exactly():
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    from reach_ros.core.compiled import slide_axis
+
+    rng = np.random.default_rng(3)
+    for _ in range(150):
+        shape = tuple(int(s) for s in rng.integers(1, 10, 3))
+        a = rng.random(shape).astype(np.float32)
+        axis = int(rng.integers(0, 3))
+        n = shape[axis]
+        w, wrap, lower = int(rng.integers(2, 2 * n + 3)), bool(rng.integers(2)), bool(
+            rng.integers(2))
+        got = slide_axis(a, w, axis, lower, wrap)
+        if wrap and w >= n:  # the whole axis
+            red = (np.minimum if lower else np.maximum).reduce(a, axis=axis, keepdims=True)
+            ref = np.broadcast_to(red, a.shape)
+        else:  # the window [i, i + w - 1]: the filter's centre w // 2 moved back by origin
+            filt = minimum_filter1d if lower else maximum_filter1d
+            ref = filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
+                       origin=-(w // 2))
+        assert got.dtype == np.float32 and np.array_equal(got, ref), (shape, axis, w, wrap)
+    assert slide_axis(a, 1, 0, True, True) is a
+
+
+def test_merged_tail_windows_hold_their_landing_windows_within_the_reach():
+    from reach_ros.core.bounds import unicycle as uni
+
+    robot = Unicycle(dt=2.0)
+    settings = BoundSettings(2, 16, 1, 2)
+    budget_op = UnicycleBoundOperator.build(robot, GRID, settings)
+    saved = uni.TAIL_MASS
+    try:
+        uni.TAIL_MASS = 0.0
+        exact = UnicycleBoundOperator.build(robot, GRID, settings)
+    finally:
+        uni.TAIL_MASS = saved
+    a, b = exact.land, budget_op.land
+    n_psi = exact.n_psi
+    changed = (a != b).any(axis=-1)
+    assert changed.any() and len(budget_op.shapes) < len(exact.shapes)
+    # each widened window holds the exact one (yaw modulo n_psi) and stays within the extent
+    for ax in (0, 1):
+        assert (b[..., ax] <= a[..., ax]).all()
+        assert (b[..., ax] + b[..., 3 + ax] >= a[..., ax] + a[..., 3 + ax]).all()
+    lo_z = np.mod(a[..., 2] - b[..., 2], n_psi)
+    assert ((b[..., 5] >= n_psi) | (lo_z + a[..., 5] <= b[..., 5])).all()
+    assert ((b[..., :2] + b[..., 3:5]).max() <= (a[..., :2] + a[..., 3:5]).max())
+    assert b[..., :2].min() >= a[..., :2].min()
+    # per (action, yaw plane) the widened pairs' upper masses sum to at most the budget
+    for act, up in enumerate(exact.pair_up):
+        moved = changed[act, :, :len(up)]
+        assert (moved.astype(float) @ up <= uni.TAIL_MASS + 1e-15).all()

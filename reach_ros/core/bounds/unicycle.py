@@ -44,10 +44,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter, maximum_filter1d, minimum_filter1d
+from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
-from ..compiled import blocked_planes, finish_planes, run_split, shape_planes
+from ..compiled import blocked_planes, finish_planes, run_split, shape_planes, slide_axis
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
@@ -65,6 +65,10 @@ VALUE_MARGIN = 1e-15
 #: rounded down
 SINC_MIN = -0.21724
 _EPS = float(np.finfo(float).eps)
+#: per (action, yaw plane), the lightest noise pairs (upper masses summing to at most this)
+#: get their windows widened to shapes the other pairs use (:func:`_merge_tails`): a loss of
+#: at most this much of V per step
+TAIL_MASS = 3e-4
 
 
 def axis_intervals(sigma: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -282,6 +286,7 @@ class UnicycleBoundOperator:
             box = arc_box(psi0[:, None], psi0[:, None] + rpsi, p[None, :, 0], p[None, :, 1],
                           p[None, :, 2], p[None, :, 3], dt, dt)
             land[a, :, :len(p)] = _land_windows(box, (rx, ry, rpsi), n_psi)
+        _merge_tails(land, ups, n_psi)
         # stencil entries: per plane the distinct windows, masses summed (rounded by the
         # margin of the product, which adds one float64 rounding per term)
         keys_all, sid_map = [], {}
@@ -359,10 +364,7 @@ class UnicycleBoundOperator:
         m = self.n_actions
         out = np.zeros((m * n_psi, ny, nx), np.float32)
         unsafe = np.pad(~safe, r, constant_values=True)
-        near = maximum_filter(unsafe.astype(np.uint8), size=2 * r + 1)[r:-r, r:-r].astype(bool)
-        cells = np.flatnonzero((near & live.any(axis=0)).reshape(-1)).astype(np.int64)
-        if cells.size == 0:
-            return out
+        live_xy = live.any(axis=0)
         safe_nb = np.zeros_like(unsafe)
         sp_ = ~unsafe
         safe_nb[1:] |= sp_[:-1]
@@ -380,16 +382,32 @@ class UnicycleBoundOperator:
         for axis in range(3):  # counts below 2^31 (the memory check refuses larger lattices)
             np.cumsum(sat, axis=axis, out=sat)
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
-        d = np.arange(-r, r + 1)
+        near_of: dict[int, np.ndarray] = {}
         for a in range(m):
             n = len(self.pairs[a])
             n_words = -(-n // 64)
             p_low = np.ascontiguousarray(self.pair_low[a])
+            feet = [tuple(np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
+                    for j in range(n_psi)]
+            # this action's footprints reach +- span cells: only cells that near an unsafe
+            # cell can be blocked (every other cell's footprints are all safe)
+            span = max(max(-px.min(), -py.min(), (px + qx).max() - 1, (py + qy).max() - 1)
+                       for (px, py), (qx, qy) in feet)
+            span = int(max(span, 0))
+            if span > r:
+                raise BoundError("a swept footprint leaves the operator's reach")
+            if span not in near_of:
+                w = 2 * span + 1
+                near = maximum_filter(unsafe.astype(np.uint8), size=w)[r:-r, r:-r]
+                near_of[span] = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1)
+                                               ).astype(np.int64)
+            cells = near_of[span]
+            if cells.size == 0:
+                continue
+            d = np.arange(-span, span + 1)
             for j in range(n_psi):
-                (px, py), (qx, qy) = (np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
-                if (min(px.min(), py.min()) < -r or max((px + qx).max(), (py + qy).max()) > r + 1):
-                    raise BoundError("a swept footprint leaves the operator's reach")
-                foot = np.zeros((n, 2 * r + 1, 2 * r + 1), bool)
+                (px, py), (qx, qy) = feet[j]
+                foot = np.zeros((n, 2 * span + 1, 2 * span + 1), bool)
                 for k in range(px.shape[1]):
                     in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
                     in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
@@ -400,7 +418,7 @@ class UnicycleBoundOperator:
                 land = np.ascontiguousarray(self.land[a, j, :n])
                 run_split(blocked_planes, cells.size, cells, unsafe, row_ptr.astype(np.int64),
                           xs.astype(np.int64), r, bits.astype(np.uint64), land, j, n_psi,
-                          sat, p_low, margin, out[a * n_psi + j].reshape(-1))
+                          sat, p_low, margin, out[a * n_psi + j].reshape(-1), span)
         return out
 
     # -- the one-step operator ------------------------------------------------------------
@@ -408,23 +426,25 @@ class UnicycleBoundOperator:
         """Yield ``(shape index, ext)`` for every window shape, one at a time: ``ext``
         ``(n_psi, ny + 2R, nx + 2R)`` float32 the min (``lower``) or max of v over the window
         anchored at each lattice cell, padded by R = reach zeros in x and y (off the grid
-        V = 0; beyond the padding too), yaw wrapping. The shapes come sorted by (wx, wy), so
-        that the x and the (x, y) extremes are computed once per width and kept only while
-        they are needed (a few arrays of the padded lattice at a time)."""
+        V = 0; beyond the padding too), yaw wrapping; ``ext`` is overwritten by the next item.
+        The shapes come sorted by (wx, wy), so that the x and the (x, y) extremes are
+        computed once per width and kept only while they are needed (a few arrays of the
+        padded lattice at a time); each pass is :func:`reach_ros.core.compiled.slide_axis`
+        (van Herk / Gil-Werman, compiled, every CPU)."""
         vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
                     [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
-        op = np.minimum if lower else np.maximum
         order = sorted(range(len(self.shapes)), key=lambda i: self.shapes[i])
         x_key, x_ext, xy_key, xy_ext = None, None, None, None
+        yaw_out = np.empty_like(vp)  # reused: each shape's extremes live until the next
         for i in order:
             wx, wy, wpsi = self.shapes[i]
             if x_key != wx:
                 x_key, x_ext, xy_key, xy_ext = wx, None, None, None
-                x_ext = _slide(vp, wx, 2, op, False)
+                x_ext = slide_axis(vp, wx, 2, lower, False)
             if xy_key != wy:
                 xy_key, xy_ext = wy, None
-                xy_ext = _slide(x_ext, wy, 1, op, False)
-            yield i, _slide(xy_ext, min(wpsi, self.n_psi), 0, op, True)
+                xy_ext = slide_axis(x_ext, wy, 1, lower, False)
+            yield i, slide_axis(xy_ext, min(wpsi, self.n_psi), 0, lower, True, yaw_out)
 
     def margin(self) -> float:
         """gamma_{k+2} for the largest plane's k entries in float32, plus the float64
@@ -513,21 +533,6 @@ class UnicycleBoundOperator:
         return acc
 
 
-def _slide(a: np.ndarray, w: int, axis: int, op, wrap: bool) -> np.ndarray:
-    """``out[i] = op(a[i], ..., a[i + w - 1])`` along ``axis``: beyond the end 0 (``wrap``
-    False) or wrapping (True; a width of at least the axis' length is the whole axis), by
-    scipy's running minimum / maximum filters (exact: no arithmetic). ``a`` itself is
-    returned for w = 1."""
-    n = a.shape[axis]
-    if w <= 1:
-        return a
-    if wrap and w >= n:
-        whole = op.reduce(a, axis=axis, keepdims=True)
-        return np.ascontiguousarray(np.broadcast_to(whole, a.shape))
-    filt = minimum_filter1d if op is np.minimum else maximum_filter1d
-    # the window [i, i + w - 1]: the filter's centre w // 2 shifted back by origin
-    return filt(a, w, axis=axis, mode="wrap" if wrap else "constant", cval=0.0,
-                origin=-(w // 2))
 
 
 def _round_width(width: np.ndarray) -> np.ndarray:
@@ -536,6 +541,48 @@ def _round_width(width: np.ndarray) -> np.ndarray:
     w = np.maximum(np.asarray(width, np.int64), 1)
     p = 2 ** np.floor(np.log2(w)).astype(np.int64)  # the power of 2 at or below
     return np.where(w == p, w, np.where(w <= 3 * p // 2, 3 * p // 2, 2 * p))
+
+
+def _merge_tails(land: np.ndarray, ups: list[np.ndarray], n_psi: int,
+                 budget: float | None = None) -> None:
+    """Widen, in place, the landing windows of each (action, yaw plane)'s lightest noise pairs
+    (their upper masses summing to at most ``budget``, default :data:`TAIL_MASS`) to shapes
+    that the other windows have anyway: each to the smallest such shape that holds it (per
+    axis at least as wide), else to one common shape (per axis the widest of the rest). An
+    anchor in x or y moves back where needed so that the widened window stays within the
+    extent of all the windows (the operator's reach is unchanged) and still holds the
+    original one. Sound: a window that holds the landing box's cells still does (its min is
+    lower, its max higher, and the blocked mass reads the same windows). It removes most of
+    the window shapes of the noise tails (each one pass over the lattice per step) for a
+    loss of at most ``budget`` of V per step."""
+    budget = TAIL_MASS if budget is None else budget
+    m, _, n_pair, _ = land.shape
+    light = np.zeros(land.shape[:3], bool)
+    real = np.zeros(land.shape[:3], bool)
+    for a in range(m):
+        order = np.argsort(ups[a], kind="stable")
+        light[a, :, order[np.cumsum(ups[a][order]) <= budget]] = True
+        real[a, :, :len(ups[a])] = True
+    light &= real
+    if not light.any():
+        return
+    heavy = land[real & ~light][:, 3:]
+    kept = np.unique(heavy, axis=0) if len(heavy) else np.zeros((0, 3), land.dtype)
+    win = land[light]
+    hi = (land[..., :2] + land[..., 3:5])[real].max(axis=0)
+    shape = np.full((len(win), 3), -1, np.int64)
+    for k in kept[np.argsort(np.prod(kept.astype(np.int64), axis=1), kind="stable")]:
+        fits = (shape[:, 0] < 0) & (win[:, 3:] <= k).all(axis=1)
+        shape[fits] = k
+    rest = shape[:, 0] < 0
+    if rest.any():
+        common = win[rest, 3:].max(axis=0)
+        common[2] = min(int(common[2]), n_psi)
+        shape[rest] = common
+    for axis in (0, 1):
+        win[:, axis] = np.minimum(win[:, axis], hi[axis] - shape[:, axis])
+    win[:, 3:] = shape
+    land[light] = win
 
 
 def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], n_psi: int
