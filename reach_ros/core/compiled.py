@@ -600,6 +600,37 @@ def screened_cells(lo, hi, cand, fine, lattice_cont, cont, f, sign, tie_tol, cq,
 
 
 @njit(nogil=True, cache=True)
+def _footprint_bits(bits, unsafe, by, bx, span, row_ptr, row_x, offset_bits, word_span):
+    """The bit set of the motions (intervals or noise pairs) blocked from the padded cell
+    (by, bx): all of them from an unsafe cell, else the OR of ``offset_bits[dy, dx]`` (the
+    motions whose footprint holds that offset; words ``word_span[dy, dx]`` only) over the
+    unsafe border cells within ``span`` (``row_ptr`` / ``row_x``: the border row by row, x
+    ascending; a footprint is 4-connected and holds its own cell, so from a safe cell it
+    meets the unsafe set exactly where it meets that border)."""
+    zero = np.uint64(0)
+    if unsafe[by, bx]:
+        bits[:] = ~zero
+        return
+    bits[:] = zero
+    for dy in range(2 * span + 1):
+        prow = by + dy - span
+        first, last = row_ptr[prow], row_ptr[prow + 1]
+        while first < last:  # the first border x >= bx - span
+            mid = (first + last) // 2
+            if row_x[mid] < bx - span:
+                first = mid + 1
+            else:
+                last = mid
+        t = first
+        while t < row_ptr[prow + 1] and row_x[t] <= bx + span:
+            dx = row_x[t] - bx + span
+            ob = offset_bits[dy, dx]
+            for k in range(word_span[dy, dx, 0], word_span[dy, dx, 1]):
+                bits[k] |= ob[k]
+            t += 1
+
+
+@njit(nogil=True, cache=True)
 def blocked_cells(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, word_span,
                   land_ax, land_ay, land_wx, land_wy, dead_sum, cum_p, run_margin, out
                   ):  # pragma: no cover - compiled
@@ -650,32 +681,12 @@ def blocked_cells(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wor
     m = cum_p.shape[1]
     n_int = cum_p.shape[0] - 1
     nx = unsafe.shape[1] - 2 * reach
-    side = 2 * reach + 1
     bits = np.zeros(n_words, np.uint64)
     zero = np.uint64(0)
     for i in range(lo, hi):
         b = cells[i]
         by, bx = b // nx + reach, b % nx + reach
-        if unsafe[by, bx]:
-            bits[:] = ~zero
-        else:
-            bits[:] = zero
-            for dy in range(side):
-                prow = by + dy - reach
-                first, last = row_ptr[prow], row_ptr[prow + 1]
-                while first < last:  # the first border x >= bx - reach
-                    mid = (first + last) // 2
-                    if row_x[mid] < bx - reach:
-                        first = mid + 1
-                    else:
-                        last = mid
-                t = first
-                while t < row_ptr[prow + 1] and row_x[t] <= bx + reach:
-                    dx = row_x[t] - bx + reach
-                    ob = offset_bits[dy, dx]
-                    for k in range(word_span[dy, dx, 0], word_span[dy, dx, 1]):
-                        bits[k] |= ob[k]
-                    t += 1
+        _footprint_bits(bits, unsafe, by, bx, reach, row_ptr, row_x, offset_bits, word_span)
         start, last = -1, -2  # the open run of counted intervals [start, last]
         for k in range(n_words):
             word = bits[k]
@@ -1016,30 +1027,15 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
     n_pair = land.shape[0]
     nx = unsafe.shape[1] - 2 * reach
     side = 2 * span + 1
+    every_word = np.empty((side, side, 2), np.int64)
+    every_word[:, :, 0] = 0
+    every_word[:, :, 1] = n_words
     bits = np.zeros(n_words, np.uint64)
     zero = np.uint64(0)
     for i in range(lo, hi):
         b = cells[i]
         by, bx = b // nx + reach, b % nx + reach
-        if unsafe[by, bx]:
-            bits[:] = ~zero
-        else:
-            bits[:] = zero
-            for dy in range(side):
-                prow = by + dy - span
-                first, last = row_ptr[prow], row_ptr[prow + 1]
-                while first < last:
-                    mid = (first + last) // 2
-                    if row_x[mid] < bx - span:
-                        first = mid + 1
-                    else:
-                        last = mid
-                t = first
-                while t < row_ptr[prow + 1] and row_x[t] <= bx + span:
-                    ob = offset_bits[dy, row_x[t] - bx + span]
-                    for k in range(n_words):
-                        bits[k] |= ob[k]
-                    t += 1
+        _footprint_bits(bits, unsafe, by, bx, span, row_ptr, row_x, offset_bits, every_word)
         total = 0.0
         for k in range(n_words):
             word = bits[k]
