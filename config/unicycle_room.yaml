@@ -49,6 +49,15 @@
       start: cell
     safety:
       path: swept
+    # certified bounds (docs/bounds.md, "The differential-drive robot"): off; with mode lower
+    # these settings keep 0.79 of Omega(0.9) at 40 steps, for about 34x the nominal DP's time
+    # and 6.7 GB (docs/benchmarks.md, "Certified unicycle bounds")
+    bounds:
+      mode: none
+      subboxes: 2
+      yaw_subboxes: 2
+      intervals: 64
+      candidates: 1
     # a robot about 0.5 m across; walls on whole metres inflate onto 0.25 m cell edges, so a
     # cell is safe (all of it farther than 0.25 m from walls and the room's edge,
     # docs/design.md "Footprint") exactly when its centre is; on coarser grids the cells an
