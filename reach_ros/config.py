@@ -281,7 +281,7 @@ PARAMETERS += (
        "Largest grid (grid.*) and largest environment map (map.yaml_file, map.topic, "
        "set_map), in cells; larger ones are refused before anything is allocated.",
        minimum=1),
-    _p("cache_max_mb", "double", 1024.0,
+    _p("cache_max_mb", "double", 4096.0,
        "Size bound of the table cache in MiB (least recently used files are evicted); 0: none.",
        minimum=0.0),
     # large sites (docs/design.md, "Chunked tables and the blocked DP")
