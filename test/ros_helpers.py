@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,18 @@ def start_node(tmp: Path, params: dict[str, Any] | None = None, *extra: str,
     repository root."""
     return _start_node(tmp, params, *extra, name=name, module=module, namespace=NAMESPACE,
                        cwd=REPO)
+
+
+def serving_node(factory, name: str, params_for: Callable[[Path], dict[str, Any]]
+                 ) -> Iterator[tuple[NodeProcess, Path]]:
+    """The body of a module fixture: a node started on ``params_for(tmp)`` in a fresh
+    ``tmp`` (``factory`` is pytest's ``tmp_path_factory``), yielded as ``(proc, tmp)`` once it
+    serves, and checked to stop cleanly."""
+    tmp = factory.mktemp(name)
+    proc = start_node(tmp, params_for(tmp))
+    wait_ready(proc)
+    yield proc, tmp
+    assert proc.stop() == 0, proc.log()
 
 
 def occupancy_grid_msg(width: int, height: int, data: list[int], resolution: float = 1.0,

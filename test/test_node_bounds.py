@@ -20,8 +20,8 @@ from ros_helpers import (
     NODE,
     REPO,
     NodeProcess,
+    serving_node,
     small_params,
-    start_node,
     wait_ready,
     write_params,
 )
@@ -78,11 +78,7 @@ def test_robust_plan_policy_needs_bounds():
 # -- the node with bounds -------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def node(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("bounds")
-    proc = start_node(tmp, bounded_params(tmp))
-    wait_ready(proc)
-    yield proc, tmp
-    assert proc.stop() == 0, proc.log()
+    yield from serving_node(tmp_path_factory, "bounds", bounded_params)
 
 
 @pytest.fixture(scope="module")

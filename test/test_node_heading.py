@@ -15,7 +15,15 @@ from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, GetPlan, LoadMap
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from ros_helpers import NAMESPACE, NODE, REPO, NodeProcess, RosClient, start_node, wait_ready
+from ros_helpers import (
+    NAMESPACE,
+    NODE,
+    REPO,
+    NodeProcess,
+    RosClient,
+    serving_node,
+    wait_ready,
+)
 from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 from yaw_reference import true_bin, true_heading
@@ -92,11 +100,7 @@ def test_query_grammar_takes_a_yaw_or_a_heading_on_heading_tables_only():
 # -- the node on a unicycle room ------------------------------------------------------------
 @pytest.fixture(scope="module")
 def node(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("heading_node")
-    proc = start_node(tmp, unicycle_params(tmp))
-    wait_ready(proc)
-    yield proc, tmp
-    assert proc.stop() == 0, proc.log()
+    yield from serving_node(tmp_path_factory, "heading_node", unicycle_params)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, LoadMap
-from ros_helpers import NODE, REPO, start_node, wait_ready
+from ros_helpers import NODE, REPO, serving_node
 
 from reach_ros.cache import TableCache
 from reach_ros.config import flatten, validate
@@ -39,11 +39,7 @@ def unicycle_params(tmp) -> dict:
 
 @pytest.fixture(scope="module")
 def node(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("unicycle_bounds")
-    proc = start_node(tmp, unicycle_params(tmp))
-    wait_ready(proc)
-    yield proc, tmp
-    assert proc.stop() == 0, proc.log()
+    yield from serving_node(tmp_path_factory, "unicycle_bounds", unicycle_params)
 
 
 @pytest.fixture(scope="module")
