@@ -6,6 +6,7 @@ operator, and the memory estimate against tracemalloc's peak."""
 
 from __future__ import annotations
 
+import math
 import tracemalloc
 
 import numpy as np
@@ -46,20 +47,64 @@ def test_window_extremes_are_the_min_and_max_over_each_wrapped_window():
     keep |= set(rng.choice(len(op.shapes), min(6, len(op.shapes)), replace=False).tolist())
     for lower in (True, False):
         op_ = np.minimum if lower else np.maximum
-        seen = 0
-        for i, ext in op.window_extremes(v, lower):
-            seen += 1
-            if i not in keep:
-                continue
-            wx, wy, wpsi = op.shapes[i]
-            ref = None
-            for t in range(min(wpsi, n_psi)):
+        seen = []
+        for g, ext in op.window_extremes(v, lower):
+            for t, i in enumerate(op.group_shapes(g)):
+                seen.append(i)
+                if i not in keep:
+                    continue
+                wx, wy, wpsi = op.shapes[i]
+                ref = None
+                for z in range(min(wpsi, n_psi)):
+                    for dy in range(wy):
+                        for dx in range(wx):
+                            part = np.roll(big, -z, axis=0)[:, dy:dy + ys, dx:dx + xs]
+                            ref = part if ref is None else op_(ref, part)
+                assert np.array_equal(ext[t], ref), (lower, op.shapes[i])
+        assert seen == list(range(len(op.shapes)))
+
+
+@pytest.mark.parametrize("lower", [True, False])
+def test_every_actions_bound_is_the_pair_sum_of_brute_force_window_extremes(lower):
+    """The product against an independent sum over the noise pairs (not the merged stencil
+    entries, groups or spans): per pair its mass times the min (max) of v over its landing
+    window, v = 0 off the grid, yaw wrapping."""
+    op = _op()
+    rng = np.random.default_rng(3)
+    v = (rng.random(op.grid.shape) * (rng.random(op.grid.shape) < 0.9)).astype(np.float32)
+    n_psi, ny, nx = op.grid.shape
+    pad = 12
+    big = np.pad(v.astype(np.float64), [(0, 0), (pad, pad), (pad, pad)])
+    reduce = np.minimum if lower else np.maximum
+    ext_of: dict[tuple[int, int, int], np.ndarray] = {}
+
+    def window_ext(wx, wy, wz):  # ext[z, y, x]: the extreme over [z, z + wz) x [y, ...) x ...
+        if (wx, wy, wz) not in ext_of:
+            out = None
+            for t in range(min(wz, n_psi)):
+                rolled = np.roll(big, -t, axis=0)
                 for dy in range(wy):
                     for dx in range(wx):
-                        part = np.roll(big, -t, axis=0)[:, dy:dy + ys, dx:dx + xs]
-                        ref = part if ref is None else op_(ref, part)
-            assert np.array_equal(ext, ref), (lower, op.shapes[i])
-        assert seen == len(op.shapes)
+                        part = np.roll(np.roll(rolled, -dy, axis=1), -dx, axis=2)
+                        out = part if out is None else reduce(out, part)
+            ext_of[wx, wy, wz] = out
+        return ext_of[wx, wy, wz]
+
+    got = op.q_values(v, lower)
+    for a in range(op.n_actions):
+        mass = op.pair_low[a] if lower else op.pair_up[a]
+        for j in range(n_psi):
+            ref = np.zeros((ny, nx)) if lower else np.full((ny, nx), op.tail[a])
+            for i, (ax, ay, az, wx, wy, wz) in enumerate(op.land[a, j, :len(mass)]):
+                ext = window_ext(int(wx), int(wy), int(wz))
+                ref += mass[i] * ext[(j + az) % n_psi, pad + ay:pad + ay + ny,
+                                     pad + ax:pad + ax + nx]
+            ref = np.clip(ref, 0.0, 1.0)
+            q = got[a, j].astype(np.float64)
+            if lower:  # sound (never above the exact sum) and within the margin of it
+                assert (q <= ref).all() and (q >= ref * (1 - 3 * op.margin()) - 1e-7).all()
+            else:
+                assert (q >= ref).all() and (q <= ref * (1 + 4 * op.margin()) + 1e-7).all()
 
 
 @pytest.mark.slow
@@ -246,7 +291,7 @@ def test_compiled_running_extremes_equal_scipy_filters_exactly():
     assert slide_axis(a, 1, 0, True, True) is a
 
 
-def test_merged_tail_windows_hold_their_landing_windows_within_the_reach():
+def test_the_lightest_noise_pairs_are_left_out_and_counted_in_the_upper_tail():
     from reach_ros.core.bounds import unicycle as uni
 
     robot = Unicycle(dt=2.0)
@@ -258,19 +303,18 @@ def test_merged_tail_windows_hold_their_landing_windows_within_the_reach():
         exact = UnicycleBoundOperator.build(robot, GRID, settings)
     finally:
         uni.TAIL_MASS = saved
-    a, b = exact.land, budget_op.land
-    n_psi = exact.n_psi
-    changed = (a != b).any(axis=-1)
-    assert changed.any() and len(budget_op.shapes) < len(exact.shapes)
-    # each widened window holds the exact one (yaw modulo n_psi) and stays within the extent
-    for ax in (0, 1):
-        assert (b[..., ax] <= a[..., ax]).all()
-        assert (b[..., ax] + b[..., 3 + ax] >= a[..., ax] + a[..., 3 + ax]).all()
-    lo_z = np.mod(a[..., 2] - b[..., 2], n_psi)
-    assert ((b[..., 5] >= n_psi) | (lo_z + a[..., 5] <= b[..., 5])).all()
-    assert ((b[..., :2] + b[..., 3:5]).max() <= (a[..., :2] + a[..., 3:5]).max())
-    assert b[..., :2].min() >= a[..., :2].min()
-    # per (action, yaw plane) the widened pairs' upper masses sum to at most the budget
-    for act, up in enumerate(exact.pair_up):
-        moved = changed[act, :, :len(up)]
-        assert (moved.astype(float) @ up <= uni.TAIL_MASS + 1e-15).all()
+    assert len(budget_op.shapes) < len(exact.shapes)
+    assert len(budget_op.e_sid) < len(exact.e_sid)
+    for a in range(robot.n_actions):
+        kept = {tuple(p) for p in budget_op.pairs[a]}
+        every = [tuple(p) for p in exact.pairs[a]]
+        left = np.array([p not in kept for p in every])
+        # the kept pairs are the heavier ones, the left-out ones sum to at most the budget
+        assert kept <= set(every)
+        assert exact.pair_up[a][left].sum() <= uni.TAIL_MASS
+        if left.any() and (~left).any():
+            assert exact.pair_up[a][left].max() <= exact.pair_up[a][~left].min()
+        # V_up's tail covers them: the kept upper masses and the tail sum to at least 1
+        assert budget_op.pair_up[a].sum() + budget_op.tail[a] >= 1.0
+        assert budget_op.tail[a] >= exact.tail[a] + math.fsum(exact.pair_up[a][left])
+        assert budget_op.pair_low[a].sum() <= 1.0

@@ -37,6 +37,7 @@ __all__ = [
     "blocked_planes",
     "bound_rows",
     "candidate_rows",
+    "candidate_runs",
     "finish_planes",
     "policy_cells",
     "rank_candidates",
@@ -749,97 +750,165 @@ def warm_up() -> None:
     for lower in (True, False):
         slide_axis(np.zeros((1, 2, 2), np.float32), 2, 1, lower, False)
         slide_axis(np.zeros((2, 1, 2), np.float32), 2, 2, lower, True)
-    shape_planes(0, 1, np.zeros((1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
-                 cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_),
-                 np.zeros((1, 1, 1, 1), np.int8), 1, 1, acc)
+    run_ptr, run_x0, run_n = candidate_runs(cand4, 1, 4)
+    shape_planes(0, 1, np.zeros((1, 1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
+                 cols, cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_), run_ptr,
+                 run_x0, run_n, 1, 1, acc)
     for lower in (True, False):
-        finish_planes(0, 1, acc, cand4, 1, 1, 1.0, 0.0, np.zeros((1, 1, 1), np.float32),
-                      np.zeros((1, 1, 1, 1), np.float32), 1, 1, lower)
+        finish_planes(0, 1, acc, np.zeros_like(acc), cand4, 1, 1, 1.0, np.zeros(1),
+                      np.zeros((1, 1, 1), np.float32), np.zeros((1, 1, 1, 1), np.float32), 1,
+                      1, lower)
     blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
                    np.zeros((1, 1, 1), np.uint64), np.zeros((1, 6), np.int32), 0, 1,
                    np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1, np.float32), 0)
 
 
+@njit(nogil=True, cache=True)
+def candidate_runs(cand, m, gap):  # pragma: no cover - compiled
+    """The spans of cells where each action is a candidate, per cell row: CSR over rows
+    ``(a, cz, cy)`` (``ptr``, length ``m nz ny + 1``) of ``(x0, n)`` in cells (``x0``,
+    ``n``), runs of candidate cells with gaps of at most ``gap`` other cells bridged (the
+    product computes a bridged gap too, harmlessly: its result is read only where the action
+    is a candidate, and a longer run is cheaper than two short ones).
+
+    Parameters
+    ----------
+    cand : numpy.ndarray
+        ``(k, nz, ny, nx)`` int64 candidate actions per cell.
+    m : int
+        Actions.
+    gap : int
+        The longest gap bridged, in cells.
+
+    Returns
+    -------
+    ptr, x0, n : numpy.ndarray
+        int64.
+    """
+    k, nz, ny, nx = cand.shape
+    rows = m * nz * ny
+    ptr = np.zeros(rows + 1, np.int64)
+    mark = np.zeros((m, nx), np.bool_)
+    for fill in range(2):
+        if fill:
+            for i in range(rows):
+                ptr[i + 1] += ptr[i]
+            x0 = np.empty(ptr[rows], np.int64)
+            n = np.empty(ptr[rows], np.int64)
+            pos = ptr[:-1].copy()
+        for cz in range(nz):
+            for cy in range(ny):
+                mark[:] = False
+                for s in range(k):
+                    for cx in range(nx):
+                        mark[cand[s, cz, cy, cx], cx] = True
+                for a in range(m):
+                    row = (a * nz + cz) * ny + cy
+                    last = -1  # the end (exclusive) of the open run
+                    start = 0
+                    for cx in range(nx + 1):
+                        if cx < nx and not mark[a, cx]:
+                            continue
+                        if cx < nx and last >= 0 and cx - last <= gap:
+                            last = cx + 1  # extend the open run over the gap
+                            continue
+                        if last >= 0:  # close the open run
+                            if fill:
+                                x0[pos[row]] = start
+                                n[pos[row]] = last - start
+                                pos[row] += 1
+                            else:
+                                ptr[row + 1] += 1
+                        if cx < nx:
+                            start, last = cx, cx + 1
+    return ptr, x0, n
+
+
 @njit(nogil=True, cache=True, fastmath={"contract"})
-def shape_planes(lo, hi, ext, ptr, e_dpsi, e_dy, e_dx, e_w, n_psi, m, reach, live, slot, fz,
-                 f, acc):  # pragma: no cover - compiled
-    """Items ``lo..hi-1`` (item i = (yaw lattice plane j = i // m, action a = i % m)) of one
-    window shape's share of the unicycle's bound product (:meth:`reach_ros.core.bounds.
-    UnicycleBoundOperator.candidate_values`): for each lattice cell (j, y, x) whose cell has
-    ``a`` as a candidate (``slot[a, cell] = s >= 0``),
-    ``acc[s, j, y, x] += sum_e w[e] ext[(j + dpsi[e]) % n_psi, reach + y + dy[e],
-    reach + x + dx[e]]`` over the entries e of plane p = a n_psi + j with this shape
-    (``ptr[p]:ptr[p+1]``). Runs of cells with the same slot share one pass over x.
+def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, reach, live,
+                 run_ptr, run_x0, run_n, fz, f, acc):  # pragma: no cover - compiled
+    """Yaw lattice planes ``lo..hi-1`` (each row y of a plane j for every action a in turn, so
+    that the actions share the rows of ``ext`` they read while these are in cache) of one
+    group of window shapes' share of the unicycle's bound product (:meth:`reach_ros.core.
+    bounds.UnicycleBoundOperator.candidate_values`): on the spans where ``a`` is a candidate
+    (:func:`candidate_runs`), ``acc[a, j, y, x] += sum_e w[e] ext[sid[e], (j + dpsi[e]) %
+    n_psi, reach + y + dy[e], reach + x + dx[e]]`` over the group's entries e of plane
+    p = a n_psi + j (``ptr[p]:ptr[p+1]``), eight entries per pass over a span.
 
     The sum runs in float32 (the precision of ``ext``, ``w`` and ``acc``); every term is
     non-negative, so whatever the order (shape by shape, entry by entry) its round-off stays
     within the relative gamma of the entries per plane that :func:`finish_planes` removes.
-    Distinct items write distinct elements of ``acc`` (a cell's candidates are distinct), so
-    the items can run on any threads.
+    Distinct planes j write distinct elements of ``acc``, so they can run on any threads.
 
     Parameters
     ----------
     lo, hi : int
-        The items.
+        The yaw planes.
     ext : numpy.ndarray
-        ``(n_psi, ny + 2 reach, nx + 2 reach)`` float32: this shape's window extremes.
-    ptr, e_dpsi, e_dy, e_dx, e_w : numpy.ndarray
-        This shape's entries sorted by plane: yaw offset (modulo n_psi), y and x offsets,
-        weight (float32).
+        ``(shapes, n_psi, ny + 2 reach, nx + 2 reach)`` float32: the group's window extremes.
+    ptr, e_sid, e_dpsi, e_dy, e_dx, e_w : numpy.ndarray
+        The group's entries sorted by plane: shape within the group, yaw offset (modulo
+        n_psi), y and x offsets, weight (float32).
     n_psi, m : int
         Yaw planes of the lattice and actions.
     reach : int
         The padding of ``ext``.
     live : numpy.ndarray
         Boolean per lattice row: False where every extreme read is 0 (the sum is 0).
-    slot : numpy.ndarray
-        ``(m, nz, ncy, ncx)`` int8: the candidate index of each action per cell, -1 if none.
+    run_ptr, run_x0, run_n : numpy.ndarray
+        The candidate spans of :func:`candidate_runs` (cells).
     fz, f : int
         Lattice cells per cell in yaw and in x and y.
     acc : numpy.ndarray
-        ``(k, n_psi, ny, nx)`` float32 sums, added to.
+        ``(m, n_psi, ny, nx)`` float32 sums per action, added to.
     """
     ny = acc.shape[2]
-    ncx = slot.shape[3]
-    run_slot = np.empty(ncx, np.int64)
-    run_x0 = np.empty(ncx, np.int64)
-    run_n = np.empty(ncx, np.int64)
-    for i in range(lo, hi):
-        j = i // m
-        a = i % m
-        p = a * n_psi + j
-        e0, e1 = ptr[p], ptr[p + 1]
-        if e0 == e1:
-            continue
+    ncy = ny // f
+    nz = n_psi // fz
+    for j in range(lo, hi):
         cz = j // fz
         for y in range(ny):
             if not live[y]:
                 continue
-            cy = y // f
-            nr = 0
-            cx = 0
-            while cx < ncx:
-                sl = slot[a, cz, cy, cx]
-                if sl < 0:
-                    cx += 1
+            for a in range(m):
+                p = a * n_psi + j
+                e0, e1 = ptr[p], ptr[p + 1]
+                if e0 == e1:
                     continue
-                start = cx
-                while cx < ncx and slot[a, cz, cy, cx] == sl:
-                    cx += 1
-                run_slot[nr] = sl
-                run_x0[nr] = start * f
-                run_n[nr] = (cx - start) * f
-                nr += 1
-            if nr == 0:
-                continue
-            for e in range(e0, e1):
-                row = ext[(j + e_dpsi[e]) % n_psi, reach + y + e_dy[e]]
-                w = e_w[e]
-                off = reach + e_dx[e]
-                for r in range(nr):
-                    x0 = run_x0[r]
-                    n = run_n[r]
-                    _axpy(acc[run_slot[r], j, y, x0:x0 + n], w, row[off + x0:off + x0 + n], n)
+                q = (a * nz + cz) * ncy + y // f
+                r0, r1 = run_ptr[q], run_ptr[q + 1]
+                if r0 == r1:
+                    continue
+                out = acc[a, j, y]
+                base = reach + y
+                e = e0
+                while e + 8 <= e1:
+                    c0 = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, base + e_dy[e], reach + e_dx[e]:]
+                    c1 = ext[e_sid[e + 1], (j + e_dpsi[e + 1]) % n_psi, base + e_dy[e + 1],
+                             reach + e_dx[e + 1]:]
+                    c2 = ext[e_sid[e + 2], (j + e_dpsi[e + 2]) % n_psi, base + e_dy[e + 2],
+                             reach + e_dx[e + 2]:]
+                    c3 = ext[e_sid[e + 3], (j + e_dpsi[e + 3]) % n_psi, base + e_dy[e + 3],
+                             reach + e_dx[e + 3]:]
+                    c4 = ext[e_sid[e + 4], (j + e_dpsi[e + 4]) % n_psi, base + e_dy[e + 4],
+                             reach + e_dx[e + 4]:]
+                    c5 = ext[e_sid[e + 5], (j + e_dpsi[e + 5]) % n_psi, base + e_dy[e + 5],
+                             reach + e_dx[e + 5]:]
+                    c6 = ext[e_sid[e + 6], (j + e_dpsi[e + 6]) % n_psi, base + e_dy[e + 6],
+                             reach + e_dx[e + 6]:]
+                    c7 = ext[e_sid[e + 7], (j + e_dpsi[e + 7]) % n_psi, base + e_dy[e + 7],
+                             reach + e_dx[e + 7]:]
+                    for r in range(r0, r1):
+                        _segment(out, run_x0[r] * f, run_n[r] * f, e_w, e, c0, c1, c2, c3, c4, c5,
+                                 c6, c7)
+                    e += 8
+                while e < e1:
+                    row = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, base + e_dy[e], reach + e_dx[e]:]
+                    w = e_w[e]
+                    for r in range(r0, r1):
+                        x0 = run_x0[r] * f
+                        _axpy(out[x0:], w, row[x0:], run_n[r] * f)
+                    e += 1
 
 
 @njit(nogil=True, cache=True)
@@ -855,10 +924,10 @@ def _round32(val, down):  # pragma: no cover - compiled
 
 
 @njit(nogil=True, cache=True)
-def finish_planes(lo, hi, acc, cand, fz, f, scale, add, blocked, screen, gz, g, lower
+def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz, g, lower
                   ):  # pragma: no cover - compiled
     """Rows ``lo..hi-1`` (flat over (slot, yaw, y)) of the unicycle's bound from the sums of
-    :func:`shape_planes`, in place: ``acc[s, z, y, x] = clip(scale * acc + add -
+    :func:`shape_planes`: ``out[s, z, y, x] = clip(scale * acc[a, z, y, x] + add[a] -
     blocked[a n_psi + z, y, x], 0, 1)`` for the cell's s-th candidate a, rounded to float32
     downwards (``lower``) or upwards, then tightened by the screening bound
     ``screen[a, z // gz, y // g, x // g]`` (a bound for every point of the coarser box that
@@ -870,13 +939,17 @@ def finish_planes(lo, hi, acc, cand, fz, f, scale, add, blocked, screen, gz, g, 
     lo, hi : int
         Rows.
     acc : numpy.ndarray
-        ``(k, n_psi, ny, nx)`` float32 sums, overwritten with the bounds.
+        ``(m, n_psi, ny, nx)`` float32 sums per action.
+    out : numpy.ndarray
+        ``(k, n_psi, ny, nx)`` float32 bounds of the candidates, written.
     cand : numpy.ndarray
         ``(k, nz, ncy, ncx)`` int64 candidates per cell.
     fz, f : int
         Lattice cells per cell in yaw and in x and y.
-    scale, add : float
-        The margin factor of every sum and the mass added after it (the upper bound's tail).
+    scale : float
+        The margin factor of every sum.
+    add : numpy.ndarray
+        ``(m,)`` the mass added after it per action (the upper bound's tail; 0 for lower).
     blocked : numpy.ndarray
         ``(m n_psi, ny, nx)`` float32 mass (rounded up) subtracted after the scaling, or
         ``(0, 0, 0)`` for none.
@@ -887,7 +960,7 @@ def finish_planes(lo, hi, acc, cand, fz, f, scale, add, blocked, screen, gz, g, 
     lower : bool
         Whether this is the lower bound.
     """
-    _, n_psi, ny, nx = acc.shape
+    _, n_psi, ny, nx = out.shape
     has_blocked = blocked.shape[0] > 0
     tighten = screen.shape[0] > 0
     per = n_psi * ny
@@ -896,10 +969,10 @@ def finish_planes(lo, hi, acc, cand, fz, f, scale, add, blocked, screen, gz, g, 
         z = (i % per) // ny
         y = i % ny
         cz, cy = z // fz, y // f
-        row = acc[s, z, y]
+        row = out[s, z, y]
         for x in range(nx):
             a = cand[s, cz, cy, x // f]
-            val = scale * np.float64(row[x]) + add
+            val = scale * np.float64(acc[a, z, y, x]) + add[a]
             if has_blocked:
                 # the subtraction's own rounding (half an ulp of 1) rounded away too
                 val = val - np.float64(blocked[a * n_psi + z, y, x]) - 2.3e-16

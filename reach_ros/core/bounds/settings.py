@@ -27,6 +27,11 @@ __all__ = [
     "check_bounds_system",
 ]
 
+#: the unicycle's window shapes whose extremes are held at once (one float32 array of the
+#: padded lattice each; :meth:`reach_ros.core.bounds.UnicycleBoundOperator.window_extremes`):
+#: the product sums every entry of a plane within such a group in one pass
+HELD_SHAPES = 24
+
 
 #: the ``bounds`` parameter: none, the lower bound only, or both bounds
 BOUND_MODES = ("none", "lower", "both")
@@ -187,9 +192,11 @@ def _unicycle_bytes(grid: Grid, m: int, horizon: int, settings: BoundSettings, s
     # later stages and the rule's temporaries, (m, cells) float64 each
     policy = 6 * m * n * 8 + 8 * n * 8
     # the lattice: V (float64) and its update's temporaries, best (float32), the sets of both
-    # bounds, the candidates' Q (float32), the candidates and their slots, the window
-    # extremes of one shape with the x and (x, y) extremes and the doubling's copies
-    fine = 40 * lat + k * lat * 4 + k * n * 8 + m * n + 6 * lat_p * 4
+    # bounds, the sums of every action and the candidates' Q (float32), the candidates and
+    # their spans, the window extremes of a group of HELD_SHAPES shapes with the x and (x, y)
+    # extremes, the padded V and copies
+    fine = (40 * lat + (m + k) * lat * 4 + k * n * 8 + 2 * m * n * 8
+            + (HELD_SHAPES + 5) * lat_p * 4)
     # the half lattice: the screen's Q of every action (float32), the ranking's copies, V,
     # the sets and the companion's Q, the window extremes
     coarse = (m * half * 4 * 2 + 2 * m * n * 8 + 40 * half + 6 * half_p * 4) if half else 0

@@ -41,18 +41,26 @@ noise (what is not guaranteed: docs/bounds.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
-from ..compiled import blocked_planes, finish_planes, run_split, shape_planes, slide_axis
+from ..compiled import (
+    blocked_planes,
+    candidate_runs,
+    finish_planes,
+    run_split,
+    shape_planes,
+    slide_axis,
+)
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
 from .noise import CORE, NOISE_RANGE, interval_counts
-from .settings import MASS_MARGIN, BoundError, BoundSettings
+from .settings import HELD_SHAPES, MASS_MARGIN, BoundError, BoundSettings
 
 __all__ = ["CORE", "NOISE_RANGE", "UnicycleBoundOperator", "arc_box", "axis_intervals",
            "chord_factor_range", "interval_counts", "sincos_range"]
@@ -65,10 +73,14 @@ VALUE_MARGIN = 1e-15
 #: rounded down
 SINC_MIN = -0.21724
 _EPS = float(np.finfo(float).eps)
-#: per (action, yaw plane), the lightest noise pairs (upper masses summing to at most this)
-#: get their windows widened to shapes the other pairs use (:func:`_merge_tails`): a loss of
-#: at most this much of V per step
-TAIL_MASS = 3e-4
+#: per action, the lightest noise pairs (upper masses summing to at most this) are left out
+#: of the sums (:func:`_heavy_pairs`): their mass counts 0 for V_low and 1 for V_up
+#: (:attr:`UnicycleBoundOperator.tail`), a loss of at most this much of V_low per step for
+#: the window shapes and stencil entries of the noise tails (docs/benchmarks.md)
+TAIL_MASS = 1e-3
+#: the product's spans of an action bridge gaps of up to this many cells where it is not a
+#: candidate (:func:`reach_ros.core.compiled.candidate_runs`)
+RUN_GAP = 8
 
 
 def axis_intervals(sigma: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -209,10 +221,10 @@ class UnicycleBoundOperator:
     (realised speed and turn rate) with masses ``pair_low``/``pair_up``; ``land`` (m, n_psi,
     P, 6) int32 the landing window of each (action, yaw plane, pair): anchor (x, y, yaw) and
     widths (x, y, yaw), relative to the sub-box; ``shapes`` the window widths (wx, wy, wyaw);
-    the stencil entries sorted by (window shape, plane p = a n_psi + j): ``ptr[s, p]:ptr[s,
-    p + 1]`` are shape s's entries of plane p, ``e_sid`` (the shape), ``e_dpsi`` (yaw offset
-    modulo n_psi), ``e_dy``, ``e_dx``, ``e_low``, ``e_up``; ``plane_entries`` the entries of
-    each plane (the terms of one sum).
+    the stencil entries sorted by (group g of :data:`HELD_SHAPES` consecutive shapes, plane
+    p = a n_psi + j): ``ptr[g, p]:ptr[g, p + 1]`` are group g's entries of plane p, ``e_sid``
+    (the shape), ``e_dpsi`` (yaw offset modulo n_psi), ``e_dy``, ``e_dx``, ``e_low``,
+    ``e_up``; ``plane_entries`` the entries of each plane (the terms of one sum).
     """
 
     grid: Grid
@@ -231,7 +243,7 @@ class UnicycleBoundOperator:
     e_dx: np.ndarray
     e_low: np.ndarray
     e_up: np.ndarray
-    tail: float
+    tail: np.ndarray
     reach: int
     pieces: int
 
@@ -260,7 +272,7 @@ class UnicycleBoundOperator:
         n_psi = lattice.counts[2]
         dt = robot.dt
         std = robot.noise_std(robot.actions)
-        pairs, lows, ups = [], [], []
+        pairs, lows, ups, left_out = [], [], [], []
         v_max = 0.0
         counts = interval_counts(robot, lattice, settings.intervals)
         for a, (v, w) in enumerate(robot.actions):
@@ -272,10 +284,17 @@ class UnicycleBoundOperator:
             iv, iw = iv.reshape(-1), iw.reshape(-1)
             pairs.append(np.stack([v + ev[iv], v + ev[iv + 1], w + ew[iw], w + ew[iw + 1]],
                                   axis=1))
-            lows.append(lv[iv] * lw[iw] * (1 - 4 * _EPS))
-            ups.append(np.minimum(uv[iv] * uw[iw] * (1 + 4 * _EPS), 1.0))
+            low = lv[iv] * lw[iw] * (1 - 4 * _EPS)
+            up = np.minimum(uv[iv] * uw[iw] * (1 + 4 * _EPS), 1.0)
+            keep = _heavy_pairs(up)
+            # the left-out pairs' upper masses, summed exactly and rounded up
+            left_out.append(math.fsum(up[~keep]) * (1 + 4 * _EPS))
+            pairs[-1] = pairs[-1][keep]
+            lows.append(low[keep])
+            ups.append(up[keep])
             v_max = max(v_max, float(np.abs(pairs[-1][:, :2]).max()))
-        tail = 2 * 2.0 * float(ndtr(-NOISE_RANGE)) * (1 + 1e-6) + 1e-15
+        beyond = 2 * 2.0 * float(ndtr(-NOISE_RANGE)) * (1 + 1e-6) + 1e-15
+        tail = beyond + np.asarray(left_out) + 1e-15
         pieces = max(1, int(np.ceil(v_max * dt / min(rx, ry))))
         n_pair = max(len(p) for p in pairs)
         land = np.zeros((robot.n_actions, n_psi, n_pair, 6), np.int32)
@@ -286,7 +305,6 @@ class UnicycleBoundOperator:
             box = arc_box(psi0[:, None], psi0[:, None] + rpsi, p[None, :, 0], p[None, :, 1],
                           p[None, :, 2], p[None, :, 3], dt, dt)
             land[a, :, :len(p)] = _land_windows(box, (rx, ry, rpsi), n_psi)
-        _merge_tails(land, ups, n_psi)
         # stencil entries: per plane the distinct windows, masses summed (rounded by the
         # margin of the product, which adds one float64 rounding per term)
         keys_all, sid_map = [], {}
@@ -309,12 +327,15 @@ class UnicycleBoundOperator:
         sid = sid.reshape(-1)
         planes = keys[:, 0]
         n_planes = robot.n_actions * n_psi
-        # entries sorted by (shape, plane): the product runs one window shape at a time
-        order = np.lexsort((planes, sid))
-        sid_o, planes_o = sid[order], planes[order]
-        ptr = np.empty((len(shapes_arr), n_planes + 1), np.int64)
-        start = np.searchsorted(sid_o, np.arange(len(shapes_arr) + 1))
-        for i in range(len(shapes_arr)):
+        # entries sorted by (group of shapes, plane, shape, offsets): the product runs one
+        # group of HELD_SHAPES window shapes at a time, every entry of a plane in one sum
+        group = sid // HELD_SHAPES
+        order = np.lexsort((keys[:, 1], keys[:, 2], keys[:, 3], sid, planes, group))
+        sid_o, planes_o, group_o = sid[order], planes[order], group[order]
+        n_groups = int(group.max(initial=-1)) + 1
+        ptr = np.empty((n_groups, n_planes + 1), np.int64)
+        start = np.searchsorted(group_o, np.arange(n_groups + 1))
+        for i in range(n_groups):
             ptr[i] = start[i] + np.searchsorted(planes_o[start[i]:start[i + 1]],
                                                 np.arange(n_planes + 1))
         e_low = np.concatenate(low_of)[order]
@@ -423,28 +444,37 @@ class UnicycleBoundOperator:
 
     # -- the one-step operator ------------------------------------------------------------
     def window_extremes(self, v: np.ndarray, lower: bool):
-        """Yield ``(shape index, ext)`` for every window shape, one at a time: ``ext``
-        ``(n_psi, ny + 2R, nx + 2R)`` float32 the min (``lower``) or max of v over the window
-        anchored at each lattice cell, padded by R = reach zeros in x and y (off the grid
-        V = 0; beyond the padding too), yaw wrapping; ``ext`` is overwritten by the next item.
-        The shapes come sorted by (wx, wy), so that the x and the (x, y) extremes are
-        computed once per width and kept only while they are needed (a few arrays of the
-        padded lattice at a time); each pass is :func:`reach_ros.core.compiled.slide_axis`
-        (van Herk / Gil-Werman, compiled, every CPU)."""
+        """Yield ``(g, ext)`` for every group g of :data:`HELD_SHAPES` consecutive window
+        shapes (:meth:`group_shapes`), one group at a time: ``ext[t]`` ``(n_psi, ny + 2R,
+        nx + 2R)`` float32 the min (``lower``) or max of v over the window of the group's
+        t-th shape anchored at each lattice cell, padded by R = reach zeros in x and y (off
+        the grid V = 0; beyond the padding too), yaw wrapping; ``ext`` is overwritten by the
+        next group. The shapes are sorted by (wx, wy, wyaw), so that the x and the (x, y)
+        extremes are computed once per width and kept only while they are needed; each pass
+        is :func:`reach_ros.core.compiled.slide_axis` (van Herk / Gil-Werman, compiled,
+        every CPU)."""
         vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
                     [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
-        order = sorted(range(len(self.shapes)), key=lambda i: self.shapes[i])
         x_key, x_ext, xy_key, xy_ext = None, None, None, None
-        yaw_out = np.empty_like(vp)  # reused: each shape's extremes live until the next
-        for i in order:
-            wx, wy, wpsi = self.shapes[i]
-            if x_key != wx:
-                x_key, x_ext, xy_key, xy_ext = wx, None, None, None
-                x_ext = slide_axis(vp, wx, 2, lower, False)
-            if xy_key != wy:
-                xy_key, xy_ext = wy, None
-                xy_ext = slide_axis(x_ext, wy, 1, lower, False)
-            yield i, slide_axis(xy_ext, min(wpsi, self.n_psi), 0, lower, True, yaw_out)
+        held = np.empty((min(HELD_SHAPES, len(self.shapes)), *vp.shape), np.float32)
+        for g in range(self.ptr.shape[0]):
+            for t, i in enumerate(self.group_shapes(g)):
+                wx, wy, wpsi = self.shapes[i]
+                if x_key != wx:
+                    x_key, x_ext, xy_key, xy_ext = wx, None, None, None
+                    x_ext = slide_axis(vp, wx, 2, lower, False)
+                if xy_key != wy:
+                    xy_key, xy_ext = wy, None
+                    xy_ext = slide_axis(x_ext, wy, 1, lower, False)
+                if min(wpsi, self.n_psi) > 1:
+                    slide_axis(xy_ext, min(wpsi, self.n_psi), 0, lower, True, held[t])
+                else:
+                    held[t] = xy_ext
+            yield g, held
+
+    def group_shapes(self, g: int) -> range:
+        """The indices into ``shapes`` of group ``g`` (:meth:`window_extremes`)."""
+        return range(g * HELD_SHAPES, min((g + 1) * HELD_SHAPES, len(self.shapes)))
 
     def margin(self) -> float:
         """gamma_{k+2} for the largest plane's k entries in float32, plus the float64
@@ -502,9 +532,7 @@ class UnicycleBoundOperator:
         fx, _, fz = self.settings.factors(self.grid)
         cand = np.ascontiguousarray(cand, np.int64)
         k = cand.shape[0]
-        slot = np.full((m, *cand.shape[1:]), -1, np.int8)
-        for s in range(k):
-            np.put_along_axis(slot, cand[s][None], np.int8(s), axis=0)
+        run_ptr, run_x0, run_n = candidate_runs(cand, m, RUN_GAP)
         # rows whose every window reads only zeros of v have a sum of exactly 0
         rows = np.asarray(v).reshape(self.grid.shape).any(axis=(0, 2))
         rows = np.pad(rows, r)
@@ -514,23 +542,25 @@ class UnicycleBoundOperator:
         first = r + np.arange(ny) + lo_y
         live = cum[np.minimum(first + span, len(rows))] > cum[np.clip(first, 0, len(rows))]
         w_all = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
-        acc = np.zeros((k, n_psi, ny, nx), np.float32)
-        for i, ext in self.window_extremes(v, lower):
-            ptr = np.ascontiguousarray(self.ptr[i])
-            run_split(shape_planes, m * n_psi, ext, ptr, self.e_dpsi, self.e_dy, self.e_dx,
-                      w_all, n_psi, m, r, live, slot, fz, fx, acc)
+        acc = np.zeros((m, n_psi, ny, nx), np.float32)
+        for g, ext in self.window_extremes(v, lower):
+            ptr = np.ascontiguousarray(self.ptr[g])
+            run_split(shape_planes, n_psi, ext, ptr, self.e_sid - g * HELD_SHAPES,
+                      self.e_dpsi, self.e_dy, self.e_dx, w_all, n_psi, m, r, live, run_ptr,
+                      run_x0, run_n, fz, fx, acc)
             del ext
         gamma = self.margin()
         if lower:
             # float32 weights rounded to nearest: the margin's one rounding per input covers it
-            scale, add = 1.0 - gamma, 0.0
+            scale, add = 1.0 - gamma, np.zeros(m)
         else:
-            scale, add = 1.0 + 2.0 * gamma, self.tail
+            scale, add = 1.0 + 2.0 * gamma, np.asarray(self.tail, float)
         extra = blocked if lower and blocked is not None else np.zeros((0, 0, 0), np.float32)
         tight = screen if screen is not None else np.zeros((0, 0, 0, 0), np.float32)
-        run_split(finish_planes, k * n_psi * ny, acc, cand, fz, fx, scale, add, extra,
+        out = np.empty((k, n_psi, ny, nx), np.float32)
+        run_split(finish_planes, k * n_psi * ny, acc, out, cand, fz, fx, scale, add, extra,
                   np.ascontiguousarray(tight, np.float32), ratio[0], ratio[1], lower)
-        return acc
+        return out
 
 
 
@@ -543,46 +573,15 @@ def _round_width(width: np.ndarray) -> np.ndarray:
     return np.where(w == p, w, np.where(w <= 3 * p // 2, 3 * p // 2, 2 * p))
 
 
-def _merge_tails(land: np.ndarray, ups: list[np.ndarray], n_psi: int,
-                 budget: float | None = None) -> None:
-    """Widen, in place, the landing windows of each (action, yaw plane)'s lightest noise pairs
-    (their upper masses summing to at most ``budget``, default :data:`TAIL_MASS`) to shapes
-    that the other windows have anyway: each to the smallest such shape that holds it (per
-    axis at least as wide), else to one common shape (per axis the widest of the rest). An
-    anchor in x or y moves back where needed so that the widened window stays within the
-    extent of all the windows (the operator's reach is unchanged) and still holds the
-    original one. Sound: a window that holds the landing box's cells still does (its min is
-    lower, its max higher, and the blocked mass reads the same windows). It removes most of
-    the window shapes of the noise tails (each one pass over the lattice per step) for a
-    loss of at most ``budget`` of V per step."""
+def _heavy_pairs(up: np.ndarray, budget: float | None = None) -> np.ndarray:
+    """Boolean per noise pair: False for the lightest pairs whose upper masses sum to at most
+    ``budget`` (default :data:`TAIL_MASS`), which the operator leaves out of its sums (their
+    mass counts 0 for V_low and 1 for V_up, like the mass beyond :data:`NOISE_RANGE`)."""
     budget = TAIL_MASS if budget is None else budget
-    m, _, n_pair, _ = land.shape
-    light = np.zeros(land.shape[:3], bool)
-    real = np.zeros(land.shape[:3], bool)
-    for a in range(m):
-        order = np.argsort(ups[a], kind="stable")
-        light[a, :, order[np.cumsum(ups[a][order]) <= budget]] = True
-        real[a, :, :len(ups[a])] = True
-    light &= real
-    if not light.any():
-        return
-    heavy = land[real & ~light][:, 3:]
-    kept = np.unique(heavy, axis=0) if len(heavy) else np.zeros((0, 3), land.dtype)
-    win = land[light]
-    hi = (land[..., :2] + land[..., 3:5])[real].max(axis=0)
-    shape = np.full((len(win), 3), -1, np.int64)
-    for k in kept[np.argsort(np.prod(kept.astype(np.int64), axis=1), kind="stable")]:
-        fits = (shape[:, 0] < 0) & (win[:, 3:] <= k).all(axis=1)
-        shape[fits] = k
-    rest = shape[:, 0] < 0
-    if rest.any():
-        common = win[rest, 3:].max(axis=0)
-        common[2] = min(int(common[2]), n_psi)
-        shape[rest] = common
-    for axis in (0, 1):
-        win[:, axis] = np.minimum(win[:, axis], hi[axis] - shape[:, axis])
-    win[:, 3:] = shape
-    land[light] = win
+    order = np.argsort(up, kind="stable")
+    keep = np.ones(len(up), bool)
+    keep[order[np.cumsum(up[order]) <= budget]] = False
+    return keep
 
 
 def _land_windows(box: tuple[np.ndarray, ...], res: tuple[float, float, float], n_psi: int
