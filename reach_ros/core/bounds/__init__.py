@@ -75,7 +75,8 @@ command, each cut into intervals of rigorously rounded mass (tails beyond 8 sigm
 V_low, 1 for V_up; a zero std is a point mass); each (sub-box, interval pair) lands in the box
 enclosed from the exact arc (chord v t sinc(omega t / 2) in the direction yaw + omega t / 2,
 turn omega t), rounded outwards; swept blocking encloses the arc over time pieces of one
-lattice cell. The stencil is per (action, yaw plane), summed one window shape at a time
+lattice cell. The stencil is per (action, yaw plane), summed over a group of window shapes
+at a time on the spans where the action is a candidate
 (:func:`reach_ros.core.compiled.shape_planes`), Q and the blocked mass stored as float32
 rounded outwards; screening as above on the half lattice (half of each even factor), plus
 the cell's previous choice as a candidate; the policy pass runs on the (yaw, y, x) cells

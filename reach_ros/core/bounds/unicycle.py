@@ -12,7 +12,9 @@ normals held over the step (:meth:`reach_ros.core.systems.Unicycle.noise_std`):
   (V_low) and up (V_up), and the mass beyond NOISE_RANGE counts 0 for V_low and 1 for V_up
   (:attr:`UnicycleBoundOperator.tail`). A command with sigma = 0 is a point mass. ``k`` is
   chosen so that one interval moves the landing point by about half a lattice cell
-  (:data:`INTERVALS_PER_CELL`), at most ``bounds.intervals``.
+  (:data:`INTERVALS_PER_CELL`), at most ``bounds.intervals``. The lightest pairs of an
+  action, upper masses summing to at most :data:`TAIL_MASS`, are left out the same way
+  (their windows are the widest and most numerous).
 * **Landing box** (:func:`arc_box`): from (x, y, yaw) in a sub-box B with yaw in
   [psi0, psi1], speed in [va, vb] and turn rate in [wa, wb], the exact arc ends at
   x + L (cos phi, sin phi), L = v t sinc(omega t / 2) (numpy's sinc of omega t / (2 pi)),
@@ -26,8 +28,8 @@ normals held over the step (:meth:`reach_ros.core.systems.Unicycle.noise_std`):
   cells that the box meets form a window (anchor, widths in x, y and yaw); yaw wraps.
 * **Translation invariance**: the window depends on the action, the noise pair and the yaw
   plane of B only, so the operator is one stencil per (action, yaw lattice plane) over the
-  window extremes of V (:func:`reach_ros.core.compiled.bound_planes`), noise pairs with the
-  same window merged into one column.
+  window extremes of V (:func:`reach_ros.core.compiled.shape_planes`), noise pairs with the
+  same window merged into one entry.
 * **Swept blocking**: the motion for t in [0, dt] is cut into pieces of at most one lattice
   cell; each piece (t in [t0, t1]) is enclosed the same way (L over the (t, v, omega) box).
   Where a piece's box meets an (x, y) lattice cell that is not certainly safe (the regions are
