@@ -18,6 +18,7 @@ deg" is ``Planar(dock) & HeadingWindow(0, radians(20))``).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -465,8 +466,10 @@ def _box_far_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
     return np.sqrt((gap * gap).sum(axis=1))
 
 
-def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
+def _classes(region: Region, lo: np.ndarray, hi: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell classes (flat ``inner``, ``outer``) of the cells with corners ``lo``, ``hi``
+    ``(n_cells, d)``."""
     n = len(lo)
     centre = 0.5 * (lo + hi)
     half = 0.5 * float(np.sqrt(((hi - lo) ** 2).sum(axis=1)).max(initial=0.0))
@@ -479,14 +482,14 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
         return (np.all((lo >= blo) & (hi <= bhi), axis=1),
                 np.all((lo < bhi) & (hi > blo), axis=1))
     if isinstance(region, Complement):
-        inner, outer = _classes(region.inner, grid, lo, hi)
+        inner, outer = _classes(region.inner, lo, hi)
         return ~outer, ~inner
     if isinstance(region, Planar):  # only the cells' (x, y) extent counts
-        return _classes(region.inner, grid, lo[:, :2], hi[:, :2])
+        return _classes(region.inner, lo[:, :2], hi[:, :2])
     if isinstance(region, HeadingWindow):
         return _heading_classes(region, lo[:, 2], hi[:, 2])
     if isinstance(region, (Union, Intersection)):
-        parts = [_classes(p, grid, lo, hi) for p in region.parts]
+        parts = [_classes(p, lo, hi) for p in region.parts]
         if isinstance(region, Union):
             return (np.logical_or.reduce([p[0] for p in parts]),
                     np.logical_or.reduce([p[1] for p in parts]))
@@ -495,7 +498,7 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
     if isinstance(region, Inflated):
         inner_region, r = region.inner, region.radius
         if isinstance(inner_region, Union):  # distance to a union: the parts' minimum
-            parts = [_classes(Inflated(p, r), grid, lo, hi) for p in inner_region.parts]
+            parts = [_classes(Inflated(p, r), lo, hi) for p in inner_region.parts]
             return (np.logical_or.reduce([p[0] for p in parts]),
                     np.logical_or.reduce([p[1] for p in parts]))
         if isinstance(inner_region, Box):
@@ -507,7 +510,7 @@ def _classes(region: Region, grid: Grid, lo: np.ndarray, hi: np.ndarray
     if isinstance(region, Eroded):
         inner_region, r = region.inner, region.radius
         if isinstance(inner_region, Union):  # Union.depth is the parts' maximum
-            parts = [_classes(Eroded(p, r), grid, lo, hi) for p in inner_region.parts]
+            parts = [_classes(Eroded(p, r), lo, hi) for p in inner_region.parts]
             return (np.logical_or.reduce([p[0] for p in parts]),
                     np.logical_or.reduce([p[1] for p in parts]))
         if isinstance(inner_region, Box):  # the open box shrunk by r
@@ -571,8 +574,46 @@ def _occupancy_classes(region: OccupancyRegion, lo: np.ndarray, hi: np.ndarray
     return on_map & (n_free == size), meets_map & (n_free > 0)
 
 
+def _product_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_classes` on the grid's product structure (a grid of 3 or more axes): a
+    :class:`Planar` subtree on the (x, y) lattice only, a :class:`HeadingWindow` on the yaw
+    axis only, each shaped to broadcast over ``grid.shape``, and set algebra combines them
+    by broadcasting; any other region per cell. The same booleans as per cell: a planar
+    cell's corners are its cells' (x, y) corners, and their largest half-diagonal is theirs."""
+    ones = (1,) * grid.ndim
+    if isinstance(region, (Everything, Nothing)):
+        every = isinstance(region, Everything)
+        return np.full(ones, every), np.full(ones, every)
+    if isinstance(region, Complement):
+        inner, outer = _product_classes(region.inner, grid)
+        return ~outer, ~inner
+    if isinstance(region, (Union, Intersection)):
+        join = np.logical_or if isinstance(region, Union) else np.logical_and
+        parts = [_product_classes(p, grid) for p in region.parts]
+        return (functools.reduce(join, [p[0] for p in parts]),
+                functools.reduce(join, [p[1] for p in parts]))
+    if isinstance(region, Planar):
+        planar = grid.planar()
+        inner, outer = _classes(region.inner, *_cell_boxes(planar))
+        shape = ones[:-2] + planar.shape
+        return inner.reshape(shape), outer.reshape(shape)
+    if isinstance(region, HeadingWindow):
+        res = grid.resolution[2]
+        lo = grid.axis_centres(2) - 0.5 * res
+        inner, outer = _heading_classes(region, lo, lo + res)
+        shape = list(ones)
+        shape[grid.ndim - 3] = grid.counts[2]  # array axes are the state axes reversed
+        return inner.reshape(shape), outer.reshape(shape)
+    inner, outer = _classes(region, *_cell_boxes(grid))
+    return inner.reshape(grid.shape), outer.reshape(grid.shape)
+
+
 def cell_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Conservative classification of the grid's cells against ``region`` (issue 9).
+
+    On a grid of 3 or more axes (x, y, yaw) the planar and heading parts of ``region`` are
+    classified on their own axes and broadcast (:func:`_product_classes`), with the very
+    result of the per-cell classification.
 
     Parameters
     ----------
@@ -592,6 +633,9 @@ def cell_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     TypeError
         For a region type with no such test.
     """
-    lo, hi = _cell_boxes(grid)
-    inner, outer = _classes(region, grid, lo, hi)
+    if grid.ndim >= 3:
+        inner, outer = _product_classes(region, grid)
+        return (np.ascontiguousarray(np.broadcast_to(inner, grid.shape)),
+                np.ascontiguousarray(np.broadcast_to(outer, grid.shape)))
+    inner, outer = _classes(region, *_cell_boxes(grid))
     return inner.reshape(grid.shape), outer.reshape(grid.shape)
