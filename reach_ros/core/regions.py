@@ -452,9 +452,18 @@ def _cell_boxes(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return lo, lo + res
 
 
+def _squared_norm(gap: np.ndarray) -> np.ndarray:
+    """Row sums of ``gap * gap``, column by column in order (the very sums of
+    ``(gap * gap).sum(axis=1)`` for the few columns of a state, without a row reduction)."""
+    out = gap[:, 0] * gap[:, 0]
+    for k in range(1, gap.shape[1]):
+        out += gap[:, k] * gap[:, k]
+    return out
+
+
 def _box_box_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
     gap = np.maximum(np.maximum(np.asarray(box.lower) - hi, lo - np.asarray(box.upper)), 0.0)
-    return np.sqrt((gap * gap).sum(axis=1))
+    return np.sqrt(_squared_norm(gap))
 
 
 def _box_far_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
@@ -463,7 +472,31 @@ def _box_far_distance(lo: np.ndarray, hi: np.ndarray, box: Box) -> np.ndarray:
     gap_lo = np.maximum(np.maximum(blo - lo, lo - bhi), 0.0)
     gap_hi = np.maximum(np.maximum(blo - hi, hi - bhi), 0.0)
     gap = np.maximum(gap_lo, gap_hi)
-    return np.sqrt((gap * gap).sum(axis=1))
+    return np.sqrt(_squared_norm(gap))
+
+
+def _box_classes(lo: np.ndarray, hi: np.ndarray, box_lo, box_hi
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Cells inside the box ``[box_lo, box_hi]`` and cells whose open extent meets its
+    interior, axis by axis."""
+    inner, outer = np.ones(len(lo), bool), np.ones(len(lo), bool)
+    for k, (b_lo, b_hi) in enumerate(zip(box_lo, box_hi)):
+        inner &= (lo[:, k] >= b_lo) & (hi[:, k] <= b_hi)
+        outer &= (lo[:, k] < b_hi) & (hi[:, k] > b_lo)
+    return inner, outer
+
+
+def _centre_half(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+    """The cells' centres and the largest half-diagonal among them."""
+    return 0.5 * (lo + hi), 0.5 * float(np.sqrt(((hi - lo) ** 2).sum(axis=1)).max(initial=0.0))
+
+
+def _any_part(parts: list[tuple[np.ndarray, np.ndarray]], join=np.logical_or
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The parts' classes joined (``logical_or``: a union; ``logical_and``: an
+    intersection)."""
+    return (functools.reduce(join, [p[0] for p in parts]),
+            functools.reduce(join, [p[1] for p in parts]))
 
 
 def _classes(region: Region, lo: np.ndarray, hi: np.ndarray
@@ -471,16 +504,12 @@ def _classes(region: Region, lo: np.ndarray, hi: np.ndarray
     """Per-cell classes (flat ``inner``, ``outer``) of the cells with corners ``lo``, ``hi``
     ``(n_cells, d)``."""
     n = len(lo)
-    centre = 0.5 * (lo + hi)
-    half = 0.5 * float(np.sqrt(((hi - lo) ** 2).sum(axis=1)).max(initial=0.0))
     if isinstance(region, Everything):
         return np.ones(n, bool), np.ones(n, bool)
     if isinstance(region, Nothing):
         return np.zeros(n, bool), np.zeros(n, bool)
     if isinstance(region, Box):
-        blo, bhi = np.asarray(region.lower), np.asarray(region.upper)
-        return (np.all((lo >= blo) & (hi <= bhi), axis=1),
-                np.all((lo < bhi) & (hi > blo), axis=1))
+        return _box_classes(lo, hi, region.lower, region.upper)
     if isinstance(region, Complement):
         inner, outer = _classes(region.inner, lo, hi)
         return ~outer, ~inner
@@ -489,38 +518,31 @@ def _classes(region: Region, lo: np.ndarray, hi: np.ndarray
     if isinstance(region, HeadingWindow):
         return _heading_classes(region, lo[:, 2], hi[:, 2])
     if isinstance(region, (Union, Intersection)):
-        parts = [_classes(p, lo, hi) for p in region.parts]
-        if isinstance(region, Union):
-            return (np.logical_or.reduce([p[0] for p in parts]),
-                    np.logical_or.reduce([p[1] for p in parts]))
-        return (np.logical_and.reduce([p[0] for p in parts]),
-                np.logical_and.reduce([p[1] for p in parts]))
+        join = np.logical_or if isinstance(region, Union) else np.logical_and
+        return _any_part([_classes(p, lo, hi) for p in region.parts], join)
     if isinstance(region, Inflated):
         inner_region, r = region.inner, region.radius
         if isinstance(inner_region, Union):  # distance to a union: the parts' minimum
-            parts = [_classes(Inflated(p, r), lo, hi) for p in inner_region.parts]
-            return (np.logical_or.reduce([p[0] for p in parts]),
-                    np.logical_or.reduce([p[1] for p in parts]))
+            return _any_part([_classes(Inflated(p, r), lo, hi) for p in inner_region.parts])
         if isinstance(inner_region, Box):
             # interior points of a cell are strictly farther than its nearest point (r > 0)
             return (_box_far_distance(lo, hi, inner_region) <= r,
                     _box_box_distance(lo, hi, inner_region) < r)
+        centre, half = _centre_half(lo, hi)
         d = inner_region.distance(centre)
         return d + half <= r, d - half < r
     if isinstance(region, Eroded):
         inner_region, r = region.inner, region.radius
         if isinstance(inner_region, Union):  # Union.depth is the parts' maximum
-            parts = [_classes(Eroded(p, r), lo, hi) for p in inner_region.parts]
-            return (np.logical_or.reduce([p[0] for p in parts]),
-                    np.logical_or.reduce([p[1] for p in parts]))
+            return _any_part([_classes(Eroded(p, r), lo, hi) for p in inner_region.parts])
         if isinstance(inner_region, Box):  # the open box shrunk by r
-            shrunk_lo = np.asarray(inner_region.lower) + r
-            shrunk_hi = np.asarray(inner_region.upper) - r
-            return (np.all((lo >= shrunk_lo) & (hi <= shrunk_hi), axis=1),
-                    np.all((lo < shrunk_hi) & (hi > shrunk_lo), axis=1))
+            return _box_classes(lo, hi, np.asarray(inner_region.lower) + r,
+                                np.asarray(inner_region.upper) - r)
+        centre, half = _centre_half(lo, hi)
         depth = inner_region.depth(centre)
         return depth - half >= r, depth + half > r
     if isinstance(region, Polygon):
+        centre, half = _centre_half(lo, hi)
         inside = region.contains(centre)
         edge = region.edge_distance(centre)
         return inside & (edge >= half), inside | (edge < half)
@@ -589,9 +611,7 @@ def _product_classes(region: Region, grid: Grid) -> tuple[np.ndarray, np.ndarray
         return ~outer, ~inner
     if isinstance(region, (Union, Intersection)):
         join = np.logical_or if isinstance(region, Union) else np.logical_and
-        parts = [_product_classes(p, grid) for p in region.parts]
-        return (functools.reduce(join, [p[0] for p in parts]),
-                functools.reduce(join, [p[1] for p in parts]))
+        return _any_part([_product_classes(p, grid) for p in region.parts], join)
     if isinstance(region, Planar):
         planar = grid.planar()
         inner, outer = _classes(region.inner, *_cell_boxes(planar))
