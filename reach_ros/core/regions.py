@@ -442,7 +442,9 @@ def _blocked_within(blocked: np.ndarray, res: tuple[float, float], radius: float
 # superset of the cells that do). Open cells, because a sound bound needs V_low(D) <= W(x')
 # only for almost every landing point x' (cell boundaries carry no probability). Boxes are
 # classified exactly; other regions by 1-Lipschitz distance/depth at the centre against the
-# half-diagonal (sufficient tests); set algebra composes them (complement swaps the two).
+# half-diagonal (sufficient tests); set algebra composes them (complement swaps the two). On
+# an (x, y, yaw) grid the planar and heading parts are classified on their own axes and
+# broadcast (``_product_classes``): the same booleans as cell by cell, at planar cost.
 
 
 def _cell_boxes(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
