@@ -961,6 +961,7 @@ def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz
         Whether this is the lower bound.
     """
     _, n_psi, ny, nx = out.shape
+    ncx = cand.shape[3]
     has_blocked = blocked.shape[0] > 0
     tighten = screen.shape[0] > 0
     per = n_psi * ny
@@ -969,19 +970,24 @@ def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz
         z = (i % per) // ny
         y = i % ny
         cz, cy = z // fz, y // f
+        sz, sy = z // gz, y // g
         row = out[s, z, y]
-        for x in range(nx):
-            a = cand[s, cz, cy, x // f]
-            val = scale * np.float64(acc[a, z, y, x]) + add[a]
-            if has_blocked:
-                # the subtraction's own rounding (half an ulp of 1) rounded away too
-                val = val - np.float64(blocked[a * n_psi + z, y, x]) - 2.3e-16
-            val = min(1.0, max(0.0, val))
-            r = _round32(val, lower)
-            if tighten:
-                other = screen[a, z // gz, y // g, x // g]
-                r = max(r, other) if lower else min(r, other)
-            row[x] = r
+        for cx in range(ncx):
+            a = cand[s, cz, cy, cx]
+            sums = acc[a, z, y]
+            grow = blocked[a * n_psi + z, y] if has_blocked else sums
+            tail = add[a]
+            for x in range(cx * f, cx * f + f):
+                val = scale * np.float64(sums[x]) + tail
+                if has_blocked:
+                    # the subtraction's own rounding (half an ulp of 1) rounded away too
+                    val = val - np.float64(grow[x]) - 2.3e-16
+                val = min(1.0, max(0.0, val))
+                r = _round32(val, lower)
+                if tighten:
+                    other = screen[a, sz, sy, x // g]
+                    r = max(r, other) if lower else min(r, other)
+                row[x] = r
 
 
 @njit(nogil=True, cache=True)
@@ -1001,7 +1007,7 @@ def screened_planes(lo, hi, cand, fine, lattice_cont, cont, fz, f, sign, tie_tol
     lo, hi : int
         Rows of cells, ``row = yaw * ny + y``.
     cand : numpy.ndarray
-        ``(k, nz, ny, nx)`` int64 candidates per cell (distinct).
+        ``(k, nz, ny, nx)`` int64 candidates per cell (a repeat is harmless).
     fine : numpy.ndarray
         ``(k, fz nz, f ny, f nx)`` the candidates' bounds on the lattice.
     lattice_cont, cont : numpy.ndarray

@@ -217,19 +217,20 @@ class _BoundStep:
                                                                    cells[2])
             prev = (np.zeros((0, 0, 0)) if previous is None else
                     np.ascontiguousarray(previous).reshape(m, cells[0] * cells[1], cells[2]))
-            # the k best by the screen and, where it is not among them, the action the cell
-            # took at the step after (its previous choice: the policy seldom changes from
-            # one step to the next, and a screen that is vacuous somewhere ranks nothing)
+            # the k best by the screen and the action the cell took at the step after (its
+            # previous choice: the policy seldom changes from one step to the next, and a
+            # screen that is vacuous somewhere ranks nothing); where that choice is among the
+            # k best already, the extra slot repeats the best (the product computes each
+            # action once per cell, so a repeat costs nothing there)
             sticky = previous is not None and self.k < m
-            k = min(self.k + (1 if sticky else 0), m)
-            cand = np.empty((k, cells[0] * cells[1], cells[2]), np.int64)
+            cand = np.empty((self.k, cells[0] * cells[1], cells[2]), np.int64)
             run_split(rank_candidates, cells[0] * cells[1], flat, 1, sign, prev, cand)
-            cand = cand.reshape(k, *cells)
+            cand = cand.reshape(self.k, *cells)
             if sticky:
                 last = (np.argmax(previous, axis=0) if sign > 0 else
                         np.argmin(previous, axis=0))
-                missing = ~(cand[:-1] == last[None]).any(axis=0)
-                cand[-1][missing] = last[missing]
+                missing = ~(cand == last[None]).any(axis=0)
+                cand = np.concatenate([cand, np.where(missing, last, cand[0])[None]])
             del flat, worst
             fine = op.candidate_values(v, self.lower, self.blocked, cand, screen, ratio)
             del screen

@@ -518,7 +518,7 @@ class UnicycleBoundOperator:
         blocked : numpy.ndarray or None
             The lower bound's blocked mass (:meth:`blocked_mass`), or None.
         cand : numpy.ndarray
-            ``(k, nz, ny, nx)`` int64 distinct candidate actions per cell.
+            ``(k, nz, ny, nx)`` int64 candidate actions per cell (repeats allowed).
         screen : numpy.ndarray, optional
             Screening bounds of every action on the coarser boxes.
         ratio : tuple of int
