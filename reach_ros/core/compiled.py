@@ -13,7 +13,7 @@ memory-bound or single-threaded on them (docs/benchmarks.md, "Robots with a head
   policy step and the blocked mass (:mod:`reach_ros.core.bounds`); the unicycle's (x, y, yaw)
   counterparts :func:`shape_planes` and :func:`finish_planes` (the candidates' product, one
   window shape at a time, then the margins and float32 rounding outwards),
-  :func:`screened_planes` and :func:`blocked_planes`;
+  :func:`screened_planes` and :func:`blocked_planes` (with :func:`footprint_offsets`);
 * :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy`
   cell by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
@@ -38,6 +38,7 @@ __all__ = [
     "bound_rows",
     "candidate_rows",
     "finish_planes",
+    "footprint_offsets",
     "policy_cells",
     "rank_candidates",
     "run_split",
@@ -756,8 +757,10 @@ def warm_up() -> None:
         finish_planes(0, 1, acc, cand4, 1, 1, 1.0, 0.0, np.zeros((1, 1, 1), np.float32),
                       np.zeros((1, 1, 1, 1), np.float32), 1, 1, lower)
     blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
-                   np.zeros((1, 1, 1), np.uint64), np.zeros((1, 6), np.int32), 0, 1,
-                   np.zeros((3, 2, 2), np.int64), np.zeros(1), 0.0, np.zeros(1, np.float32), 0)
+                   footprint_offsets(np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64),
+                                     np.ones((1, 1), np.int64), np.ones((1, 1), np.int64), 0, 1),
+                   cols, cols, cols, cols, cols, np.zeros((1, 1, 1, 2), np.uint64), np.zeros(1),
+                   0.0, np.zeros(1, np.float32), 0)
 
 
 @njit(nogil=True, cache=True, fastmath={"contract"})
@@ -980,9 +983,41 @@ def screened_planes(lo, hi, cand, fine, lattice_cont, cont, fz, f, sign, tie_tol
 
 
 @njit(nogil=True, cache=True)
-def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, land, j, n_psi,
-                   dead_sum, p_low, margin, out, span):  # pragma: no cover - compiled
-    """Cells ``cells[lo..hi-1]`` of one (action, yaw plane j) plane of the unicycle's blocked
+def footprint_offsets(px, py, qx, qy, span, n_words):  # pragma: no cover - compiled
+    """``(2 span + 1, 2 span + 1, n_words)`` uint64 offset bits of the unicycle's blocked mass
+    (:func:`blocked_planes`): bit i of word ``i // 64`` at ``[dy + span, dx + span]`` set
+    where one of pair i's pieces' windows (anchors ``px``, ``py``, widths ``qx``, ``qy``,
+    ``(P, K)`` lattice cells) holds the offset (dx, dy), offsets beyond +- span dropped.
+
+    Parameters
+    ----------
+    px, py, qx, qy : numpy.ndarray
+        ``(P, K)`` int64 anchors and widths of the K pieces' (x, y) windows of each pair.
+    span : int
+        The offsets kept: -span..span per axis.
+    n_words : int
+        64-bit words per offset, at least ``ceil(P / 64)``.
+    """
+    side = 2 * span + 1
+    bits = np.zeros((side, side, n_words), np.uint64)
+    n, n_pieces = px.shape
+    for i in range(n):
+        word = i >> 6
+        bit = np.uint64(1) << np.uint64(i & 63)
+        for k in range(n_pieces):
+            x0, x1 = max(px[i, k], -span), min(px[i, k] + qx[i, k], span + 1)
+            y0, y1 = max(py[i, k], -span), min(py[i, k] + qy[i, k], span + 1)
+            for dy in range(y0, y1):
+                for dx in range(x0, x1):
+                    bits[dy + span, dx + span, word] |= bit
+    return bits
+
+
+@njit(nogil=True, cache=True)
+def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, win_of, win_shape,
+                   win_x, win_y, win_z, dead_bits, p_low, margin, out, span
+                   ):  # pragma: no cover - compiled
+    """Cells ``cells[lo..hi-1]`` of one (action, yaw plane) plane of the unicycle's blocked
     mass (:meth:`reach_ros.core.bounds.UnicycleBoundOperator.blocked_mass`): ``out[b]`` = the
     sum of the lower-rounded masses of the noise pairs whose swept footprint meets an unsafe
     (x, y) lattice cell while their (x, y, yaw) landing window holds no dead cell, rounded up.
@@ -990,14 +1025,17 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
     The footprint of a pair (the union of its pieces' windows) is 4-connected and holds b, so
     from a safe b it meets the unsafe set exactly where it meets the unsafe cells with a safe
     4-neighbour (the border, per padded row in ``row_ptr``/``row_x``); from an unsafe b every
-    pair is blocked.
+    pair is blocked. Whether a landing window holds a dead cell is one bit of ``dead_bits``
+    (the window's shape, yaw and y at its anchor, x packed 64 cells a word); many pairs share
+    one window, and the 64 answers of the cells b with one (y, x // 64) are read once per
+    window and kept (a stamp per window). The masses are summed in pair order.
 
     Parameters
     ----------
     lo, hi : int
         The range of ``cells``.
     cells : numpy.ndarray
-        Flat (x, y) lattice cells to fill.
+        Flat (x, y) lattice cells to fill, ascending.
     unsafe : numpy.ndarray
         ``(ny + 2 reach, nx + 2 reach)`` the padded unsafe mask.
     row_ptr, row_x : numpy.ndarray
@@ -1006,14 +1044,15 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
         The padding.
     offset_bits : numpy.ndarray
         ``(2 span + 1, 2 span + 1, n_words)`` uint64: bit i set where pair i's footprint
-        holds the offset (dx, dy), at ``[dy + span, dx + span]``.
-    land : numpy.ndarray
-        ``(P, 6)`` int32 landing windows (anchor x, y, yaw; widths).
-    j, n_psi : int
-        The yaw plane and the number of yaw planes.
-    dead_sum : numpy.ndarray
-        ``(2 n_psi + 1, ny + 2 reach + 1, nx + 2 reach + 1)`` summed-area table of the dead
-        mask, padded in x, y and doubled in yaw.
+        holds the offset (dx, dy), at ``[dy + span, dx + span]`` (:func:`footprint_offsets`).
+    win_of : numpy.ndarray
+        ``(P,)`` int64 the landing window of each pair (an index of the ``win_*`` arrays).
+    win_shape, win_x, win_y, win_z : numpy.ndarray
+        ``(W,)`` int64 per distinct landing window its shape (the first index of
+        ``dead_bits``), x and y anchor (relative to b) and yaw plane (absolute).
+    dead_bits : numpy.ndarray
+        ``(S, n_psi, ny + 2 reach, n_x_words)`` uint64: bit x % 64 of word x // 64 set where
+        the window of shape s anchored at padded (x, y) and yaw plane z holds a dead cell.
     p_low : numpy.ndarray
         ``(P,)`` lower-rounded pair masses.
     margin : float
@@ -1024,34 +1063,48 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, la
         The footprints' reach (at most ``reach``): every footprint offset within +- span.
     """
     n_words = offset_bits.shape[2]
-    n_pair = land.shape[0]
+    n_pair = win_of.shape[0]
     nx = unsafe.shape[1] - 2 * reach
+    n_xw = dead_bits.shape[3]
     side = 2 * span + 1
     every_word = np.empty((side, side, 2), np.int64)
     every_word[:, :, 0] = 0
     every_word[:, :, 1] = n_words
     bits = np.zeros(n_words, np.uint64)
     zero = np.uint64(0)
+    one = np.uint64(1)
+    n_win = win_x.shape[0]
+    stamp = np.full(n_win, -1, np.int64)  # the (y, x // 64) whose answers dead_word holds
+    dead_word = np.zeros(n_win, np.uint64)
     for i in range(lo, hi):
         b = cells[i]
         by, bx = b // nx + reach, b % nx + reach
         _footprint_bits(bits, unsafe, by, bx, span, row_ptr, row_x, offset_bits, every_word)
+        base = bx - (bx & 63)
+        key = by * n_xw + (bx >> 6)
+        col = np.uint64(bx & 63)
         total = 0.0
         for k in range(n_words):
             word = bits[k]
             while word != zero:
-                low = word & (~word + np.uint64(1))
+                low = word & (~word + one)
                 word ^= low
                 it = k * 64 + _BIT_INDEX[(low * _DE_BRUIJN) >> np.uint64(58)]
                 if it >= n_pair:
                     break
-                x0, y0 = bx + land[it, 0], by + land[it, 1]
-                z0 = (j + land[it, 2]) % n_psi
-                x1, y1, z1 = x0 + land[it, 3], y0 + land[it, 4], z0 + land[it, 5]
-                dead = (dead_sum[z1, y1, x1] - dead_sum[z0, y1, x1] - dead_sum[z1, y0, x1]
-                        - dead_sum[z1, y1, x0] + dead_sum[z0, y0, x1] + dead_sum[z0, y1, x0]
-                        + dead_sum[z1, y0, x0] - dead_sum[z0, y0, x0])
-                if dead != 0:
+                w = win_of[it]
+                if stamp[w] != key:
+                    stamp[w] = key
+                    row = dead_bits[win_shape[w], win_z[w], by + win_y[w]]
+                    o = base + win_x[w]  # bit o + t: the window of cell base + t
+                    q, r = o >> 6, np.uint64(o & 63)
+                    lo_w = row[q] if 0 <= q < n_xw else zero
+                    hi_w = row[q + 1] if 0 <= q + 1 < n_xw else zero
+                    if r == zero:
+                        dead_word[w] = lo_w
+                    else:
+                        dead_word[w] = (lo_w >> r) | (hi_w << (np.uint64(64) - r))
+                if (dead_word[w] >> col) & one:
                     continue
                 total += p_low[it]
         if total > 0:

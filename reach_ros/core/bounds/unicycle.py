@@ -47,7 +47,8 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
-from ..compiled import blocked_planes, finish_planes, run_split, shape_planes, slide_axis
+from ..compiled import (blocked_planes, finish_planes, footprint_offsets, run_split,
+                        shape_planes, slide_axis)
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
@@ -372,23 +373,24 @@ class UnicycleBoundOperator:
         safe_nb[:, 1:] |= sp_[:, :-1]
         safe_nb[:, :-1] |= sp_[:, 1:]
         ys, xs = np.nonzero(unsafe & safe_nb)
-        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))])
-        # dead cells (V = 0 at every stage), padded by r in x, y (off the grid) and doubled in
-        # yaw so that every wrapped yaw window is contiguous; a 3-D summed-area table
-        dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
-        dead = np.concatenate([dead, dead], axis=0).astype(np.int32)
-        sat = np.pad(dead, [(1, 0), (1, 0), (1, 0)])
-        del dead
-        for axis in range(3):  # counts below 2^31 (the memory check refuses larger lattices)
-            np.cumsum(sat, axis=axis, out=sat)
+        xs = xs.astype(np.int64)
+        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))]
+                                 ).astype(np.int64)
+        # per window shape: which anchors' windows hold a dead cell (V = 0 at every stage;
+        # off the grid too), x packed in bits
+        dead_bits = _window_dead(np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True),
+                                 self.shapes)
+        keys = _shape_key(np.array(self.shapes, np.int64).reshape(-1, 3))
+        shape_order = np.argsort(keys)
+        shape_keys = keys[shape_order]
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
         near_of: dict[int, np.ndarray] = {}
         for a in range(m):
             n = len(self.pairs[a])
             n_words = -(-n // 64)
             p_low = np.ascontiguousarray(self.pair_low[a])
-            feet = [tuple(np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
-                    for j in range(n_psi)]
+            feet = [tuple(np.ascontiguousarray(np.moveaxis(arr, -1, 0), np.int64)
+                          for arr in self.footprints(a, j)) for j in range(n_psi)]
             # this action's footprints reach +- span cells: only cells that near an unsafe
             # cell can be blocked (every other cell's footprints are all safe)
             span = max(max(-px.min(), -py.min(), (px + qx).max() - 1, (py + qy).max() - 1)
@@ -404,21 +406,16 @@ class UnicycleBoundOperator:
             cells = near_of[span]
             if cells.size == 0:
                 continue
-            d = np.arange(-span, span + 1)
             for j in range(n_psi):
                 (px, py), (qx, qy) = feet[j]
-                foot = np.zeros((n, 2 * span + 1, 2 * span + 1), bool)
-                for k in range(px.shape[1]):
-                    in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
-                    in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
-                    foot |= in_y[:, :, None] & in_x[:, None, :]
-                packed = np.packbits(foot, axis=0, bitorder="little")
-                packed = np.pad(packed, [(0, n_words * 8 - packed.shape[0]), (0, 0), (0, 0)])
-                bits = np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8")
-                land = np.ascontiguousarray(self.land[a, j, :n])
-                run_split(blocked_planes, cells.size, cells, unsafe, row_ptr.astype(np.int64),
-                          xs.astype(np.int64), r, bits.astype(np.uint64), land, j, n_psi,
-                          sat, p_low, margin, out[a * n_psi + j].reshape(-1), span)
+                bits = footprint_offsets(px, py, qx, qy, span, n_words)
+                wins, win_of = np.unique(self.land[a, j, :n], axis=0, return_inverse=True)
+                wins = wins.astype(np.int64).T.copy()
+                win_shape = shape_order[np.searchsorted(shape_keys, _shape_key(wins[3:].T))]
+                run_split(blocked_planes, cells.size, cells, unsafe, row_ptr, xs, r, bits,
+                          win_of.reshape(-1).astype(np.int64), win_shape, wins[0], wins[1],
+                          np.mod(j + wins[2], n_psi), dead_bits, p_low, margin,
+                          out[a * n_psi + j].reshape(-1), span)
         return out
 
     # -- the one-step operator ------------------------------------------------------------
@@ -533,6 +530,62 @@ class UnicycleBoundOperator:
         return acc
 
 
+
+
+def _shape_key(shape: np.ndarray) -> np.ndarray:
+    """One int64 per window shape ``(..., 3)`` (widths below 2^20)."""
+    return (shape[..., 0] << 40) | (shape[..., 1] << 20) | shape[..., 2]
+
+
+def _window_dead(dead: np.ndarray, shapes: list[tuple[int, int, int]]) -> np.ndarray:
+    """``(S, n_psi, Y, ceil(X / 64))`` uint64: for each window shape (wx, wy, wyaw) of
+    ``shapes``, bit x % 64 of word x // 64 of ``[s, z, y]`` set where the window
+    ``dead[z:z + wyaw (wrapping), y:y + wy, x:x + wx]`` of the ``(n_psi, Y, X)`` mask holds
+    a True cell (anchors whose window leaves the array: undefined). By doubling ORs of the
+    packed mask shifted per axis (exact, bit operations only); the shapes sorted by (wx, wy),
+    so the x and the (x, y) passes are shared."""
+    n_psi, n_y, n_x = dead.shape
+    n_xw = -(-n_x // 64)
+    packed = np.packbits(dead, axis=2, bitorder="little")
+    packed = np.pad(packed, [(0, 0), (0, 0), (0, n_xw * 8 - packed.shape[2])])
+    packed = np.ascontiguousarray(packed).view("<u8").astype(np.uint64)
+    out = np.empty((len(shapes), n_psi, n_y, n_xw), np.uint64)
+
+    def grow(a: np.ndarray, w: int, shift_or) -> np.ndarray:
+        a = a.copy()
+        c = 1
+        while c < w:  # a[i] = OR of the c cells from i; then of c + s cells
+            s = min(c, w - c)
+            shift_or(a, s)
+            c += s
+        return a
+
+    def or_x(a: np.ndarray, s: int) -> None:
+        q, r = divmod(s, 64)
+        moved = np.zeros_like(a)
+        if q < n_xw:
+            if r == 0:
+                moved[..., :n_xw - q] = a[..., q:]
+            else:
+                moved[..., :n_xw - q] = a[..., q:] >> np.uint64(r)
+                moved[..., :n_xw - q - 1] |= a[..., q + 1:] << np.uint64(64 - r)
+        a |= moved
+
+    def or_y(a: np.ndarray, s: int) -> None:
+        a[:, :-s] |= a[:, s:].copy()
+
+    def or_yaw(a: np.ndarray, s: int) -> None:
+        a |= np.roll(a, -s, axis=0)
+
+    x_key, x_or, xy_key, xy_or = None, None, None, None
+    for i in sorted(range(len(shapes)), key=lambda k: shapes[k]):
+        wx, wy, wpsi = shapes[i]
+        if x_key != wx:
+            x_key, x_or, xy_key = wx, grow(packed, wx, or_x), None
+        if xy_key != wy:
+            xy_key, xy_or = wy, grow(x_or, wy, or_y)
+        out[i] = grow(xy_or, min(wpsi, n_psi), or_yaw)
+    return out
 
 
 def _round_width(width: np.ndarray) -> np.ndarray:
