@@ -194,7 +194,8 @@ def _unicycle_bytes(grid: Grid, m: int, horizon: int, settings: BoundSettings, s
     # the sets and the companion's Q, the window extremes
     coarse = (m * half * 4 * 2 + 2 * m * n * 8 + 40 * half + 6 * half_p * 4) if half else 0
     # swept: the blocked mass (float32) of every action on both lattices, and its build's
-    # dead-cell summed-area table (int32, yaw doubled) and padded copies
+    # dead-window bits (one bit per padded cell and window shape, tens of shapes) and padded
+    # masks
     blocked = (m * (lat + half) * 4 + 4 * 2 * lat_p * 4) if swept else 0
     # the operators (the lattice's and the half lattice's): landing windows (int32, 6 per
     # pair and yaw plane), the stencil entries (at most one per pair and yaw plane, 4 int64

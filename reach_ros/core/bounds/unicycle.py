@@ -47,8 +47,14 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 from scipy.special import ndtr
 
-from ..compiled import (blocked_planes, finish_planes, footprint_offsets, run_split,
-                        shape_planes, slide_axis)
+from ..compiled import (
+    blocked_planes,
+    finish_planes,
+    footprint_offsets,
+    run_split,
+    shape_planes,
+    slide_axis,
+)
 from ..grid import Grid
 from ..systems import Unicycle
 from .heading import window_cells
@@ -355,7 +361,13 @@ class UnicycleBoundOperator:
         value is 0 anyway).
 
         ``safe_low`` is the (x, y) (or (yaw, y, x), reduced with all over yaw) certainly safe
-        mask, ``live`` the (yaw, y, x) cells where V may be nonzero."""
+        mask, ``live`` the (yaw, y, x) cells where V may be nonzero.
+
+        Per window shape the anchors whose window holds a dead cell are one bit each
+        (:func:`_window_dead`); per (action, yaw plane) the footprints' offset bits
+        (:func:`reach_ros.core.compiled.footprint_offsets`) and the distinct landing windows
+        go to :func:`reach_ros.core.compiled.blocked_planes`, which sums the masses in pair
+        order."""
         safe = np.asarray(safe_low, bool)
         if safe.ndim == 3:
             safe = safe.all(axis=0)
