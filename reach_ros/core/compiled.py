@@ -13,7 +13,8 @@ memory-bound or single-threaded on them (docs/benchmarks.md, "Robots with a head
   policy step and the blocked mass (:mod:`reach_ros.core.bounds`); the unicycle's (x, y, yaw)
   counterparts :func:`shape_planes` and :func:`finish_planes` (the candidates' product, one
   window shape at a time, then the margins and float32 rounding outwards),
-  :func:`screened_planes` and :func:`blocked_planes` (with :func:`footprint_offsets`);
+  :func:`screened_planes` and :func:`blocked_planes` (with :func:`footprint_offsets`
+  and :func:`offset_table`);
 * :func:`policy_cells`: the policy rule of :func:`reach_ros.core.solvers.policy.select_policy`
   cell by cell (the same comparisons in the same order, so the same actions), and
   :func:`spread_cells`, the per-cell max and min over actions in one pass.
@@ -39,6 +40,7 @@ __all__ = [
     "candidate_rows",
     "finish_planes",
     "footprint_offsets",
+    "offset_table",
     "policy_cells",
     "rank_candidates",
     "run_split",
@@ -756,10 +758,13 @@ def warm_up() -> None:
     for lower in (True, False):
         finish_planes(0, 1, acc, cand4, 1, 1, 1.0, 0.0, np.zeros((1, 1, 1), np.float32),
                       np.zeros((1, 1, 1, 1), np.float32), 1, 1, lower)
-    blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols, 0,
-                   footprint_offsets(np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64),
-                                     np.ones((1, 1), np.int64), np.ones((1, 1), np.int64), 0, 1),
-                   cols, cols, cols, cols, cols, np.zeros((1, 1, 1, 2), np.uint64), np.zeros(1),
+    offsets = footprint_offsets(np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64),
+                                np.ones((1, 1), np.int64), np.ones((1, 1), np.int64), 0, 1)
+    table = np.zeros((1, 1, 1, 1, 1), np.uint64)
+    offset_table(offsets, table)
+    blocked_planes(0, 1, cols, np.zeros((1, 1), np.bool_), np.zeros(2, np.int64), cols,
+                   np.zeros((1, 4), np.int64), 0, table, cols, cols, cols, cols, cols,
+                   np.zeros((1, 1, 1, 2), np.uint64), np.zeros(1),
                    0.0, np.zeros(1, np.float32), 0)
 
 
@@ -1014,21 +1019,44 @@ def footprint_offsets(px, py, qx, qy, span, n_words):  # pragma: no cover - comp
 
 
 @njit(nogil=True, cache=True)
-def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, win_of, win_shape,
-                   win_x, win_y, win_z, dead_bits, p_low, margin, out, span
+def offset_table(offset_bits, table):  # pragma: no cover - compiled
+    """The 2-D sparse table of :func:`footprint_offsets`' bits for rectangle ORs:
+    ``table[ly, lx, y, x]`` = the OR of ``offset_bits[y:y + 2^ly, x:x + 2^lx]`` (entries
+    whose block leaves the offsets: undefined), ``table`` ``(L, L, side, side, n_words)``
+    with 2^(L - 1) <= side."""
+    n_l, side = table.shape[0], offset_bits.shape[0]
+    table[0, 0] = offset_bits
+    for ly in range(n_l):
+        for lx in range(n_l):
+            if ly == 0 and lx == 0:
+                continue
+            if lx > 0:
+                src, dy, dx = table[ly, lx - 1], 0, 1 << (lx - 1)
+            else:
+                src, dy, dx = table[ly - 1, lx], 1 << (ly - 1), 0
+            dst = table[ly, lx]
+            for y in range(side - (1 << ly) + 1):
+                for x in range(side - (1 << lx) + 1):
+                    for k in range(table.shape[4]):
+                        dst[y, x, k] = src[y, x, k] | src[y + dy, x + dx, k]
+
+
+@njit(nogil=True, cache=True)
+def blocked_planes(lo, hi, cells, unsafe, rect_ptr, rect_of, rects, reach, table, win_of,
+                   win_shape, win_x, win_y, win_z, dead_bits, p_low, margin, out, span
                    ):  # pragma: no cover - compiled
     """Cells ``cells[lo..hi-1]`` of one (action, yaw plane) plane of the unicycle's blocked
     mass (:meth:`reach_ros.core.bounds.UnicycleBoundOperator.blocked_mass`): ``out[b]`` = the
     sum of the lower-rounded masses of the noise pairs whose swept footprint meets an unsafe
     (x, y) lattice cell while their (x, y, yaw) landing window holds no dead cell, rounded up.
 
-    The footprint of a pair (the union of its pieces' windows) is 4-connected and holds b, so
-    from a safe b it meets the unsafe set exactly where it meets the unsafe cells with a safe
-    4-neighbour (the border, per padded row in ``row_ptr``/``row_x``); from an unsafe b every
-    pair is blocked. Whether a landing window holds a dead cell is one bit of ``dead_bits``
-    (the window's shape, yaw and y at its anchor, x packed 64 cells a word); many pairs share
-    one window, and the 64 answers of the cells b with one (y, x // 64) are read once per
-    window and kept (a stamp per window). The masses are summed in pair order.
+    The pairs blocked from b: from an unsafe b all of them, else the OR, over the rectangles
+    of unsafe cells (``rects``) that meet b's +- span neighbourhood, of the offset bits over
+    the rectangle's part there (four reads of ``table``, :func:`offset_table`). Whether a
+    landing window holds a dead cell is one bit of ``dead_bits`` (the window's shape, yaw and
+    y at its anchor, x packed 64 cells a word); many pairs share one window, and the 64
+    answers of the cells b with one (y, x // 64) are read once per window and kept (a stamp
+    per window). The masses are summed in pair order.
 
     Parameters
     ----------
@@ -1038,13 +1066,18 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wi
         Flat (x, y) lattice cells to fill, ascending.
     unsafe : numpy.ndarray
         ``(ny + 2 reach, nx + 2 reach)`` the padded unsafe mask.
-    row_ptr, row_x : numpy.ndarray
-        The border cells of each padded row.
+    rect_ptr, rect_of : numpy.ndarray
+        Per padded row y, ``rect_of[rect_ptr[y]:rect_ptr[y + 1]]`` the rectangles that meet
+        rows y - span..y + span.
+    rects : numpy.ndarray
+        ``(R, 4)`` int64 rectangles (first row, last row, first x, last x; padded) whose union
+        is the unsafe set.
     reach : int
         The padding.
-    offset_bits : numpy.ndarray
-        ``(2 span + 1, 2 span + 1, n_words)`` uint64: bit i set where pair i's footprint
-        holds the offset (dx, dy), at ``[dy + span, dx + span]`` (:func:`footprint_offsets`).
+    table : numpy.ndarray
+        :func:`offset_table` of the ``(2 span + 1, 2 span + 1, n_words)`` offset bits (bit i
+        set where pair i's footprint holds the offset (dx, dy), at ``[dy + span, dx + span]``,
+        :func:`footprint_offsets`).
     win_of : numpy.ndarray
         ``(P,)`` int64 the landing window of each pair (an index of the ``win_*`` arrays).
     win_shape, win_x, win_y, win_z : numpy.ndarray
@@ -1062,14 +1095,13 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wi
     span : int
         The footprints' reach (at most ``reach``): every footprint offset within +- span.
     """
-    n_words = offset_bits.shape[2]
+    n_words = table.shape[4]
     n_pair = win_of.shape[0]
     nx = unsafe.shape[1] - 2 * reach
     n_xw = dead_bits.shape[3]
-    side = 2 * span + 1
-    every_word = np.empty((side, side, 2), np.int64)
-    every_word[:, :, 0] = 0
-    every_word[:, :, 1] = n_words
+    log2 = np.zeros(2 * span + 2, np.int64)
+    for t in range(2, 2 * span + 2):
+        log2[t] = log2[t // 2] + 1
     bits = np.zeros(n_words, np.uint64)
     zero = np.uint64(0)
     one = np.uint64(1)
@@ -1079,7 +1111,23 @@ def blocked_planes(lo, hi, cells, unsafe, row_ptr, row_x, reach, offset_bits, wi
     for i in range(lo, hi):
         b = cells[i]
         by, bx = b // nx + reach, b % nx + reach
-        _footprint_bits(bits, unsafe, by, bx, span, row_ptr, row_x, offset_bits, every_word)
+        if unsafe[by, bx]:
+            bits[:] = ~zero
+        else:
+            bits[:] = zero
+            for t in range(rect_ptr[by], rect_ptr[by + 1]):
+                rc = rect_of[t]
+                x0, x1 = max(rects[rc, 2], bx - span), min(rects[rc, 3], bx + span)
+                if x0 > x1:
+                    continue
+                y0 = max(rects[rc, 0], by - span) - by + span
+                y1 = min(rects[rc, 1], by + span) - by + span
+                x0, x1 = x0 - bx + span, x1 - bx + span
+                ly, lx = log2[y1 - y0 + 1], log2[x1 - x0 + 1]
+                blk = table[ly, lx]
+                y2, x2 = y1 - (1 << ly) + 1, x1 - (1 << lx) + 1
+                for k in range(n_words):
+                    bits[k] |= blk[y0, x0, k] | blk[y2, x0, k] | blk[y0, x2, k] | blk[y2, x2, k]
         base = bx - (bx & 63)
         key = by * n_xw + (bx >> 6)
         col = np.uint64(bx & 63)

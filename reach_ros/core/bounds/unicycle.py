@@ -51,6 +51,7 @@ from ..compiled import (
     blocked_planes,
     finish_planes,
     footprint_offsets,
+    offset_table,
     run_split,
     shape_planes,
     slide_axis,
@@ -378,16 +379,7 @@ class UnicycleBoundOperator:
         out = np.zeros((m * n_psi, ny, nx), np.float32)
         unsafe = np.pad(~safe, r, constant_values=True)
         live_xy = live.any(axis=0)
-        safe_nb = np.zeros_like(unsafe)
-        sp_ = ~unsafe
-        safe_nb[1:] |= sp_[:-1]
-        safe_nb[:-1] |= sp_[1:]
-        safe_nb[:, 1:] |= sp_[:, :-1]
-        safe_nb[:, :-1] |= sp_[:, 1:]
-        ys, xs = np.nonzero(unsafe & safe_nb)
-        xs = xs.astype(np.int64)
-        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))]
-                                 ).astype(np.int64)
+        rects = _rectangles(unsafe)
         # per window shape: which anchors' windows hold a dead cell (V = 0 at every stage;
         # off the grid too), x packed in bits
         dead_bits = _window_dead(np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True),
@@ -413,18 +405,27 @@ class UnicycleBoundOperator:
             if span not in near_of:
                 w = 2 * span + 1
                 near = maximum_filter(unsafe.astype(np.uint8), size=w)[r:-r, r:-r]
-                near_of[span] = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1)
-                                               ).astype(np.int64)
-            cells = near_of[span]
+                cells = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1))
+                # per padded row y the rectangles that meet rows y - span..y + span
+                y = np.arange(unsafe.shape[0])[:, None]
+                meets = (rects[None, :, 0] <= y + span) & (rects[None, :, 1] >= y - span)
+                rect_ptr = np.concatenate([[0], np.cumsum(meets.sum(axis=1))])
+                near_of[span] = (cells.astype(np.int64), rect_ptr.astype(np.int64),
+                                 np.nonzero(meets)[1].astype(np.int64))
+            cells, rect_ptr, rect_of = near_of[span]
             if cells.size == 0:
                 continue
+            side = 2 * span + 1
+            n_l = int(side).bit_length()
+            table = np.empty((n_l, n_l, side, side, n_words), np.uint64)
             for j in range(n_psi):
                 (px, py), (qx, qy) = feet[j]
-                bits = footprint_offsets(px, py, qx, qy, span, n_words)
+                offset_table(footprint_offsets(px, py, qx, qy, span, n_words), table)
                 wins, win_of = np.unique(self.land[a, j, :n], axis=0, return_inverse=True)
                 wins = wins.astype(np.int64).T.copy()
                 win_shape = shape_order[np.searchsorted(shape_keys, _shape_key(wins[3:].T))]
-                run_split(blocked_planes, cells.size, cells, unsafe, row_ptr, xs, r, bits,
+                run_split(blocked_planes, cells.size, cells, unsafe, rect_ptr, rect_of, rects,
+                          r, table,
                           win_of.reshape(-1).astype(np.int64), win_shape, wins[0], wins[1],
                           np.mod(j + wins[2], n_psi), dead_bits, p_low, margin,
                           out[a * n_psi + j].reshape(-1), span)
@@ -542,6 +543,26 @@ class UnicycleBoundOperator:
         return acc
 
 
+
+
+def _rectangles(mask: np.ndarray) -> np.ndarray:
+    """``(R, 4)`` int64 rectangles (first row, last row, first column, last column) whose
+    union is the True cells of the 2-D ``mask``, disjoint: the runs of each row, a run
+    continuing the rectangle above where that has the same columns."""
+    rects: list[list[int]] = []
+    open_: dict[tuple[int, int], int] = {}
+    for y, row in enumerate(np.asarray(mask, bool)):
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], row.view(np.int8), [0]])))
+        now: dict[tuple[int, int], int] = {}
+        for x0, x1 in zip(edges[::2].tolist(), (edges[1::2] - 1).tolist()):
+            k = open_.get((x0, x1))
+            if k is None:
+                k = len(rects)
+                rects.append([y, y, x0, x1])
+            rects[k][1] = y
+            now[(x0, x1)] = k
+        open_ = now
+    return np.array(rects, np.int64).reshape(-1, 4)
 
 
 def _shape_key(shape: np.ndarray) -> np.ndarray:
