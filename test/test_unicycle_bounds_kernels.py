@@ -1,7 +1,8 @@
 """The unicycle bound's compiled pieces against direct references (issue 19, item 2):
 the window extremes, the screened candidates' product against every action's, the blocked
 mass against a check of every noise pair's footprint (which does not assume the footprint is
-4-connected) and that assumption itself, the screened robust DP against the unscreened
+4-connected) and that assumption itself, its dead-window bits and unsafe rectangles against
+the direct masks, the screened robust DP against the unscreened
 operator, and the memory estimate against tracemalloc's peak."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from reach_ros.core.bounds import (
     check_bounds,
     solve_bounds,
 )
+from reach_ros.core.bounds.unicycle import _rectangles, _window_dead
 from reach_ros.core.grid import Grid, heading_grid
 from reach_ros.core.systems import Unicycle
 from reach_ros.experiments.unicycle_truth import unicycle_config
@@ -168,6 +170,26 @@ def test_blocked_mass_is_the_direct_check_of_every_pairs_footprint():
                         worst = max(worst, got - ref)
     assert worst < 1e-6
     assert fast.max() > 0.3  # the walls block a good share somewhere
+
+
+def test_dead_window_bits_and_rectangles_are_the_direct_masks():
+    rng = np.random.default_rng(7)
+    dead = rng.random((5, 9, 70)) < 0.08
+    shapes = [(1, 1, 1), (3, 2, 1), (2, 1, 5), (8, 3, 2), (6, 4, 4)]
+    bits = _window_dead(dead, shapes)
+    n_psi, n_y, n_x = dead.shape
+    for s, (wx, wy, wpsi) in enumerate(shapes):
+        got = np.unpackbits(bits[s].view(np.uint8), axis=2, bitorder="little")[..., :n_x]
+        for z in range(n_psi):
+            zs = np.mod(z + np.arange(wpsi), n_psi)
+            for y in range(n_y - wy + 1):
+                for x in range(n_x - wx + 1):
+                    assert got[z, y, x] == dead[zs, y:y + wy, x:x + wx].any()
+    mask = dead[0]
+    cover = np.zeros(mask.shape, int)
+    for y0, y1, x0, x1 in _rectangles(mask):
+        cover[y0:y1 + 1, x0:x1 + 1] += 1
+    assert np.array_equal(cover, mask.astype(int))  # disjoint, covering exactly the mask
 
 
 def _small_cfg(**changes):

@@ -604,7 +604,7 @@ def screened_cells(lo, hi, cand, fine, lattice_cont, cont, f, sign, tie_tol, cq,
 
 @njit(nogil=True, cache=True)
 def _footprint_bits(bits, unsafe, by, bx, span, row_ptr, row_x, offset_bits, word_span):
-    """The bit set of the motions (intervals or noise pairs) blocked from the padded cell
+    """The bit set of the heading intervals blocked from the padded cell
     (by, bx): all of them from an unsafe cell, else the OR of ``offset_bits[dy, dx]`` (the
     motions whose footprint holds that offset; words ``word_span[dy, dx]`` only) over the
     unsafe border cells within ``span`` (``row_ptr`` / ``row_x``: the border row by row, x

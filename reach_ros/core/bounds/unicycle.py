@@ -364,11 +364,12 @@ class UnicycleBoundOperator:
         ``safe_low`` is the (x, y) (or (yaw, y, x), reduced with all over yaw) certainly safe
         mask, ``live`` the (yaw, y, x) cells where V may be nonzero.
 
-        Per window shape the anchors whose window holds a dead cell are one bit each
-        (:func:`_window_dead`); per (action, yaw plane) the footprints' offset bits
-        (:func:`reach_ros.core.compiled.footprint_offsets`) and the distinct landing windows
-        go to :func:`reach_ros.core.compiled.blocked_planes`, which sums the masses in pair
-        order."""
+        The unsafe cells (padded) are cut into rectangles (:func:`_rectangles`); per window
+        shape the anchors whose window holds a dead cell are one bit each
+        (:func:`_window_dead`); per (action, yaw plane) the sparse table of the footprints'
+        offset bits (:func:`reach_ros.core.compiled.footprint_offsets`,
+        :func:`reach_ros.core.compiled.offset_table`) and the distinct landing windows go to
+        :func:`reach_ros.core.compiled.blocked_planes`, which sums the masses in pair order."""
         safe = np.asarray(safe_low, bool)
         if safe.ndim == 3:
             safe = safe.all(axis=0)
