@@ -338,14 +338,16 @@ class UnicycleBoundOperator:
                    e_low, e_up, tail, reach, pieces)
 
     # -- map-dependent part ---------------------------------------------------------------
-    def footprints(self, a: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    def footprints(self, a: int, j: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (x, y) windows of the pieces of the swept motion of action ``a`` from yaw plane
-        ``j``: anchors and widths ``(P, K, 2)`` each (lattice cells, relative to B)."""
+        ``j``: anchors and widths ``(P, K, 2)`` each (lattice cells, relative to B); for an
+        array of planes ``(len(j), P, K, 2)``, elementwise the same."""
         rx, ry, rpsi = self.grid.resolution
         p = self.pairs[a]
         dt = self.robot.dt
         t = np.arange(self.pieces + 1) / self.pieces * dt
-        psi0 = self.grid.origin[2] + j * rpsi
+        j = np.asarray(j)
+        psi0 = self.grid.origin[2] + j.reshape(j.shape + (1, 1)) * rpsi
         box = arc_box(psi0, psi0 + rpsi, p[:, None, 0], p[:, None, 1], p[:, None, 2],
                       p[:, None, 3], t[None, :-1], t[None, 1:])
         box = np.broadcast_arrays(*box)
@@ -394,8 +396,11 @@ class UnicycleBoundOperator:
             n = len(self.pairs[a])
             n_words = -(-n // 64)
             p_low = np.ascontiguousarray(self.pair_low[a])
-            feet = [tuple(np.ascontiguousarray(np.moveaxis(arr, -1, 0), np.int64)
-                          for arr in self.footprints(a, j)) for j in range(n_psi)]
+            feet = []
+            for j0 in range(0, n_psi, 8):  # 8 planes at a time (the temporaries stay small)
+                anchor, width = self.footprints(a, np.arange(j0, min(j0 + 8, n_psi)))
+                feet += [tuple(np.ascontiguousarray(np.moveaxis(arr, -1, 0), np.int64)
+                               for arr in (anchor[i], width[i])) for i in range(len(anchor))]
             # this action's footprints reach +- span cells: only cells that near an unsafe
             # cell can be blocked (every other cell's footprints are all safe)
             span = max(max(-px.min(), -py.min(), (px + qx).max() - 1, (py + qy).max() - 1)
