@@ -391,7 +391,7 @@ class UnicycleBoundOperator:
         shape_order = np.argsort(keys)
         shape_keys = keys[shape_order]
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
-        near_of: dict[int, np.ndarray] = {}
+        near_of: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         for a in range(m):
             n = len(self.pairs[a])
             n_words = -(-n // 64)
@@ -431,9 +431,8 @@ class UnicycleBoundOperator:
                 wins = wins.astype(np.int64).T.copy()
                 win_shape = shape_order[np.searchsorted(shape_keys, _shape_key(wins[3:].T))]
                 run_split(blocked_planes, cells.size, cells, unsafe, rect_ptr, rect_of, rects,
-                          r, table,
-                          win_of.reshape(-1).astype(np.int64), win_shape, wins[0], wins[1],
-                          np.mod(j + wins[2], n_psi), dead_bits, p_low, margin,
+                          r, table, win_of.reshape(-1).astype(np.int64), win_shape, wins[0],
+                          wins[1], np.mod(j + wins[2], n_psi), dead_bits, p_low, margin,
                           out[a * n_psi + j].reshape(-1), span)
         return out
 
