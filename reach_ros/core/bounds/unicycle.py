@@ -54,6 +54,8 @@ from ..compiled import (
     blocked_planes,
     candidate_runs,
     finish_planes,
+    footprint_offsets,
+    offset_table,
     run_split,
     shape_planes,
     slide_axis,
@@ -353,14 +355,16 @@ class UnicycleBoundOperator:
                    e_low, e_up, tail, reach, pieces)
 
     # -- map-dependent part ---------------------------------------------------------------
-    def footprints(self, a: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    def footprints(self, a: int, j: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (x, y) windows of the pieces of the swept motion of action ``a`` from yaw plane
-        ``j``: anchors and widths ``(P, K, 2)`` each (lattice cells, relative to B)."""
+        ``j``: anchors and widths ``(P, K, 2)`` each (lattice cells, relative to B); for an
+        array of planes ``(len(j), P, K, 2)``, elementwise the same."""
         rx, ry, rpsi = self.grid.resolution
         p = self.pairs[a]
         dt = self.robot.dt
         t = np.arange(self.pieces + 1) / self.pieces * dt
-        psi0 = self.grid.origin[2] + j * rpsi
+        j = np.asarray(j)
+        psi0 = self.grid.origin[2] + j.reshape(j.shape + (1, 1)) * rpsi
         box = arc_box(psi0, psi0 + rpsi, p[:, None, 0], p[:, None, 1], p[:, None, 2],
                       p[:, None, 3], t[None, :-1], t[None, 1:])
         box = np.broadcast_arrays(*box)
@@ -377,7 +381,14 @@ class UnicycleBoundOperator:
         value is 0 anyway).
 
         ``safe_low`` is the (x, y) (or (yaw, y, x), reduced with all over yaw) certainly safe
-        mask, ``live`` the (yaw, y, x) cells where V may be nonzero."""
+        mask, ``live`` the (yaw, y, x) cells where V may be nonzero.
+
+        The unsafe cells (padded) are cut into rectangles (:func:`_rectangles`); per window
+        shape the anchors whose window holds a dead cell are one bit each
+        (:func:`_window_dead`); per (action, yaw plane) the sparse table of the footprints'
+        offset bits (:func:`reach_ros.core.compiled.footprint_offsets`,
+        :func:`reach_ros.core.compiled.offset_table`) and the distinct landing windows go to
+        :func:`reach_ros.core.compiled.blocked_planes`, which sums the masses in pair order."""
         safe = np.asarray(safe_low, bool)
         if safe.ndim == 3:
             safe = safe.all(axis=0)
@@ -388,30 +399,25 @@ class UnicycleBoundOperator:
         out = np.zeros((m * n_psi, ny, nx), np.float32)
         unsafe = np.pad(~safe, r, constant_values=True)
         live_xy = live.any(axis=0)
-        safe_nb = np.zeros_like(unsafe)
-        sp_ = ~unsafe
-        safe_nb[1:] |= sp_[:-1]
-        safe_nb[:-1] |= sp_[1:]
-        safe_nb[:, 1:] |= sp_[:, :-1]
-        safe_nb[:, :-1] |= sp_[:, 1:]
-        ys, xs = np.nonzero(unsafe & safe_nb)
-        row_ptr = np.concatenate([[0], np.cumsum(np.bincount(ys, minlength=unsafe.shape[0]))])
-        # dead cells (V = 0 at every stage), padded by r in x, y (off the grid) and doubled in
-        # yaw so that every wrapped yaw window is contiguous; a 3-D summed-area table
-        dead = np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True)
-        dead = np.concatenate([dead, dead], axis=0).astype(np.int32)
-        sat = np.pad(dead, [(1, 0), (1, 0), (1, 0)])
-        del dead
-        for axis in range(3):  # counts below 2^31 (the memory check refuses larger lattices)
-            np.cumsum(sat, axis=axis, out=sat)
+        rects = _rectangles(unsafe)
+        # per window shape: which anchors' windows hold a dead cell (V = 0 at every stage;
+        # off the grid too), x packed in bits
+        dead_bits = _window_dead(np.pad(~live, [(0, 0), (r, r), (r, r)], constant_values=True),
+                                 self.shapes)
+        keys = _shape_key(np.array(self.shapes, np.int64).reshape(-1, 3))
+        shape_order = np.argsort(keys)
+        shape_keys = keys[shape_order]
         margin = 4 * (max(len(p) for p in self.pairs) + 2) * _EPS
-        near_of: dict[int, np.ndarray] = {}
+        near_of: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         for a in range(m):
             n = len(self.pairs[a])
             n_words = -(-n // 64)
             p_low = np.ascontiguousarray(self.pair_low[a])
-            feet = [tuple(np.moveaxis(arr, -1, 0) for arr in self.footprints(a, j))
-                    for j in range(n_psi)]
+            feet = []
+            for j0 in range(0, n_psi, 8):  # 8 planes at a time (the temporaries stay small)
+                anchor, width = self.footprints(a, np.arange(j0, min(j0 + 8, n_psi)))
+                feet += [tuple(np.ascontiguousarray(np.moveaxis(arr, -1, 0), np.int64)
+                               for arr in (anchor[i], width[i])) for i in range(len(anchor))]
             # this action's footprints reach +- span cells: only cells that near an unsafe
             # cell can be blocked (every other cell's footprints are all safe)
             span = max(max(-px.min(), -py.min(), (px + qx).max() - 1, (py + qy).max() - 1)
@@ -422,26 +428,29 @@ class UnicycleBoundOperator:
             if span not in near_of:
                 w = 2 * span + 1
                 near = maximum_filter(unsafe.astype(np.uint8), size=w)[r:-r, r:-r]
-                near_of[span] = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1)
-                                               ).astype(np.int64)
-            cells = near_of[span]
+                cells = np.flatnonzero((near.astype(bool) & live_xy).reshape(-1))
+                # per padded row y the rectangles that meet rows y - span..y + span
+                y = np.arange(unsafe.shape[0])[:, None]
+                meets = (rects[None, :, 0] <= y + span) & (rects[None, :, 1] >= y - span)
+                rect_ptr = np.concatenate([[0], np.cumsum(meets.sum(axis=1))])
+                near_of[span] = (cells.astype(np.int64), rect_ptr.astype(np.int64),
+                                 np.nonzero(meets)[1].astype(np.int64))
+            cells, rect_ptr, rect_of = near_of[span]
             if cells.size == 0:
                 continue
-            d = np.arange(-span, span + 1)
+            side = 2 * span + 1
+            n_l = int(side).bit_length()
+            table = np.empty((n_l, n_l, side, side, n_words), np.uint64)
             for j in range(n_psi):
                 (px, py), (qx, qy) = feet[j]
-                foot = np.zeros((n, 2 * span + 1, 2 * span + 1), bool)
-                for k in range(px.shape[1]):
-                    in_x = (px[:, k, None] <= d) & (d < (px[:, k] + qx[:, k])[:, None])
-                    in_y = (py[:, k, None] <= d) & (d < (py[:, k] + qy[:, k])[:, None])
-                    foot |= in_y[:, :, None] & in_x[:, None, :]
-                packed = np.packbits(foot, axis=0, bitorder="little")
-                packed = np.pad(packed, [(0, n_words * 8 - packed.shape[0]), (0, 0), (0, 0)])
-                bits = np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8")
-                land = np.ascontiguousarray(self.land[a, j, :n])
-                run_split(blocked_planes, cells.size, cells, unsafe, row_ptr.astype(np.int64),
-                          xs.astype(np.int64), r, bits.astype(np.uint64), land, j, n_psi,
-                          sat, p_low, margin, out[a * n_psi + j].reshape(-1), span)
+                offset_table(footprint_offsets(px, py, qx, qy, span, n_words), table)
+                wins, win_of = np.unique(self.land[a, j, :n], axis=0, return_inverse=True)
+                wins = wins.astype(np.int64).T.copy()
+                win_shape = shape_order[np.searchsorted(shape_keys, _shape_key(wins[3:].T))]
+                run_split(blocked_planes, cells.size, cells, unsafe, rect_ptr, rect_of, rects,
+                          r, table, win_of.reshape(-1).astype(np.int64), win_shape, wins[0],
+                          wins[1], np.mod(j + wins[2], n_psi), dead_bits, p_low, margin,
+                          out[a * n_psi + j].reshape(-1), span)
         return out
 
     # -- the one-step operator ------------------------------------------------------------
@@ -565,6 +574,82 @@ class UnicycleBoundOperator:
         return out
 
 
+
+
+def _rectangles(mask: np.ndarray) -> np.ndarray:
+    """``(R, 4)`` int64 rectangles (first row, last row, first column, last column) whose
+    union is the True cells of the 2-D ``mask``, disjoint: the runs of each row, a run
+    continuing the rectangle above where that has the same columns."""
+    rects: list[list[int]] = []
+    open_: dict[tuple[int, int], int] = {}
+    for y, row in enumerate(np.asarray(mask, bool)):
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], row.view(np.int8), [0]])))
+        now: dict[tuple[int, int], int] = {}
+        for x0, x1 in zip(edges[::2].tolist(), (edges[1::2] - 1).tolist()):
+            k = open_.get((x0, x1))
+            if k is None:
+                k = len(rects)
+                rects.append([y, y, x0, x1])
+            rects[k][1] = y
+            now[(x0, x1)] = k
+        open_ = now
+    return np.array(rects, np.int64).reshape(-1, 4)
+
+
+def _shape_key(shape: np.ndarray) -> np.ndarray:
+    """One int64 per window shape ``(..., 3)`` (widths below 2^20)."""
+    return (shape[..., 0] << 40) | (shape[..., 1] << 20) | shape[..., 2]
+
+
+def _window_dead(dead: np.ndarray, shapes: list[tuple[int, int, int]]) -> np.ndarray:
+    """``(S, n_psi, Y, ceil(X / 64))`` uint64: for each window shape (wx, wy, wyaw) of
+    ``shapes``, bit x % 64 of word x // 64 of ``[s, z, y]`` set where the window
+    ``dead[z:z + wyaw (wrapping), y:y + wy, x:x + wx]`` of the ``(n_psi, Y, X)`` mask holds
+    a True cell (anchors whose window leaves the array: undefined). By doubling ORs of the
+    packed mask shifted per axis (exact, bit operations only); the shapes sorted by (wx, wy),
+    so the x and the (x, y) passes are shared."""
+    n_psi, n_y, n_x = dead.shape
+    n_xw = -(-n_x // 64)
+    packed = np.packbits(dead, axis=2, bitorder="little")
+    packed = np.pad(packed, [(0, 0), (0, 0), (0, n_xw * 8 - packed.shape[2])])
+    packed = np.ascontiguousarray(packed).view("<u8").astype(np.uint64)
+    out = np.empty((len(shapes), n_psi, n_y, n_xw), np.uint64)
+
+    def grow(a: np.ndarray, w: int, shift_or) -> np.ndarray:
+        a = a.copy()
+        c = 1
+        while c < w:  # a[i] = OR of the c cells from i; then of c + s cells
+            s = min(c, w - c)
+            shift_or(a, s)
+            c += s
+        return a
+
+    def or_x(a: np.ndarray, s: int) -> None:
+        q, r = divmod(s, 64)
+        moved = np.zeros_like(a)
+        if q < n_xw:
+            if r == 0:
+                moved[..., :n_xw - q] = a[..., q:]
+            else:
+                moved[..., :n_xw - q] = a[..., q:] >> np.uint64(r)
+                moved[..., :n_xw - q - 1] |= a[..., q + 1:] << np.uint64(64 - r)
+        a |= moved
+
+    def or_y(a: np.ndarray, s: int) -> None:
+        a[:, :-s] |= a[:, s:].copy()
+
+    def or_yaw(a: np.ndarray, s: int) -> None:
+        a |= np.roll(a, -s, axis=0)
+
+    x_key, x_or, xy_key, xy_or = None, None, None, None
+    for i in sorted(range(len(shapes)), key=lambda k: shapes[k]):
+        wx, wy, wpsi = shapes[i]
+        if x_key != wx:
+            x_key, x_or, xy_key = wx, grow(packed, wx, or_x), None
+        if xy_key != wy:
+            xy_key, xy_or = wy, grow(x_or, wy, or_y)
+        out[i] = grow(xy_or, min(wpsi, n_psi), or_yaw)
+    return out
 
 
 def _round_width(width: np.ndarray) -> np.ndarray:
