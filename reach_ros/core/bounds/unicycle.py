@@ -44,7 +44,7 @@ noise (what is not guaranteed: docs/bounds.md).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import maximum_filter
@@ -250,6 +250,8 @@ class UnicycleBoundOperator:
     tail: np.ndarray
     reach: int
     pieces: int
+    #: float32 work arrays kept from one step to the next (:meth:`_scratch`)
+    _work: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_actions(self) -> int:
@@ -464,24 +466,37 @@ class UnicycleBoundOperator:
         extremes are computed once per width and kept only while they are needed; each pass
         is :func:`reach_ros.core.compiled.slide_axis` (van Herk / Gil-Werman, compiled,
         every CPU)."""
-        vp = np.pad(np.asarray(v, np.float32).reshape(self.grid.shape),
-                    [(0, 0), (self.reach, self.reach), (self.reach, self.reach)])
+        r = self.reach
+        n_psi, ny, nx = self.grid.shape
+        vp = self._scratch("v", (n_psi, ny + 2 * r, nx + 2 * r))
+        vp.fill(0.0)
+        vp[:, r:r + ny, r:r + nx] = np.asarray(v, np.float32).reshape(self.grid.shape)
         x_key, x_ext, xy_key, xy_ext = None, None, None, None
-        held = np.empty((min(HELD_SHAPES, len(self.shapes)), *vp.shape), np.float32)
+        held = self._scratch("held", (min(HELD_SHAPES, len(self.shapes)), *vp.shape))
         for g in range(self.ptr.shape[0]):
             for t, i in enumerate(self.group_shapes(g)):
                 wx, wy, wpsi = self.shapes[i]
                 if x_key != wx:
                     x_key, x_ext, xy_key, xy_ext = wx, None, None, None
-                    x_ext = slide_axis(vp, wx, 2, lower, False)
+                    x_ext = slide_axis(vp, wx, 2, lower, False, self._scratch("x", vp.shape))
                 if xy_key != wy:
                     xy_key, xy_ext = wy, None
-                    xy_ext = slide_axis(x_ext, wy, 1, lower, False)
+                    xy_ext = slide_axis(x_ext, wy, 1, lower, False,
+                                        self._scratch("xy", vp.shape))
                 if min(wpsi, self.n_psi) > 1:
                     slide_axis(xy_ext, min(wpsi, self.n_psi), 0, lower, True, held[t])
                 else:
                     held[t] = xy_ext
             yield g, held
+
+    def _scratch(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        """The float32 work array ``name`` of ``shape``, kept between calls: a step writes the
+        memory the step before used, instead of fresh pages (each first write of a page
+        faults, which at the shipped lattice cost more than the running extremes)."""
+        buf = self._work.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._work[name] = np.empty(shape, np.float32)
+        return buf
 
     def group_shapes(self, g: int) -> range:
         """The indices into ``shapes`` of group ``g`` (:meth:`window_extremes`)."""
@@ -553,7 +568,8 @@ class UnicycleBoundOperator:
         first = r + np.arange(ny) + lo_y
         live = cum[np.minimum(first + span, len(rows))] > cum[np.clip(first, 0, len(rows))]
         w_all = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
-        acc = np.zeros((m, n_psi, ny, nx), np.float32)
+        acc = self._scratch("sums", (m, n_psi, ny, nx))
+        acc.fill(0.0)
         for g, ext in self.window_extremes(v, lower):
             ptr = np.ascontiguousarray(self.ptr[g])
             run_split(shape_planes, n_psi, ext, ptr, self.e_sid - g * HELD_SHAPES,
