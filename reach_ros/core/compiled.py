@@ -756,7 +756,7 @@ def warm_up() -> None:
     run_ptr, run_x0, run_n = candidate_runs(cand4, 1, 4)
     shape_planes(0, 1, np.zeros((1, 1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
                  cols, cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_), run_ptr,
-                 run_x0, run_n, 1, 1, acc)
+                 run_x0, run_n, 1, 1, True, acc)
     for lower in (True, False):
         finish_planes(0, 1, acc, np.zeros_like(acc), cand4, 1, 1, 1.0, np.zeros(1),
                       np.zeros((1, 1, 1), np.float32), np.zeros((1, 1, 1, 1), np.float32), 1,
@@ -834,7 +834,7 @@ def candidate_runs(cand, m, gap):  # pragma: no cover - compiled
 
 @njit(nogil=True, cache=True, fastmath={"contract"})
 def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, reach, live,
-                 run_ptr, run_x0, run_n, fz, f, acc):  # pragma: no cover - compiled
+                 run_ptr, run_x0, run_n, fz, f, first, acc):  # pragma: no cover - compiled
     """Yaw lattice planes ``lo..hi-1`` (each row y of a plane j for every action a in turn, so
     that the actions share the rows of ``ext`` they read while these are in cache) of one
     group of window shapes' share of the unicycle's bound product (:meth:`reach_ros.core.
@@ -867,8 +867,11 @@ def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, rea
         The candidate spans of :func:`candidate_runs` (cells).
     fz, f : int
         Lattice cells per cell in yaw and in x and y.
+    first : bool
+        The first group: the spans of ``acc`` are set to 0 first (elsewhere ``acc`` is left
+        as it was: never read).
     acc : numpy.ndarray
-        ``(m, n_psi, ny, nx)`` float32 sums per action, added to.
+        ``(m, n_psi, ny, nx)`` float32 sums per action, added to on the spans.
     """
     ny = acc.shape[2]
     ncy = ny // f
@@ -876,18 +879,19 @@ def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, rea
     for j in range(lo, hi):
         cz = j // fz
         for y in range(ny):
-            if not live[y]:
-                continue
             for a in range(m):
-                p = a * n_psi + j
-                e0, e1 = ptr[p], ptr[p + 1]
-                if e0 == e1:
-                    continue
                 q = (a * nz + cz) * ncy + y // f
                 r0, r1 = run_ptr[q], run_ptr[q + 1]
                 if r0 == r1:
                     continue
                 out = acc[a, j, y]
+                if first:  # the sums start at 0 on the spans (the only elements read)
+                    for r in range(r0, r1):
+                        out[run_x0[r] * f:(run_x0[r] + run_n[r]) * f] = 0.0
+                p = a * n_psi + j
+                e0, e1 = ptr[p], ptr[p + 1]
+                if e0 == e1 or not live[y]:
+                    continue
                 base = reach + y
                 e = e0
                 while e + 8 <= e1:
@@ -973,6 +977,7 @@ def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz
     has_blocked = blocked.shape[0] > 0
     tighten = screen.shape[0] > 0
     per = n_psi * ny
+    box_of = np.arange(nx) // g  # the screening box of each column, divided once
     for i in range(lo, hi):
         s = i // per
         z = (i % per) // ny
@@ -985,7 +990,8 @@ def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz
             sums = acc[a, z, y]
             grow = blocked[a * n_psi + z, y] if has_blocked else sums
             tail = add[a]
-            for x in range(cx * f, cx * f + f):
+            for t in range(f):
+                x = cx * f + t
                 val = scale * np.float64(sums[x]) + tail
                 if has_blocked:
                     # the subtraction's own rounding (half an ulp of 1) rounded away too
@@ -993,7 +999,7 @@ def finish_planes(lo, hi, acc, out, cand, fz, f, scale, add, blocked, screen, gz
                 val = min(1.0, max(0.0, val))
                 r = _round32(val, lower)
                 if tighten:
-                    other = screen[a, sz, sy, x // g]
+                    other = screen[a, sz, sy, box_of[x]]
                     r = max(r, other) if lower else min(r, other)
                 row[x] = r
 

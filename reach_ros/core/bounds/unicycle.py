@@ -568,13 +568,14 @@ class UnicycleBoundOperator:
         first = r + np.arange(ny) + lo_y
         live = cum[np.minimum(first + span, len(rows))] > cum[np.clip(first, 0, len(rows))]
         w_all = np.ascontiguousarray(self.e_low if lower else self.e_up, np.float32)
-        acc = self._scratch("sums", (m, n_psi, ny, nx))
-        acc.fill(0.0)
+        acc = self._scratch("sums", (m, n_psi, ny, nx))  # set on the spans by group 0
+        if self.ptr.shape[0] == 0:
+            acc.fill(0.0)
         for g, ext in self.window_extremes(v, lower):
             ptr = np.ascontiguousarray(self.ptr[g])
             run_split(shape_planes, n_psi, ext, ptr, self.e_sid - g * HELD_SHAPES,
                       self.e_dpsi, self.e_dy, self.e_dx, w_all, n_psi, m, r, live, run_ptr,
-                      run_x0, run_n, fz, fx, acc)
+                      run_x0, run_n, fz, fx, g == 0, acc)
             del ext
         gamma = self.margin()
         if lower:
