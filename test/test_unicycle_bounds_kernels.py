@@ -340,3 +340,46 @@ def test_the_lightest_noise_pairs_are_left_out_and_counted_in_the_upper_tail():
         assert budget_op.pair_up[a].sum() + budget_op.tail[a] >= 1.0
         assert budget_op.tail[a] >= exact.tail[a] + math.fsum(exact.pair_up[a][left])
         assert budget_op.pair_low[a].sum() <= 1.0
+
+
+def _reference_runs(cand: np.ndarray, m: int, gap: int) -> dict:
+    """Per (action, cz, cy) the runs (start, length) of its candidate cells, gaps of at most
+    ``gap`` cells bridged, from a boolean mask."""
+    k, nz, ny, nx = cand.shape
+    out = {}
+    for cz in range(nz):
+        for cy in range(ny):
+            for a in range(m):
+                xs = np.flatnonzero((cand[:, cz, cy] == a).any(axis=0))
+                runs, i = [], 0
+                while i < len(xs):
+                    start, end = int(xs[i]), int(xs[i]) + 1
+                    i += 1
+                    while i < len(xs) and xs[i] - end <= gap:
+                        end, i = int(xs[i]) + 1, i + 1
+                    runs.append((start, end - start))
+                out[a, cz, cy] = runs
+    return out
+
+
+def test_candidate_runs_are_each_actions_candidate_cells_with_short_gaps_bridged():
+    from reach_ros.core.compiled import candidate_runs
+
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        m, k = int(rng.integers(1, 6)), int(rng.integers(1, 4))
+        nz, ny, nx = (int(x) for x in rng.integers(1, 8, 3))
+        cand = rng.integers(0, m, (k, nz, ny, nx)).astype(np.int64)  # repeats included
+        gap = int(rng.integers(0, 4))
+        ptr, x0, n = candidate_runs(cand, m, gap)
+        for (a, cz, cy), runs in _reference_runs(cand, m, gap).items():
+            q = (a * nz + cz) * ny + cy
+            assert list(zip(x0[ptr[q]:ptr[q + 1]].tolist(), n[ptr[q]:ptr[q + 1]].tolist())) == runs
+
+
+def test_first_best_is_numpys_first_argmax_and_argmin():
+    from reach_ros.core.compiled import first_best
+
+    q = np.random.default_rng(5).integers(0, 4, (7, 3, 5, 2100)).astype(float)  # many ties
+    assert np.array_equal(first_best(q, 1.0), np.argmax(q, axis=0))
+    assert np.array_equal(first_best(q, -1.0), np.argmin(q, axis=0))

@@ -40,6 +40,7 @@ __all__ = [
     "candidate_rows",
     "candidate_runs",
     "finish_planes",
+    "first_best",
     "footprint_offsets",
     "offset_table",
     "policy_cells",
@@ -754,6 +755,7 @@ def warm_up() -> None:
         slide_axis(np.zeros((1, 2, 2), np.float32), 2, 1, lower, False)
         slide_axis(np.zeros((2, 1, 2), np.float32), 2, 2, lower, True)
     run_ptr, run_x0, run_n = candidate_runs(cand4, 1, 4)
+    first_best(np.zeros((2, 3)), 1.0)
     shape_planes(0, 1, np.zeros((1, 1, 1, 1), np.float32), np.zeros(2, np.int64), cols, cols,
                  cols, cols, np.zeros(1, np.float32), 1, 1, 0, np.ones(1, np.bool_), run_ptr,
                  run_x0, run_n, 1, 1, True, acc)
@@ -772,12 +774,90 @@ def warm_up() -> None:
 
 
 @njit(nogil=True, cache=True)
-def candidate_runs(cand, m, gap):  # pragma: no cover - compiled
+def _first_best(lo, hi, q, sign, out):  # pragma: no cover - compiled
+    """Cells ``lo..hi-1`` of :func:`first_best`, 1024 at a time (each action's values of a
+    block are contiguous)."""
+    m = q.shape[0]
+    for c0 in range(lo, hi, 1024):
+        c1 = min(hi, c0 + 1024)
+        for i in range(c0, c1):
+            out[i] = 0
+        for u in range(1, m):
+            for i in range(c0, c1):
+                if sign * q[u, i] > sign * q[out[i], i]:
+                    out[i] = u
+
+
+def first_best(q: np.ndarray, sign: float) -> np.ndarray:
+    """``np.argmax(sign * q, axis=0)`` (per cell the first action with the best value) on
+    every CPU; numpy's reduction over the first axis strides through memory.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        ``(m, *cells)``.
+    sign : float
+        1 (the largest is best) or -1 (the smallest).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``cells``-shaped int64.
+    """
+    flat = np.ascontiguousarray(q).reshape(q.shape[0], -1)
+    out = np.empty(flat.shape[1], np.int64)
+    run_split(_first_best, flat.shape[1], flat, float(sign), out)
+    return out.reshape(q.shape[1:])
+
+
+@njit(nogil=True, cache=True)
+def _row_runs(lo, hi, cand, m, gap, ptr, x0, n):  # pragma: no cover - compiled
+    """Cell rows ``lo..hi-1`` (row = cz ny + cy) of :func:`candidate_runs`: with ``x0`` of
+    length 0, the count of runs of each (a, cz, cy) into ``ptr[(a nz + cz) ny + cy + 1]``;
+    else the runs themselves, written from ``ptr[(a nz + cz) ny + cy]`` on. Each action's
+    candidate cells of the row are listed in order first (k nx work, not m nx)."""
+    k, nz, ny, nx = cand.shape
+    fill = x0.shape[0] > 0
+    cells = np.empty((m, nx), np.int64)  # each action's candidate cells of the row, in order
+    count = np.zeros(m, np.int64)
+    for row in range(lo, hi):
+        cz, cy = row // ny, row % ny
+        count[:] = 0
+        for cx in range(nx):
+            for s in range(k):
+                a = cand[s, cz, cy, cx]
+                c = count[a]
+                if c == 0 or cells[a, c - 1] != cx:  # a repeated candidate counts once
+                    cells[a, c] = cx
+                    count[a] = c + 1
+        for a in range(m):
+            q = (a * nz + cz) * ny + cy
+            runs = 0
+            pos = ptr[q] if fill else 0
+            i = 0
+            while i < count[a]:
+                start = cells[a, i]
+                end = start + 1
+                i += 1
+                while i < count[a] and cells[a, i] - end <= gap:  # bridge the gap
+                    end = cells[a, i] + 1
+                    i += 1
+                if fill:
+                    x0[pos + runs] = start
+                    n[pos + runs] = end - start
+                runs += 1
+            if not fill:
+                ptr[q + 1] = runs
+
+
+def candidate_runs(cand: np.ndarray, m: int, gap: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The spans of cells where each action is a candidate, per cell row: CSR over rows
-    ``(a, cz, cy)`` (``ptr``, length ``m nz ny + 1``) of ``(x0, n)`` in cells (``x0``,
-    ``n``), runs of candidate cells with gaps of at most ``gap`` other cells bridged (the
-    product computes a bridged gap too, harmlessly: its result is read only where the action
-    is a candidate, and a longer run is cheaper than two short ones).
+    ``(a, cz, cy)`` (``ptr``, length ``m nz ny + 1``) of ``(x0, n)`` in cells, runs of
+    candidate cells with gaps of at most ``gap`` other cells bridged (the product computes a
+    bridged gap too, harmlessly: its result is read only where the action is a candidate,
+    and a longer run is cheaper than two short ones); counted, then filled, on every CPU
+    (:func:`_row_runs`).
 
     Parameters
     ----------
@@ -793,43 +873,16 @@ def candidate_runs(cand, m, gap):  # pragma: no cover - compiled
     ptr, x0, n : numpy.ndarray
         int64.
     """
-    k, nz, ny, nx = cand.shape
-    rows = m * nz * ny
-    ptr = np.zeros(rows + 1, np.int64)
-    mark = np.zeros((m, nx), np.bool_)
-    for fill in range(2):
-        if fill:
-            for i in range(rows):
-                ptr[i + 1] += ptr[i]
-            x0 = np.empty(ptr[rows], np.int64)
-            n = np.empty(ptr[rows], np.int64)
-            pos = ptr[:-1].copy()
-        for cz in range(nz):
-            for cy in range(ny):
-                mark[:] = False
-                for s in range(k):
-                    for cx in range(nx):
-                        mark[cand[s, cz, cy, cx], cx] = True
-                for a in range(m):
-                    row = (a * nz + cz) * ny + cy
-                    last = -1  # the end (exclusive) of the open run
-                    start = 0
-                    for cx in range(nx + 1):
-                        if cx < nx and not mark[a, cx]:
-                            continue
-                        if cx < nx and last >= 0 and cx - last <= gap:
-                            last = cx + 1  # extend the open run over the gap
-                            continue
-                        if last >= 0:  # close the open run
-                            if fill:
-                                x0[pos[row]] = start
-                                n[pos[row]] = last - start
-                                pos[row] += 1
-                            else:
-                                ptr[row + 1] += 1
-                        if cx < nx:
-                            start, last = cx, cx + 1
-    return ptr, x0, n
+    cand = np.ascontiguousarray(cand, np.int64)
+    _, nz, ny, _ = cand.shape
+    ptr = np.zeros(m * nz * ny + 1, np.int64)
+    none = np.zeros(0, np.int64)
+    run_split(_row_runs, nz * ny, cand, m, gap, ptr, none, none)
+    np.cumsum(ptr, out=ptr)
+    x0 = np.empty(max(int(ptr[-1]), 1), np.int64)
+    n = np.empty_like(x0)
+    run_split(_row_runs, nz * ny, cand, m, gap, ptr, x0, n)
+    return ptr, x0[:ptr[-1]], n[:ptr[-1]]
 
 
 @njit(nogil=True, cache=True, fastmath={"contract"})

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..compiled import (
+    first_best,
     rank_candidates,
     run_split,
     screened_cells,
@@ -227,8 +228,7 @@ class _BoundStep:
             run_split(rank_candidates, cells[0] * cells[1], flat, 1, sign, prev, cand)
             cand = cand.reshape(self.k, *cells)
             if sticky:
-                last = (np.argmax(previous, axis=0) if sign > 0 else
-                        np.argmin(previous, axis=0))
+                last = first_best(previous, sign)
                 missing = ~(cand == last[None]).any(axis=0)
                 cand = np.concatenate([cand, np.where(missing, last, cand[0])[None]])
             del flat, worst
