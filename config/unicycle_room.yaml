@@ -50,8 +50,9 @@
     safety:
       path: swept
     # certified bounds (docs/bounds.md, "The differential-drive robot"): off; with mode lower
-    # these settings keep 0.79 of Omega(0.9) at 40 steps, for about 34x the nominal DP's time
-    # and 6.7 GB (docs/benchmarks.md, "Certified unicycle bounds")
+    # these settings keep 0.78 of Omega(0.9) at 40 steps, for about 8x the nominal DP's time
+    # (about 5 minutes on 2 cores) and 7 GB (estimated 9.5 GB; docs/benchmarks.md,
+    # "Certified unicycle bounds")
     bounds:
       mode: none
       subboxes: 2
