@@ -275,7 +275,7 @@ def check_bounds(system: System, grid: Grid, horizon: int, settings: BoundSettin
         f = settings.factors(grid)
         padded = 2 * (grid.counts[0] * f[0] + 2 * reach) * (grid.counts[1] * f[1] + 2 * reach) * (
             grid.counts[2] * f[2] + 1)
-        if padded >= 2 ** 31:  # over 8 GiB per float32 array of the padded lattice: refused
+        if padded >= 2 ** 31:  # 2^30 padded cells: 4 GiB per float32 array, refused outright
             raise BoundError(f"the unicycle's bound lattice of {padded // 2:,} padded cells is "
                              "too large; use larger cells or fewer bounds.subboxes")
     need = bound_memory_bytes(grid, robot.n_actions, horizon, settings, path == "swept",
