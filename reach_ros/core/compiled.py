@@ -885,6 +885,13 @@ def candidate_runs(cand: np.ndarray, m: int, gap: int
     return ptr, x0[:ptr[-1]], n[:ptr[-1]]
 
 
+@njit(nogil=True, cache=True, inline="always")
+def _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e, j, n_psi, base, reach):  # pragma: no cover
+    """The row of the window extremes that stencil entry ``e`` of yaw plane ``j`` reads for
+    lattice row ``base - reach``, from its first column on (:func:`shape_planes`)."""
+    return ext[e_sid[e], (j + e_dpsi[e]) % n_psi, base + e_dy[e], reach + e_dx[e]:]
+
+
 @njit(nogil=True, cache=True, fastmath={"contract"})
 def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, reach, live,
                  run_ptr, run_x0, run_n, fz, f, first, acc):  # pragma: no cover - compiled
@@ -948,27 +955,20 @@ def shape_planes(lo, hi, ext, ptr, e_sid, e_dpsi, e_dy, e_dx, e_w, n_psi, m, rea
                 base = reach + y
                 e = e0
                 while e + 8 <= e1:
-                    c0 = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, base + e_dy[e], reach + e_dx[e]:]
-                    c1 = ext[e_sid[e + 1], (j + e_dpsi[e + 1]) % n_psi, base + e_dy[e + 1],
-                             reach + e_dx[e + 1]:]
-                    c2 = ext[e_sid[e + 2], (j + e_dpsi[e + 2]) % n_psi, base + e_dy[e + 2],
-                             reach + e_dx[e + 2]:]
-                    c3 = ext[e_sid[e + 3], (j + e_dpsi[e + 3]) % n_psi, base + e_dy[e + 3],
-                             reach + e_dx[e + 3]:]
-                    c4 = ext[e_sid[e + 4], (j + e_dpsi[e + 4]) % n_psi, base + e_dy[e + 4],
-                             reach + e_dx[e + 4]:]
-                    c5 = ext[e_sid[e + 5], (j + e_dpsi[e + 5]) % n_psi, base + e_dy[e + 5],
-                             reach + e_dx[e + 5]:]
-                    c6 = ext[e_sid[e + 6], (j + e_dpsi[e + 6]) % n_psi, base + e_dy[e + 6],
-                             reach + e_dx[e + 6]:]
-                    c7 = ext[e_sid[e + 7], (j + e_dpsi[e + 7]) % n_psi, base + e_dy[e + 7],
-                             reach + e_dx[e + 7]:]
+                    c0 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e, j, n_psi, base, reach)
+                    c1 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 1, j, n_psi, base, reach)
+                    c2 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 2, j, n_psi, base, reach)
+                    c3 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 3, j, n_psi, base, reach)
+                    c4 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 4, j, n_psi, base, reach)
+                    c5 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 5, j, n_psi, base, reach)
+                    c6 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 6, j, n_psi, base, reach)
+                    c7 = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e + 7, j, n_psi, base, reach)
                     for r in range(r0, r1):
                         _segment(out, run_x0[r] * f, run_n[r] * f, e_w, e, c0, c1, c2, c3, c4, c5,
                                  c6, c7)
                     e += 8
                 while e < e1:
-                    row = ext[e_sid[e], (j + e_dpsi[e]) % n_psi, base + e_dy[e], reach + e_dx[e]:]
+                    row = _entry_row(ext, e_sid, e_dpsi, e_dy, e_dx, e, j, n_psi, base, reach)
                     w = e_w[e]
                     for r in range(r0, r1):
                         x0 = run_x0[r] * f
