@@ -16,6 +16,7 @@ from typing import Any
 os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import OccupancyGrid  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -136,6 +137,17 @@ def serving_node(factory, name: str, params_for: Callable[[Path], dict[str, Any]
     wait_ready(proc)
     yield proc, tmp
     assert proc.stop() == 0, proc.log()
+
+
+def diagnostic_values(ros: Any, node: str, suffix: str) -> dict[str, str]:
+    """The key/value pairs of ``node``'s first /diagnostics status that has a key ending in
+    ``suffix`` (waited for over DDS through ``ros``, the shared client fixture)."""
+    msg = ros.wait_for_message(
+        DiagnosticArray, "/diagnostics",
+        lambda m: any(s.hardware_id == node and any(kv.key.endswith(suffix) for kv in s.values)
+                      for s in m.status),
+        qos=10)
+    return {kv.key: kv.value for s in msg.status if s.hardware_id == node for kv in s.values}
 
 
 def occupancy_grid_msg(width: int, height: int, data: list[int], resolution: float = 1.0,

@@ -10,7 +10,6 @@ import time
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, GetPlan, LoadMap
 from rcl_interfaces.srv import SetParameters
@@ -20,6 +19,7 @@ from ros_helpers import (
     NODE,
     REPO,
     NodeProcess,
+    diagnostic_values,
     serving_node,
     small_params,
     wait_ready,
@@ -256,12 +256,7 @@ def test_get_plan_follows_the_policy_that_plan_policy_selects(ros, tables, model
 
 
 def test_diagnostics_report_the_gap(ros, tables):
-    msg = ros.wait_for_message(
-        DiagnosticArray, "/diagnostics",
-        lambda m: any(s.hardware_id == NODE and any(kv.key.endswith("certified_share")
-                                                     for kv in s.values) for s in m.status),
-        qos=10)
-    values = {kv.key: kv.value for s in msg.status if s.hardware_id == NODE for kv in s.values}
+    values = diagnostic_values(ros, NODE, "certified_share")
     for problem, table in tables.items():
         stage = table.horizon - H
         gap = (table.values_upper[stage] - table.values_lower[stage])[table.safe_mask]

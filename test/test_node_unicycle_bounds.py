@@ -9,10 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap, LoadMap
-from ros_helpers import NODE, REPO, serving_node
+from ros_helpers import NODE, REPO, diagnostic_values, serving_node
 
 from reach_ros.cache import TableCache
 from reach_ros.config import flatten, validate
@@ -78,11 +77,6 @@ def test_query_map_serves_the_lower_bound_of_a_yaw_bin(ros, table):
 
 
 def test_diagnostics_report_the_certified_share(ros, table):
-    msg = ros.wait_for_message(
-        DiagnosticArray, "/diagnostics",
-        lambda m: any(s.hardware_id == NODE and any(kv.key.endswith("certified_share")
-                                                     for kv in s.values) for s in m.status),
-        qos=10)
-    values = {kv.key: kv.value for s in msg.status if s.hardware_id == NODE for kv in s.values}
+    values = diagnostic_values(ros, NODE, "certified_share")
     certified = int((table.values_lower[0] >= P).sum())
     assert values[f"{PROBLEM}.certified_safe_set_cells"] == str(certified)
