@@ -301,6 +301,8 @@ def build_model(
         hint = "" if occupancy is None else overlap_hint(grid, occupancy)
         raise ConfigError(cfg.source, "safe_set", "a safe set with at least one free cell"
                           + (f" ({hint})" if hint else ""))
+    for problem in cfg["problems"]:  # bounds that cannot be had: refused before the kernel
+        _bounds_request(cfg, system, grid, cfg["horizon"], Problem(problem).maximise)
     t0 = time.perf_counter()
     kernel = _reusable(kernel, grid, path, safe_mask)
     if kernel is None:
@@ -438,7 +440,7 @@ def solve(
     if method not in ("dp", "lp", "lp-joint", "rbf"):
         raise ConfigError(cfg.source, "method", "one of dp, lp, lp-joint, rbf", method)
     actions, _ = interface_actions(model.system)
-    bounds = _bounds_request(model, n, Problem(problem).maximise)  # refused before any work
+    bounds = _bounds_request(cfg, model.system, model.grid, n, Problem(problem).maximise)
     meta = table_metadata(model, problem)
     inst, box = problem_instance(model, problem, n, crop)
     t0 = time.perf_counter()
@@ -477,9 +479,9 @@ def solve(
     return table
 
 
-def _bounds_request(model: Model, horizon: int, maximise: bool = True):
+def _bounds_request(cfg: ReachConfig, system, grid: Grid, horizon: int,
+                    maximise: bool = True):
     """The bound settings where ``bounds.mode`` asks for bounds (checked: system, memory)."""
-    cfg = model.config
     if cfg["bounds.mode"] == "none":
         return None
     from .core.bounds import BoundError, BoundSettings, check_bounds
@@ -487,7 +489,7 @@ def _bounds_request(model: Model, horizon: int, maximise: bool = True):
     settings = BoundSettings(cfg["bounds.subboxes"], cfg["bounds.intervals"],
                              cfg["bounds.candidates"], cfg["bounds.yaw_subboxes"])
     try:
-        check_bounds(model.system, model.grid, horizon, settings, cfg["safety.path"],
+        check_bounds(system, grid, horizon, settings, cfg["safety.path"],
                      cfg["bounds.mode"], maximise=maximise)
     except BoundError as exc:
         raise ConfigError(cfg.source, "bounds.mode", f"bounds that can be certified ({exc})",

@@ -231,3 +231,17 @@ def test_a_unicycle_bound_that_would_not_fit_is_refused_before_any_work():
     with pytest.raises(BoundError, match="periodic yaw"):
         check_bounds(ROBOT, Grid((0.0, 0.0), (1.0, 1.0), (6, 6)), 3, BoundSettings(),
                      "swept", "lower", memory=2 ** 40)
+
+
+def test_a_model_whose_bounds_would_not_fit_is_refused_before_its_kernel_is_built(monkeypatch):
+    import reach_ros.model as model_module
+    from reach_ros.config import ConfigError
+
+    def no_kernel(*args, **kwargs):
+        raise AssertionError("the kernel was built before the bounds were checked")
+
+    monkeypatch.setattr(model_module, "build_kernel", no_kernel)
+    cfg = unicycle_config(1.0, 128, 20, **{"bounds.mode": "lower", "bounds.subboxes": 16,
+                                           "bounds.yaw_subboxes": 16})
+    with pytest.raises(ConfigError, match="bounds.mode"):
+        build_model(cfg)
