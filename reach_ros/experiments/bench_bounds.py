@@ -27,6 +27,21 @@ from .common import Row, paper_config
 UNICYCLE_BOUNDS_COARSE = (1.0, 16)
 
 
+def kept_shares(table, bt, horizon: int) -> dict:
+    """At 20 / 40 / 100 steps to go (those within ``horizon``): the share of the nominal
+    Omega(0.9) of ``table`` that the certified Omega_low(0.9) of ``bt`` keeps, and both sizes."""
+    out = {}
+    for h in (20, 40, 100):
+        if h > horizon:
+            continue
+        nom = table.values_at(h) >= 0.9
+        low = bt.values_lower[horizon - h] >= 0.9
+        out[f"keep_h{h}"] = float((low & nom).sum() / max(1, nom.sum()))
+        out[f"omega_nominal_h{h}"] = int(nom.sum())
+        out[f"omega_low_h{h}"] = int(low.sum())
+    return out
+
+
 def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
                  config: ReachConfig | None = None, repeats: int | None = None,
                  unicycle_grid: tuple[float, int] | None = UNICYCLE_BOUNDS_COARSE) -> list[Row]:
@@ -82,14 +97,7 @@ def bench_bounds(quick: bool = False, settings: BoundSettings | None = None,
                "ratio_to_nominal": float(np.median(walls[:, 0] / walls[:, 2])),
                "cpu_ratio_to_nominal": float(np.median(walls[:, 1] / walls[:, 3])),
                "pair_ratios": [round(float(r), 2) for r in walls[:, 0] / walls[:, 2]]}
-        for h in (20, 40, 100):
-            if h > horizon:
-                continue
-            nom = table.values_at(h) >= 0.9
-            low = bt.values_lower[horizon - h] >= 0.9
-            row[f"keep_h{h}"] = float((low & nom).sum() / max(1, nom.sum()))
-            row[f"omega_nominal_h{h}"] = int(nom.sum())
-            row[f"omega_low_h{h}"] = int(low.sum())
+        row.update(kept_shares(table, bt, horizon))
         if bt.values_upper is not None:
             gap = (bt.values_upper[0] - bt.values_lower[0])[model.safe_mask]
             row["gap_mean"] = float(gap.mean())
@@ -144,14 +152,7 @@ def bench_unicycle_bounds(resolution: float = 1.0, yaw_bins: int = 16, horizon: 
                  "memory_estimate_mb": bt.info["memory_estimate_bytes"] / 2 ** 20,
                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                  "columns": bt.info["columns"], "shapes": len(bt.info["shapes"])}
-        for h in (20, 40, 100):
-            if h > horizon:
-                continue
-            nom = table.values_at(h) >= 0.9
-            low = bt.values_lower[horizon - h] >= 0.9
-            extra[f"keep_h{h}"] = float((low & nom).sum() / max(1, nom.sum()))
-            extra[f"omega_nominal_h{h}"] = int(nom.sum())
-            extra[f"omega_low_h{h}"] = int(low.sum())
+        extra.update(kept_shares(table, bt, horizon))
         label = (f"s={case.subboxes}x{case.subboxes}x{case.yaw_subboxes} "
                  f"n_I<={case.intervals} k={case.candidates}")
         rows.append(Row(f"robust DP (lower, {label}) {grid_label}", wall, 0.0, extra))

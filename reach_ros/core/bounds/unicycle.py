@@ -528,7 +528,7 @@ class UnicycleBoundOperator:
         """The bound of each cell's candidate actions on its lattice cells: ``out[s, z, y,
         x]`` is Q_low (``lower``) or Q_up of action ``cand[s]`` of the cell holding lattice
         cell (z, y, x), against V_{k+1} = ``v``, float32 rounded outwards
-        (:func:`reach_ros.core.compiled.shape_planes` window shape by window shape, then
+        (:func:`reach_ros.core.compiled.shape_planes` a group of shapes at a time, then
         :func:`reach_ros.core.compiled.finish_planes`), tightened by ``screen`` (``(m, *box
         grid)`` float32 bounds for every point of the coarser boxes, ``ratio`` = (yaw, x and
         y) lattice cells per box) where given.
